@@ -1,0 +1,109 @@
+"""Global axial attention stages (axial-deeplab, as adapted by INSTR; spec section 1.3).
+
+The attention span equals the feature-map extent along the axis, so the relative embeddings are
+L x L and fix the paper preset's input size (480x640).
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+
+class AxialAttention(nn.Module):
+    """Position-sensitive self-attention along one axis.
+
+    Args:
+        planes: in = out channels; G groups of gp = planes / G channels.
+        length: L, the extent of the attended axis (relative embeddings are (2gp, 2L-1)).
+        width: attend along W (True) or H (False).
+        stride: 2 average-pools both axes afterwards (only the width block of a stage's block 0).
+    Forward: (N, C, H, W) -> (N, C, H/s, W/s).
+    """
+
+    def __init__(self, planes: int, length: int, groups: int = 8, stride: int = 1, width: bool = False):
+        super().__init__()
+        self.planes, self.groups, self.length = planes, groups, length
+        self.gp = planes // groups
+        self.width, self.stride = width, stride
+        self.qkv_transform = nn.Conv1d(planes, planes * 2, kernel_size=1, bias=False)
+        self.bn_qkv = nn.BatchNorm1d(planes * 2)
+        self.bn_similarity = nn.BatchNorm2d(groups * 3)
+        self.bn_output = nn.BatchNorm1d(planes * 2)
+        self.relative = nn.Parameter(torch.randn(self.gp * 2, length * 2 - 1) * (1.0 / self.gp) ** 0.5)
+        i = torch.arange(length).view(-1, 1)
+        j = torch.arange(length).view(1, -1)
+        # Persistent: the released checkpoint stores it (i - j + L - 1, row-major).
+        self.register_buffer("flatten_index", (i - j + length - 1).flatten())
+        nn.init.normal_(self.qkv_transform.weight, 0.0, (1.0 / planes) ** 0.5)
+
+    def forward(self, x: Tensor) -> Tensor:
+        n, c, h, w = x.shape
+        # Fold the other axis into the batch: (N*W, C, H) for height, (N*H, C, W) for width.
+        x = x.permute(0, 2, 1, 3) if self.width else x.permute(0, 3, 1, 2)
+        nb, other, _, length = x.shape
+        if length != self.length:
+            raise ValueError(f"axial attention built for length {self.length}, got {length}")
+        x = x.reshape(nb * other, c, length)
+        g, gp = self.groups, self.gp
+        qkv = self.bn_qkv(self.qkv_transform(x)).view(nb * other, g, 2 * gp, length)
+        q, k, v = torch.split(qkv, [gp // 2, gp // 2, gp], dim=2)
+        emb = self.relative.index_select(1, self.flatten_index).view(2 * gp, length, length)
+        q_emb, k_emb, v_emb = torch.split(emb, [gp // 2, gp // 2, gp], dim=0)
+
+        qk = torch.matmul(q.transpose(2, 3), k)  # (M, G, L, L): sum_c q[c,i] k[c,j]
+        qr = torch.einsum("bgci,cij->bgij", q, q_emb)
+        kr = torch.einsum("bgci,cij->bgij", k, k_emb).transpose(2, 3)
+        sim = torch.cat([qk, qr, kr], dim=1)  # channel order: all qk groups, then qr, then kr
+        sim = self.bn_similarity(sim).view(-1, 3, g, length, length).sum(dim=1)
+        sim = F.softmax(sim, dim=3)  # the published code has no 1/sqrt(d) scaling
+        sv = torch.matmul(v, sim.transpose(2, 3))  # (M, G, gp, L)
+        sve = torch.einsum("bgij,cij->bgci", sim, v_emb)
+        # Concatenate on the LAST axis and reinterpret: bn_output channel 2m = sv_m, 2m+1 = sve_m.
+        out = torch.cat([sv, sve], dim=-1).reshape(nb * other, 2 * self.planes, length)
+        out = self.bn_output(out).view(nb, other, self.planes, 2, length).sum(dim=-2)
+        out = out.permute(0, 2, 1, 3) if self.width else out.permute(0, 2, 3, 1)
+        if self.stride > 1:
+            out = F.avg_pool2d(out, self.stride, self.stride)
+        return out.contiguous()
+
+
+class AxialBlock(nn.Module):
+    """conv_down -> height attention -> width attention -> conv_up, residual. expansion = 2.
+
+    (N, inplanes, H, W) -> (N, 2 * planes, H/s, W/s); ``size`` is the (H, W) this block sees.
+    """
+
+    expansion = 2
+
+    def __init__(self, inplanes: int, planes: int, size: tuple[int, int], stride: int = 1,
+                 downsample: nn.Module | None = None, groups: int = 8):
+        super().__init__()
+        self.conv_down = nn.Conv2d(inplanes, planes, 1, bias=False)
+        self.bn1 = nn.BatchNorm2d(planes)
+        self.height_block = AxialAttention(planes, size[0], groups=groups)
+        self.width_block = AxialAttention(planes, size[1], groups=groups, stride=stride, width=True)
+        self.conv_up = nn.Conv2d(planes, planes * self.expansion, 1, bias=False)
+        self.bn2 = nn.BatchNorm2d(planes * self.expansion)
+        self.relu = nn.ReLU(inplace=True)
+        self.downsample = downsample
+
+    def forward(self, x: Tensor) -> Tensor:
+        identity = x if self.downsample is None else self.downsample(x)
+        out = self.relu(self.bn1(self.conv_down(x)))
+        out = self.relu(self.width_block(self.height_block(out)))
+        out = self.bn2(self.conv_up(out))
+        return self.relu(out + identity)
+
+
+def make_axial_stage(inplanes: int, planes: int, blocks: int, size: tuple[int, int], stride: int) -> nn.Sequential:
+    """``_make_axatt_layer``: block 0 sees ``size`` and strides; the rest see size / stride."""
+    out = planes * AxialBlock.expansion
+    downsample = None
+    if stride != 1 or inplanes != out:
+        downsample = nn.Sequential(nn.Conv2d(inplanes, out, 1, stride=stride, bias=False), nn.BatchNorm2d(out))
+    layers = [AxialBlock(inplanes, planes, size, stride, downsample)]
+    inner = (size[0] // stride, size[1] // stride)
+    layers += [AxialBlock(out, planes, inner) for _ in range(1, blocks)]
+    return nn.Sequential(*layers)

@@ -1,0 +1,58 @@
+"""FPN decoders for masks and disparity (DETR's MaskHeadSmallConv as used by INSTR, spec 1.6)."""
+
+from __future__ import annotations
+
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+
+class FPNDecoder(nn.Module):
+    """Three-skip FPN from stride 32 to stride 4.
+
+    Args:
+        dim: channels of the input maps (256: expanded attention maps or encoder memory).
+        fpn_dims: channels of the skips, coarse to fine (paper: [1024, 544, 320]).
+        context_dim: sets the intermediate widths [c, c/2, c/4, c/8, c/16].
+        gn_groups: GroupNorm groups of gn1..gn5.
+    forward(x (N, dim, h, w), skips [(B, c_i, H_i, W_i)] coarse to fine) -> (N, 1, H_3, W_3).
+    N must be a multiple of B: the skips are adapted once per image and repeated for each map.
+    """
+
+    def __init__(self, dim: int, fpn_dims: list[int], context_dim: int,
+                 gn_groups: tuple[int, ...] = (8, 8, 8, 8, 4)):
+        super().__init__()
+        inter = [context_dim, context_dim // 2, context_dim // 4, context_dim // 8, context_dim // 16]
+        self.lay1 = nn.Conv2d(dim, dim, 3, padding=1)
+        self.gn1 = nn.GroupNorm(gn_groups[0], dim)
+        self.lay2 = nn.Conv2d(dim, inter[1], 3, padding=1)
+        self.gn2 = nn.GroupNorm(gn_groups[1], inter[1])
+        self.lay3 = nn.Conv2d(inter[1], inter[2], 3, padding=1)
+        self.gn3 = nn.GroupNorm(gn_groups[2], inter[2])
+        self.lay4 = nn.Conv2d(inter[2], inter[3], 3, padding=1)
+        self.gn4 = nn.GroupNorm(gn_groups[3], inter[3])
+        self.lay5 = nn.Conv2d(inter[3], inter[4], 3, padding=1)
+        self.gn5 = nn.GroupNorm(gn_groups[4], inter[4])
+        self.out_lay = nn.Conv2d(inter[4], 1, 1)
+        self.adapter1 = nn.Conv2d(fpn_dims[0], inter[1], 1)
+        self.adapter2 = nn.Conv2d(fpn_dims[1], inter[2], 1)
+        self.adapter3 = nn.Conv2d(fpn_dims[2], inter[3], 1)
+        for m in self.modules():
+            if isinstance(m, nn.Conv2d):
+                nn.init.kaiming_uniform_(m.weight, a=1)
+                nn.init.constant_(m.bias, 0)
+
+    @staticmethod
+    def _merge(skip: Tensor, x: Tensor) -> Tensor:
+        """skip (B, C, H, W) repeated to x's batch (each image's maps are consecutive) + nearest-up x."""
+        reps = x.shape[0] // skip.shape[0]
+        if reps > 1:
+            skip = skip.repeat_interleave(reps, dim=0)
+        return skip + F.interpolate(x, size=skip.shape[-2:], mode="nearest")
+
+    def forward(self, x: Tensor, skips: list[Tensor]) -> Tensor:
+        x = F.relu(self.gn1(self.lay1(x)))
+        x = F.relu(self.gn2(self.lay2(x)))
+        x = F.relu(self.gn3(self.lay3(self._merge(self.adapter1(skips[0]), x))))
+        x = F.relu(self.gn4(self.lay4(self._merge(self.adapter2(skips[1]), x))))
+        x = F.relu(self.gn5(self.lay5(self._merge(self.adapter3(skips[2]), x))))
+        return self.out_lay(x)

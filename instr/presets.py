@@ -1,0 +1,123 @@
+"""Named model presets as plain dicts, and the one builder that turns a preset into an INSTR.
+
+``paper`` is the published architecture exactly (loads the released checkpoint strictly).
+``lite`` keeps every concept (shared backbone, sub-pixel correlation at two levels, transformer with
+expanded cross-attention, mask and disparity FPN decoders) but is small, takes any input size that
+is a multiple of 32, and is meant to be trained on a CPU.
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import Any
+
+from torch import nn
+
+from .axial import make_axial_stage
+from .backbone import BLOCKS, make_stage, make_stem_stage
+from .correlation import SubpixelCorrelation
+from .heads import FPNDecoder
+from .model import INSTR, CorrReduction
+from .transformer import Transformer
+
+PRESETS: dict[str, dict[str, Any]] = {
+    "paper": {
+        "input_size": [480, 640],  # (H, W) the network runs at; fixed by the axial kernels
+        "block": "bottleneck",
+        "stem_width": 64,
+        "stage_planes": [64, 128],
+        "stage_blocks": [3, 4],
+        "corr": [  # per level: reduced channels, c_c, d_max at the training camera (level pixels)
+            {"reduced": 32, "channels": 64, "d_max": 64.0},
+            {"reduced": 64, "channels": 32, "d_max": 32.0},
+        ],
+        "reduction": 512,
+        "deep": {"type": "axial", "planes": [512, 1024], "blocks": [6, 3]},
+        "d_model": 256,
+        "nhead": 8,
+        "enc_layers": 6,
+        "dec_layers": 6,
+        "dim_feedforward": 2048,
+        "dropout": 0.1,
+        "num_queries": 15,
+        "context_dim": 256,
+        "gn_groups": [8, 8, 8, 8, 4],
+        "disparity_scale": 1.0,
+    },
+    "lite": {
+        "input_size": [256, 320],
+        "block": "basic",
+        "stem_width": 32,
+        "stage_planes": [32, 64],
+        "stage_blocks": [2, 2],
+        "corr": [
+            {"reduced": 16, "channels": 32, "d_max": 32.0},
+            {"reduced": 16, "channels": 16, "d_max": 16.0},
+        ],
+        "reduction": 96,
+        "deep": {"type": "basic", "planes": [128, 192], "blocks": [2, 2]},
+        "d_model": 128,
+        "nhead": 8,
+        "enc_layers": 3,
+        "dec_layers": 3,
+        "dim_feedforward": 512,
+        "dropout": 0.1,
+        "num_queries": 15,
+        "context_dim": 128,
+        "gn_groups": [8, 8, 8, 8, 4],
+        "disparity_scale": 10.0,
+    },
+}
+
+
+def get_config(preset: str | dict[str, Any]) -> dict[str, Any]:
+    """A deep copy of a named preset, or a full config dict passed through (validated by name)."""
+    if isinstance(preset, dict):
+        return copy.deepcopy(preset)
+    if preset not in PRESETS:
+        raise ValueError(f"unknown preset {preset!r}; choose one of {sorted(PRESETS)}")
+    return copy.deepcopy(PRESETS[preset])
+
+
+def build_model(preset: str | dict[str, Any] = "paper", corr_method: str = "shift") -> INSTR:
+    """Build an INSTR from a preset name or config dict."""
+    cfg = get_config(preset)
+    block = BLOCKS[cfg["block"]]
+    p1, p2 = cfg["stage_planes"]
+    c1 = p1 * block.expansion
+    c2 = p2 * block.expansion
+    layer1 = make_stem_stage(block, cfg["stem_width"], p1, cfg["stage_blocks"][0])
+    layer2 = make_stage(block, c1, p2, cfg["stage_blocks"][1], stride=2)
+    k1, k2 = cfg["corr"]
+    corr1 = SubpixelCorrelation(c1, k1["reduced"], k1["channels"], k1["d_max"], corr_method)
+    corr2 = SubpixelCorrelation(c2, k2["reduced"], k2["channels"], k2["d_max"], corr_method)
+    l1_dim, l2_dim = c1 + k1["channels"], c2 + k2["channels"]
+    red = cfg["reduction"]
+    deep = cfg["deep"]
+    if deep["type"] == "axial":
+        h, w = cfg["input_size"]
+        size3 = (h // 8, w // 8)
+        layer3 = make_axial_stage(red, deep["planes"][0], deep["blocks"][0], size3, 2)
+        c3 = deep["planes"][0] * 2
+        layer4 = make_axial_stage(c3, deep["planes"][1], deep["blocks"][1], (h // 16, w // 16), 2)
+        c4 = deep["planes"][1] * 2
+    else:
+        dblock = BLOCKS[deep["type"]]
+        layer3 = make_stage(dblock, red, deep["planes"][0], deep["blocks"][0], stride=2)
+        c3 = deep["planes"][0] * dblock.expansion
+        layer4 = make_stage(dblock, c3, deep["planes"][1], deep["blocks"][1], stride=2)
+        c4 = deep["planes"][1] * dblock.expansion
+    d = cfg["d_model"]
+    transformer = Transformer(d, cfg["nhead"], cfg["enc_layers"], cfg["dec_layers"],
+                              cfg["dim_feedforward"], cfg["dropout"])
+    fpn_dims = [c3, l2_dim, l1_dim]
+    gn = tuple(cfg["gn_groups"])
+    return INSTR(
+        layer1=layer1, layer2=layer2, corr_layer1=corr1, corr_layer2=corr2,
+        corr_reduction=CorrReduction(l2_dim, red), layer3=layer3, layer4=layer4,
+        backbone_reduction=nn.Conv2d(c4, d, 1), transformer=transformer,
+        num_queries=cfg["num_queries"],
+        query_decoder=FPNDecoder(d, fpn_dims, cfg["context_dim"], gn),
+        disp_decoder=FPNDecoder(d, fpn_dims, cfg["context_dim"], gn),
+        disparity_scale=cfg["disparity_scale"],
+    )
