@@ -1,0 +1,130 @@
+"""Loading and saving INSTR weights without ever executing pickled code.
+
+Accepted files:
+- our own checkpoints: {"format": "instr", "config": {...}, "state_dict": {...}, "meta": {...}}
+  (training checkpoints add optimizer state), so nothing else is needed to rebuild the model;
+- the released model: a raw state_dict, or a PyTorch-Lightning checkpoint holding ``state_dict``.
+Keys may carry ``module.`` / ``model.`` prefixes. Loading is always strict.
+
+Lightning checkpoints pickle callback objects by class, which torch's weights-only unpickler
+refuses. We list those globals and let the weights-only unpickler build inert placeholders for
+them instead, so neither pytorch_lightning nor any of the file's code is imported or run.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+PREFIXES = ("module.", "model.", "net.")
+
+
+class CheckpointError(ValueError):
+    """A file that is not usable INSTR weights."""
+
+
+class _Inert:
+    """Stands in for any class a checkpoint names that is not a tensor or plain container."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        self.args, self.kwargs = args, kwargs
+
+    def __setstate__(self, state: Any) -> None:
+        self.state = state
+
+    def __call__(self, *args: Any, **kwargs: Any) -> _Inert:
+        return _Inert(*args, **kwargs)
+
+
+def _placeholder(qualified: str) -> type:
+    module, _, name = qualified.rpartition(".")
+    return type(name or "Inert", (_Inert,), {"__module__": module or "builtins"})
+
+
+def safe_torch_load(path: str | Path) -> Any:
+    """torch.load with weights_only=True, unknown globals replaced by inert placeholders."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint not found: {path}")
+    try:
+        unsafe = torch.serialization.get_unsafe_globals_in_checkpoint(str(path))
+        with torch.serialization.safe_globals([(_placeholder(n), n) for n in unsafe]):
+            return torch.load(str(path), map_location="cpu", weights_only=True)
+    except CheckpointError:
+        raise
+    except Exception as exc:  # corrupt zip, not a torch file, truncated download, ...
+        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise CheckpointError(f"cannot read checkpoint {path}: {msg[:200]}") from None
+
+
+def strip_prefixes(state_dict: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """Remove DataParallel / Lightning wrappers' leading ``module.`` / ``model.`` from every key."""
+    sd = dict(state_dict)
+    changed = True
+    while changed and sd:
+        changed = False
+        for prefix in PREFIXES:
+            if all(k.startswith(prefix) for k in sd):
+                sd = {k[len(prefix):]: v for k, v in sd.items()}
+                changed = True
+    return sd
+
+
+def extract(obj: Any) -> tuple[dict[str, torch.Tensor], dict | None, dict]:
+    """(state_dict, our config or None, meta) from whatever a checkpoint file held."""
+    if not isinstance(obj, dict):
+        raise CheckpointError(f"checkpoint holds a {type(obj).__name__}, not a state_dict")
+    config, meta = None, {}
+    if "state_dict" in obj and isinstance(obj["state_dict"], dict):
+        config = obj.get("config") if isinstance(obj.get("config"), dict) else None
+        meta = obj.get("meta") if isinstance(obj.get("meta"), dict) else {}
+        obj = obj["state_dict"]
+    tensors = {k: v for k, v in obj.items() if isinstance(k, str) and isinstance(v, torch.Tensor)}
+    if not tensors:
+        raise CheckpointError("checkpoint has no tensors")
+    return strip_prefixes(tensors), config, meta
+
+
+def describe_mismatch(model: nn.Module, state_dict: dict[str, torch.Tensor]) -> str | None:
+    """None when keys and shapes match exactly, else one line naming missing/unexpected/shape keys."""
+    own = model.state_dict()
+    missing = [k for k in own if k not in state_dict]
+    unexpected = [k for k in state_dict if k not in own]
+    shapes = [k for k in own if k in state_dict and tuple(own[k].shape) != tuple(state_dict[k].shape)]
+    if not (missing or unexpected or shapes):
+        return None
+
+    def few(keys: list[str]) -> str:
+        return ", ".join(keys[:3]) + (f" (+{len(keys) - 3} more)" if len(keys) > 3 else "")
+
+    parts = []
+    if missing:
+        parts.append(f"{len(missing)} missing [{few(missing)}]")
+    if unexpected:
+        parts.append(f"{len(unexpected)} unexpected [{few(unexpected)}]")
+    if shapes:
+        k = shapes[0]
+        parts.append(f"{len(shapes)} wrong shape [{k}: file {tuple(state_dict[k].shape)} vs model {tuple(own[k].shape)}]")
+    return "; ".join(parts)
+
+
+def load_strict(model: nn.Module, state_dict: dict[str, torch.Tensor], source: str = "checkpoint") -> None:
+    problem = describe_mismatch(model, state_dict)
+    if problem:
+        raise CheckpointError(f"{source} does not fit this model: {problem}")
+    model.load_state_dict(state_dict, strict=True)
+
+
+def save_checkpoint(path: str | Path, model: nn.Module, config: dict, meta: dict | None = None,
+                    extra: dict | None = None) -> None:
+    """Write our self-describing checkpoint atomically (temp file, then rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    payload = {"format": "instr", "config": config, "meta": meta or {}, "state_dict": model.state_dict()}
+    payload.update(extra or {})
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(payload, tmp)
+    tmp.replace(path)

@@ -1,0 +1,73 @@
+"""From per-query mask logits to scored instances (fixing the published query-0/background clash)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import Tensor
+
+MASK_THRESHOLD = 0.5  # sigmoid >= 0.5 is foreground, as in the published code and STIOS protocol
+
+
+def query_scores(probs: Tensor, threshold: float = MASK_THRESHOLD) -> Tensor:
+    """Confidence per query: mean probability over its foreground pixels, 0 for an empty query.
+
+    probs: (Q, H, W) sigmoid outputs -> (Q,). INSTR has no class head; a query's confidence is how
+    sure its own mask is where it claims an object.
+    """
+    fg = probs >= threshold
+    area = fg.flatten(1).sum(1)
+    total = (probs * fg).flatten(1).sum(1)
+    return torch.where(area > 0, total / area.clamp(min=1), torch.zeros_like(total))
+
+
+@dataclass
+class Instances:
+    """instances: (H, W) uint8, 0 = background, k + 1 = masks[k]; masks: (K, H, W) bool, exclusive;
+    scores: (K,) float32; query_ids: (K,) the decoder query behind each instance."""
+
+    instances: np.ndarray
+    masks: np.ndarray
+    scores: np.ndarray
+    query_ids: np.ndarray
+
+
+def instances_from_probs(probs: Tensor, score_threshold: float = 0.5, min_area: int = 0,
+                         threshold: float = MASK_THRESHOLD) -> Instances:
+    """Keep queries whose score passes ``score_threshold`` and whose mask has >= ``min_area`` px;
+    each pixel goes to the most probable kept query above ``threshold``. Ids follow score order."""
+    q, h, w = probs.shape
+    scores = query_scores(probs, threshold)
+    fg = probs >= threshold
+    areas = fg.flatten(1).sum(1)
+    keep = torch.nonzero((scores >= score_threshold) & (scores > 0) & (areas >= max(min_area, 1))).flatten()
+    keep = keep[torch.argsort(scores[keep], descending=True)]
+    instances = torch.zeros(h, w, dtype=torch.uint8)
+    if keep.numel():
+        kp = probs[keep]
+        best = kp.argmax(0)
+        winner_fg = kp.max(0).values >= threshold
+        instances = torch.where(winner_fg, best + 1, 0).to(torch.uint8)
+    ids = torch.arange(1, keep.numel() + 1, dtype=torch.uint8).view(-1, 1, 1)
+    masks = instances.unsqueeze(0) == ids
+    # A query can lose all its pixels to stronger overlapping queries: drop it, renumber densely.
+    alive = masks.flatten(1).sum(1) >= max(min_area, 1)
+    if not bool(alive.all()):
+        keep, masks = keep[alive], masks[alive]
+        instances = torch.zeros(h, w, dtype=torch.uint8)
+        for k, m in enumerate(masks):
+            instances[m] = k + 1
+    return Instances(instances.numpy(), masks.numpy(), scores[keep].float().numpy(), keep.numpy())
+
+
+def query_index_map(logits: Tensor) -> np.ndarray:
+    """The published ``_preds_to_map`` with its bug fixed: argmax query + 1, 0 where no query fires.
+
+    logits: (Q, H, W) -> (H, W) int64.
+    """
+    probs = torch.sigmoid(logits)
+    probs = torch.where(probs < MASK_THRESHOLD, torch.zeros_like(probs), probs)
+    best = probs.argmax(0)
+    return torch.where(probs.amax(0) > 0, best + 1, 0).numpy()

@@ -1,0 +1,223 @@
+"""A stateful predictor: set a stereo pair once, then ask for masks, attention, disparity, points.
+
+numpy at the edges (HxWx3 uint8 RGB in; HxW maps at the input resolution out), torch inside.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from PIL import Image
+
+from .camera import Camera
+from .correlation import TRAIN_BASELINE, TRAIN_FOCAL
+from .image_io import ImageError, to_rgb_uint8
+from .model import INSTR, INSTROutput
+from .palette import instance_colors
+from .postprocess import Instances, instances_from_probs
+from .precision import autocast, resolve_precision
+from .weights import load_model
+
+MEAN = torch.tensor([0.485, 0.456, 0.406]).view(3, 1, 1)
+STD = torch.tensor([0.229, 0.224, 0.225]).view(3, 1, 1)
+
+
+def preprocess(rgb: np.ndarray, size: tuple[int, int]) -> torch.Tensor:
+    """HxWx3 uint8 -> (1, 3, h, w) normalised float32, as the published ``process_im``: PIL bilinear
+    resize (antialiased) on uint8, then to_tensor and ImageNet normalisation in float32."""
+    h, w = size
+    if rgb.shape[:2] != (h, w):
+        rgb = np.asarray(Image.fromarray(rgb).resize((w, h), Image.BILINEAR))
+    x = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1).float() / 255
+    return ((x - MEAN) / STD).unsqueeze(0)
+
+
+@dataclass
+class Prediction:
+    """Everything at the input resolution. instances: (H, W) uint8, 0 = background, k+1 = masks[k];
+    masks (K, H, W) bool; scores (K,); query_ids (K,); disparity (H, W) float32 px; depth (H, W) m."""
+
+    instances: np.ndarray
+    masks: np.ndarray
+    scores: np.ndarray
+    query_ids: np.ndarray
+    disparity: np.ndarray
+    depth: np.ndarray
+    camera: Camera
+    latency_ms: float
+
+
+class Predictor:
+    """INSTR inference on one stereo pair at a time. Thread-safe: one lock per model."""
+
+    def __init__(self, model: INSTR, config: dict[str, Any], device: str = "cpu", precision: str = "fp32",
+                 name: str = "") -> None:
+        self.model = model.eval().to(device)
+        self.config = config
+        self.device = device
+        self.precision = resolve_precision(precision, device)
+        self.name = name
+        self.input_size: tuple[int, int] = tuple(config["input_size"])  # type: ignore[assignment]
+        self.lock = threading.Lock()
+        self._out: INSTROutput | None = None
+        self._left: np.ndarray | None = None
+        self._camera: Camera | None = None
+        self._pair: tuple[torch.Tensor, torch.Tensor] | None = None
+        self._probs_cache: dict[int, torch.Tensor] = {}
+        self.latency_ms = 0.0
+        if self.precision == "bf16":
+            self.model = self.model.to(memory_format=torch.channels_last)
+
+    @classmethod
+    def load(cls, weights: str | Path = "lite", device: str = "cpu", precision: str = "fp32") -> Predictor:
+        """Shipped weights by name ("lite"), our checkpoint, or the released .pth (raw or Lightning)."""
+        model, config, _ = load_model(weights)
+        return cls(model, config, device=device, precision=precision, name=str(weights))
+
+    # ----------------------------------------------------------------------------------- input
+    def set_stereo_pair(self, left: np.ndarray, right: np.ndarray, camera: Camera | None = None,
+                        decode: str = "last") -> None:
+        """Run the network on a rectified pair (HxWx3 uint8 RGB each, any size, same size).
+
+        camera: the left camera at this image size (or any size: it is rescaled); default the
+        training camera scaled to the image. decode: "last" or "all" decoder layers.
+        """
+        left = to_rgb_uint8(left, "left image")
+        right = to_rgb_uint8(right, "right image")
+        if left.shape != right.shape:
+            raise ImageError(f"left is {left.shape[1]}x{left.shape[0]} but right is {right.shape[1]}x{right.shape[0]}")
+        h, w = left.shape[:2]
+        camera = Camera.preset("train", w, h) if camera is None else camera
+        if (camera.width, camera.height) != (w, h):
+            camera = camera.scaled(w, h)
+        self._left, self._camera = left, camera
+        self._pair = (preprocess(left, self.input_size).to(self.device),
+                      preprocess(right, self.input_size).to(self.device))
+        self._run(decode)
+
+    def set_camera(self, camera: Camera) -> None:
+        """Re-adapt the correlation layers to another camera and run the current pair again."""
+        if self._left is None:
+            raise RuntimeError("set_stereo_pair first")
+        h, w = self._left.shape[:2]
+        self._camera = camera.scaled(w, h)
+        self._run("all" if self._out is not None and len(self._out.layers) > 1 else "last")
+
+    def _run(self, decode: str) -> None:
+        assert self._pair is not None and self._camera is not None
+        left, right = self._pair
+        if self.precision == "bf16":
+            left, right = (t.contiguous(memory_format=torch.channels_last) for t in (left, right))
+        t0 = time.perf_counter()
+        with self.lock, torch.inference_mode(), autocast(self.precision, self.device):
+            self.model.adapt_to_intrinsics(self._camera.focal_640, self._camera.baseline)
+            out = self.model(left, right, decode=decode)
+        self._out = INSTROutput(out.logits.float(), out.layers, out.disparity.float(),
+                                [a.float() for a in out.attention])
+        self._probs_cache = {}
+        self.latency_ms = (time.perf_counter() - t0) * 1000
+
+    # ---------------------------------------------------------------------------------- output
+    @property
+    def camera(self) -> Camera:
+        if self._camera is None:
+            raise RuntimeError("set_stereo_pair first")
+        return self._camera
+
+    @property
+    def num_layers(self) -> int:
+        return len(self._require().attention)
+
+    def _require(self) -> INSTROutput:
+        if self._out is None:
+            raise RuntimeError("set_stereo_pair first")
+        return self._out
+
+    def _layer_index(self, layer: int) -> int:
+        out = self._require()
+        n = len(out.attention)
+        if not -n <= layer < n:
+            raise IndexError(f"decoder layer {layer} out of range for {n} layers")
+        idx = layer % n
+        if idx not in out.layers:
+            self._run("all")
+        return idx
+
+    def probabilities(self, layer: int = -1) -> torch.Tensor:
+        """(Q, H, W) mask probabilities of one decoder layer at the input resolution."""
+        idx = self._layer_index(layer)
+        if idx not in self._probs_cache:
+            out = self._require()
+            logits = out.logits[0, out.layers.index(idx)]
+            h, w = self.camera.height, self.camera.width
+            if logits.shape[-2:] != (h, w):
+                logits = F.interpolate(logits[None], size=(h, w), mode="bilinear", align_corners=False)[0]
+            self._probs_cache = {idx: torch.sigmoid(logits)}
+        return self._probs_cache[idx]
+
+    def logits(self, layer: int = -1) -> np.ndarray:
+        """(Q, h, w) raw mask logits at the network resolution."""
+        out = self._require()
+        return out.logits[0, out.layers.index(self._layer_index(layer))].numpy()
+
+    def instances(self, score_threshold: float = 0.5, min_area: int = 0, layer: int = -1) -> Instances:
+        return instances_from_probs(self.probabilities(layer), score_threshold, min_area)
+
+    def disparity(self) -> np.ndarray:
+        """(H, W) float32 disparity in pixels of this camera at the input resolution."""
+        out = self._require()
+        d = out.disparity
+        h, w = self.camera.height, self.camera.width
+        if d.shape[-2:] != (h, w):
+            d = F.interpolate(d, size=(h, w), mode="bilinear", align_corners=False)
+        # The adapted network regresses the training camera's disparity for the depth it sees
+        # (depth = f_t*b_t / d_net): rescale to this camera (f*b, f at this width).
+        scale = self.camera.fx * self.camera.baseline / (TRAIN_FOCAL * TRAIN_BASELINE)
+        return (d[0, 0] * scale).numpy().astype(np.float32)
+
+    def depth(self) -> np.ndarray:
+        """(H, W) float32 depth in metres; 0 where the disparity is zero or negative."""
+        return self.camera.disparity_to_depth(self.disparity())
+
+    def predict(self, score_threshold: float = 0.5, min_area: int = 0, layer: int = -1) -> Prediction:
+        inst = self.instances(score_threshold, min_area, layer)
+        disp = self.disparity()
+        return Prediction(inst.instances, inst.masks, inst.scores, inst.query_ids, disp,
+                          self.camera.disparity_to_depth(disp), self.camera, self.latency_ms)
+
+    def attention(self, layer: int = -1, head: int | None = None) -> np.ndarray:
+        """(Q, h, w) cross-attention of a decoder layer on the token grid: one head or the head mean."""
+        att = self._require().attention
+        if not -len(att) <= layer < len(att):
+            raise IndexError(f"decoder layer {layer} out of range for {len(att)} layers")
+        a = att[layer][0]  # (heads, Q, h, w)
+        if head is None:
+            return a.mean(0).numpy()
+        if not -a.shape[0] <= head < a.shape[0]:
+            raise IndexError(f"head {head} out of range for {a.shape[0]} heads")
+        return a[head].numpy()
+
+    def point_cloud(self, colors: str = "rgb", max_depth: float | None = None, stride: int = 1,
+                    score_threshold: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+        """(N, 3) float32 points (left camera frame, metres) and (N, 3) uint8 colours, from the
+        predicted disparity. colors: "rgb" (left image) or "instances"."""
+        depth = self.depth()
+        mask = np.zeros_like(depth, dtype=bool)
+        mask[::stride, ::stride] = True
+        if max_depth is not None:
+            mask &= depth <= max_depth
+        points, pix = self.camera.backproject(depth, mask)
+        if colors == "instances":
+            inst = self.instances(score_threshold).instances
+            col = instance_colors(inst)[pix[:, 0], pix[:, 1]]
+        else:
+            assert self._left is not None
+            col = self._left[pix[:, 0], pix[:, 1]]
+        return points, col.astype(np.uint8)

@@ -1,0 +1,93 @@
+"""Procedural and photographic textures (scikit-image ships its sample photos in the wheel)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from functools import lru_cache
+
+import cv2
+import numpy as np
+from skimage import data as skdata
+
+SIZE = 256
+
+
+def _color(rng: np.random.Generator) -> np.ndarray:
+    hsv = np.array([[[rng.uniform(0, 179), rng.uniform(40, 255), rng.uniform(60, 255)]]], np.uint8)
+    return cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)[0, 0].astype(np.float32)
+
+
+def solid(rng: np.random.Generator) -> np.ndarray:
+    noise = rng.normal(0, 6, (SIZE, SIZE, 1))
+    return _color(rng) + noise
+
+
+def noise(rng: np.random.Generator) -> np.ndarray:
+    n = cv2.GaussianBlur(rng.normal(size=(SIZE, SIZE)).astype(np.float32), (0, 0), rng.uniform(2, 12))
+    n = (n - n.min()) / (np.ptp(n) + 1e-6)
+    return _color(rng) * n[..., None] + _color(rng) * (1 - n[..., None])
+
+
+def stripes(rng: np.random.Generator) -> np.ndarray:
+    y, x = np.mgrid[0:SIZE, 0:SIZE]
+    a = rng.uniform(0, np.pi)
+    s = (np.sin((x * np.cos(a) + y * np.sin(a)) * rng.uniform(0.05, 0.4)) > 0)[..., None]
+    return np.where(s, _color(rng), _color(rng))
+
+
+def checker(rng: np.random.Generator) -> np.ndarray:
+    y, x = np.mgrid[0:SIZE, 0:SIZE]
+    k = int(rng.integers(8, 64))
+    s = (((x // k) + (y // k)) % 2 == 0)[..., None]
+    return np.where(s, _color(rng), _color(rng))
+
+
+def dots(rng: np.random.Generator) -> np.ndarray:
+    img = np.broadcast_to(_color(rng), (SIZE, SIZE, 3)).copy()
+    for _ in range(int(rng.integers(10, 60))):
+        c = tuple(int(v) for v in _color(rng))
+        cv2.circle(img, (int(rng.integers(0, SIZE)), int(rng.integers(0, SIZE))), int(rng.integers(3, 25)), c, -1)
+    return img
+
+
+@lru_cache(maxsize=None)
+def _photo(name: str) -> np.ndarray:
+    img = getattr(skdata, name)()
+    if img.ndim == 2:
+        img = np.repeat(img[..., None], 3, axis=2)
+    return img[..., :3].astype(np.float32)
+
+
+PHOTOS_TRAIN = ("astronaut", "rocket", "brick", "grass", "gravel", "camera", "coins")
+PHOTOS_VAL = ("coffee", "chelsea")
+
+
+def _photo_crop(rng: np.random.Generator, names: tuple[str, ...]) -> np.ndarray:
+    img = _photo(str(rng.choice(names)))
+    h, w = img.shape[:2]
+    s = int(rng.integers(min(h, w) // 4, min(h, w)))
+    y, x = int(rng.integers(0, h - s + 1)), int(rng.integers(0, w - s + 1))
+    crop = cv2.resize(img[y : y + s, x : x + s], (SIZE, SIZE))
+    if rng.random() < 0.5:  # tint so photos do not all read as the same few colours
+        crop = crop * (_color(rng) / 255 * 0.6 + 0.4)
+    return crop
+
+
+def photo(rng: np.random.Generator) -> np.ndarray:
+    return _photo_crop(rng, PHOTOS_TRAIN)
+
+
+def photo_val(rng: np.random.Generator) -> np.ndarray:
+    return _photo_crop(rng, PHOTOS_VAL)
+
+
+FAMILIES: dict[str, Callable[[np.random.Generator], np.ndarray]] = {
+    "solid": solid, "noise": noise, "stripes": stripes, "checker": checker, "dots": dots, "photo": photo,
+    "photo_val": photo_val,
+}
+HELD_OUT_TEXTURES = ("checker", "photo_val")
+
+
+def make_texture(rng: np.random.Generator, family: str) -> np.ndarray:
+    """(SIZE, SIZE, 3) float32 albedo in [0, 1]."""
+    return np.clip(FAMILIES[family](rng), 0, 255).astype(np.float32) / 255.0

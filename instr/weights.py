@@ -1,0 +1,49 @@
+"""Resolving a weights argument ("lite", a path) to a model with its config."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+from .checkpoint import CheckpointError, describe_mismatch, extract, load_strict, safe_torch_load
+from .model import INSTR
+from .presets import PRESETS, build_model
+
+ASSETS = Path(os.environ.get("INSTR_ASSETS", Path(__file__).resolve().parent.parent / "assets"))
+SHIPPED = {"lite": "instr_lite.pt"}
+
+
+def resolve_weights_path(weights: str | Path) -> Path:
+    """A shipped name ("lite") -> its file in assets/, else the path itself."""
+    if isinstance(weights, str) and weights in SHIPPED:
+        path = ASSETS / SHIPPED[weights]
+        if not path.is_file():
+            raise CheckpointError(f"shipped weights {weights!r} are missing: {path}")
+        return path
+    if isinstance(weights, str) and weights in PRESETS:
+        raise CheckpointError(f"no weights are bundled for preset {weights!r}; pass the path to a checkpoint "
+                              "(e.g. the released pretrained_model.pth)")
+    return Path(weights)
+
+
+def load_model(weights: str | Path, corr_method: str | None = None) -> tuple[INSTR, dict[str, Any], dict]:
+    """Build and strictly load a model. Our checkpoints carry their config; a released or raw
+    state_dict is matched against the presets by key names and shapes."""
+    path = resolve_weights_path(weights)
+    sd, config, meta = extract(safe_torch_load(path))
+    if config is None:
+        problems = {}
+        for name in PRESETS:
+            model = build_model(name)
+            problem = describe_mismatch(model, sd)
+            if problem is None:
+                config = {**PRESETS[name], "preset": name}
+                break
+            problems[name] = problem
+        else:
+            raise CheckpointError(f"{path} matches no INSTR preset (paper: {problems['paper']})")
+    method = corr_method or config.get("corr_method", "grid" if config.get("preset") == "paper" else "shift")
+    model = build_model({k: v for k, v in config.items() if k not in ("preset", "corr_method")}, method)
+    load_strict(model, sd, str(path))
+    return model.eval(), config, meta
