@@ -14,15 +14,17 @@ class FPNDecoder(nn.Module):
         fpn_dims: channels of the skips, coarse to fine (paper: [1024, 544, 320]).
         context_dim: sets the intermediate widths [c, c/2, c/4, c/8, c/16].
         gn_groups: GroupNorm groups of gn1..gn5.
+        first_kernel: kernel size of lay1 (3 in the paper).
     forward(x (N, dim, h, w), skips [(B, c_i, H_i, W_i)] coarse to fine) -> (N, 1, H_3, W_3).
     N must be a multiple of B: the skips are adapted once per image and repeated for each map.
     """
 
     def __init__(self, dim: int, fpn_dims: list[int], context_dim: int,
-                 gn_groups: tuple[int, ...] = (8, 8, 8, 8, 4)):
+                 gn_groups: tuple[int, ...] = (8, 8, 8, 8, 4), first_kernel: int = 3):
         super().__init__()
         inter = [context_dim, context_dim // 2, context_dim // 4, context_dim // 8, context_dim // 16]
-        self.lay1 = nn.Conv2d(dim, dim, 3, padding=1)
+        # first_kernel 1 (lite): lay1 runs on Q maps per layer per image and dominates training cost.
+        self.lay1 = nn.Conv2d(dim, dim, first_kernel, padding=first_kernel // 2)
         self.gn1 = nn.GroupNorm(gn_groups[0], dim)
         self.lay2 = nn.Conv2d(dim, inter[1], 3, padding=1)
         self.gn2 = nn.GroupNorm(gn_groups[1], inter[1])

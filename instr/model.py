@@ -81,10 +81,12 @@ class INSTR(nn.Module):
         self.corr_layer2.adapt(focal, baseline)
 
     def forward(self, left: Tensor, right: Tensor, decode: str | list[int] = "last",
-                ratio: Tensor | None = None) -> INSTROutput:
+                ratio: Tensor | None = None, full_res: bool = True) -> INSTROutput:
         """left, right: (B, 3, H, W) normalised. decode: "last", "all" or decoder layer indices.
 
         ratio: optional (B,) f*b / (f_train*b_train) per sample, overriding the adapted ranges.
+        full_res: upsample masks and disparity to (H, W); False keeps the decoders' stride-4 output
+        (training computes its loss there: 16x fewer pixels).
         """
         b, _, h, w = left.shape
         l1 = self.layer1(torch.cat([left, right], 0))  # shared weights: one pass for both views
@@ -112,11 +114,14 @@ class INSTR(nn.Module):
         maps = torch.cat([expand_attention(out.attn[i], out.values[i]) for i in layers], 1)
         maps = maps.reshape(b * len(layers) * q, -1, th, tw)  # batch-major, then layer, then query
         masks = self.query_decoder(maps, skips)
-        masks = F.interpolate(masks, size=(h, w), mode="bilinear", align_corners=True)
-        logits = masks.view(b, len(layers), q, h, w)
+        if full_res:
+            masks = F.interpolate(masks, size=(h, w), mode="bilinear", align_corners=True)
+        logits = masks.view(b, len(layers), q, *masks.shape[-2:])
 
         mem = out.memory.permute(1, 2, 0).reshape(b, -1, th, tw)
         disp = self.disp_decoder(mem, skips)
-        disp = F.interpolate(disp, size=(h, w), mode="bilinear", align_corners=False) * self.disparity_scale
+        if full_res:
+            disp = F.interpolate(disp, size=(h, w), mode="bilinear", align_corners=False)
+        disp = disp * self.disparity_scale
         attention = [a.view(b, a.shape[1], q, th, tw) for a in out.attn]
         return INSTROutput(logits, layers, disp, attention)

@@ -1,0 +1,117 @@
+"""Evaluation metrics: the published STIOS protocol, Xie et al.'s overlap/boundary P/R/F, disparity error.
+
+All functions are pure numpy/scipy on one image; aggregation lives in evaluate.py.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+
+def gt_masks(gt: np.ndarray) -> np.ndarray:
+    """(H, W) ids -> (T, H, W) bool, one channel per present non-zero id (ascending)."""
+    ids = np.unique(gt)
+    ids = ids[ids > 0]
+    return gt[None] == ids[:, None, None]
+
+
+def stios_scores(pred: np.ndarray, gt: np.ndarray) -> dict[str, float]:
+    """The published per-image protocol on binary query masks.
+
+    pred: (Q, H, W) bool (sigmoid >= 0.5 per query, overlaps allowed); gt: (H, W) ids.
+    Hungarian matching on dice, TP/FP/FN pooled over matched pairs, queries matched to nothing
+    count all their pixels as FP. Returns iou, f1, precision, recall (fractions, not percent).
+    """
+    pred = pred.reshape(pred.shape[0], -1).astype(np.float64)
+    tm = gt_masks(gt).reshape(-1, pred.shape[1]).astype(np.float64)
+    tp = fp = fn = 0.0
+    matched = np.zeros(pred.shape[0], bool)
+    if len(tm):
+        if len(tm) > len(pred):  # more objects than queries: pad queries with empty masks
+            pred = np.concatenate([pred, np.zeros((len(tm) - len(pred), pred.shape[1]))])
+            matched = np.zeros(pred.shape[0], bool)
+        inter = pred @ tm.T
+        denom = pred.sum(1)[:, None] + tm.sum(1)[None]
+        cost = -2 * inter / np.where(denom == 0, 1e-10, denom)
+        qi, ti = linear_sum_assignment(cost)
+        matched[qi] = True
+        tp = float(inter[qi, ti].sum())
+        fp = float(pred[qi].sum(1).sum() - tp)
+        fn = float(tm[ti].sum() - tp)
+    fp += float(pred[~matched].sum())
+    iou = tp / (tp + fp + fn + 1e-10)
+    p = tp / (tp + fp + 1e-10)
+    r = tp / (tp + fn + 1e-10)
+    return {"iou": iou, "f1": 2 * p * r / (p + r + 1e-10), "precision": p, "recall": r}
+
+
+def _boundary(mask: np.ndarray) -> np.ndarray:
+    m = mask.astype(np.uint8)
+    return (m - cv2.erode(m, np.ones((3, 3), np.uint8))).astype(bool)
+
+
+def _boundary_fscore(pred: np.ndarray, gt: np.ndarray, tol: int) -> tuple[float, float]:
+    """Boundary precision and recall with a pixel tolerance (dilated boundary matching)."""
+    bp, bg = _boundary(pred), _boundary(gt)
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * tol + 1, 2 * tol + 1))
+    bg_d = cv2.dilate(bg.astype(np.uint8), k).astype(bool)
+    bp_d = cv2.dilate(bp.astype(np.uint8), k).astype(bool)
+    prec = (bp & bg_d).sum() / max(bp.sum(), 1)
+    rec = (bg & bp_d).sum() / max(bg.sum(), 1)
+    return float(prec), float(rec)
+
+
+def _f(p: float, r: float) -> float:
+    return 2 * p * r / (p + r) if p + r > 0 else 0.0
+
+
+def xie_scores(instances: np.ndarray, gt: np.ndarray, boundary_tol: int | None = None) -> dict[str, float]:
+    """Unseen-object metrics of Xie et al. (UOIS, used on OCID/OSD): overlap and boundary P/R/F.
+
+    instances, gt: (H, W) ids (exclusive masks). Predictions are matched to gt by Hungarian on F;
+    P = sum_i |c_i ∩ g(c_i)| / sum_i |c_i|, R = sum_j |g_j ∩ c(g_j)| / sum_j |g_j| (overlap), and
+    the same with boundary pixels (tolerance ~ image diagonal / 400 by default). Also the fraction
+    of gt objects segmented with overlap F >= 0.75.
+    """
+    pm = gt_masks(instances)
+    tm = gt_masks(gt)
+    tol = boundary_tol or max(1, int(round(np.hypot(*gt.shape) / 400)))
+    out = {"overlap_p": 0.0, "overlap_r": 0.0, "overlap_f": 0.0, "boundary_p": 0.0, "boundary_r": 0.0,
+           "boundary_f": 0.0, "obj_f75": 0.0}
+    if len(pm) == 0 or len(tm) == 0:
+        if len(pm) == 0 and len(tm) == 0:
+            out.update({k: 1.0 for k in out})
+        return out
+    inter = np.einsum("phw,thw->pt", pm.astype(np.float32), tm.astype(np.float32))
+    ap, at = pm.sum((1, 2)).astype(np.float64), tm.sum((1, 2)).astype(np.float64)
+    prec = inter / ap[:, None]
+    rec = inter / at[None]
+    fmat = np.where(prec + rec > 0, 2 * prec * rec / np.maximum(prec + rec, 1e-12), 0)
+    pi, ti = linear_sum_assignment(-fmat)
+    out["overlap_p"] = float(inter[pi, ti].sum() / ap.sum())
+    out["overlap_r"] = float(inter[pi, ti].sum() / at.sum())
+    out["overlap_f"] = _f(out["overlap_p"], out["overlap_r"])
+    bp_num = bp_den = br_num = br_den = 0.0
+    for p, t in zip(pi, ti):
+        bpr, brr = _boundary_fscore(pm[p], tm[t], tol)
+        np_, nt = _boundary(pm[p]).sum(), _boundary(tm[t]).sum()
+        bp_num, bp_den = bp_num + bpr * np_, bp_den + np_
+        br_num, br_den = br_num + brr * nt, br_den + nt
+    bp_den += sum(_boundary(pm[p]).sum() for p in set(range(len(pm))) - set(pi.tolist()))
+    br_den += sum(_boundary(tm[t]).sum() for t in set(range(len(tm))) - set(ti.tolist()))
+    out["boundary_p"] = float(bp_num / max(bp_den, 1))
+    out["boundary_r"] = float(br_num / max(br_den, 1))
+    out["boundary_f"] = _f(out["boundary_p"], out["boundary_r"])
+    out["obj_f75"] = float((fmat[pi, ti] >= 0.75).sum() / len(tm))
+    return out
+
+
+def disparity_errors(pred: np.ndarray, gt: np.ndarray, mask: np.ndarray) -> dict[str, float]:
+    """End-point error and >3 px rate over ``mask`` pixels with valid (> 0) gt disparity."""
+    valid = mask & (gt > 0) & np.isfinite(pred)
+    if not valid.any():
+        return {"epe": float("nan"), "bad3": float("nan"), "pixels": 0}
+    err = np.abs(pred[valid] - gt[valid])
+    return {"epe": float(err.mean()), "bad3": float((err > 3).mean()), "pixels": int(valid.sum())}

@@ -1,0 +1,64 @@
+"""Seeded frames and whole STIOS-layout data sets from the procedural renderer."""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from ..camera import Camera
+from ..stios import write_camera, write_frame
+from .render import StereoFrame, StereoRenderer
+from .scene import make_scene
+
+
+def random_camera(rng: np.random.Generator, width: int, height: int) -> Camera:
+    """Varied intrinsics for training: focal 380-720 px at 640 width, baseline 5-13 cm."""
+    f640 = rng.uniform(380, 720)
+    fx = f640 * width / 640
+    fy = fx * rng.uniform(0.95, 1.35) * (height / width) / 0.75  # squashed sensors like ZED's
+    cx = width / 2 + rng.normal(0, width * 0.02)
+    cy = height / 2 + rng.normal(0, height * 0.02)
+    return Camera(fx, fy, cx, cy, float(rng.uniform(0.05, 0.13)), width, height)
+
+
+def render_frame(seed: int, camera: Camera, split: str = "train", kind: str | None = None) -> StereoFrame:
+    """One deterministic stereo frame for a seed; kind None alternates simple/difficult by seed."""
+    rng = np.random.default_rng(seed)
+    kind = kind or ("difficult" if seed % 2 else "simple")
+    scene = make_scene(rng, kind, split)
+    return StereoRenderer(scene).render(camera, rng)
+
+
+def _render_job(args: tuple) -> tuple:
+    root, sensor, surface, name, seed, camera, split = args
+    frame = render_frame(seed, camera, split)
+    write_frame(Path(root), sensor, surface, name, frame.left, frame.right, frame.gt, frame.depth)
+    return name
+
+
+def render_dataset(root: Path, camera: Camera, sensor: str, surfaces: int, frames_per_surface: int,
+                   seed: int, split: str = "train", workers: int = 2, progress: bool = True) -> int:
+    """Render surfaces x frames into ROOT/<sensor>/surface_KK/..., writing camera.yaml; returns count.
+
+    Frame seeds are seed * 1_000_003 + index, so sets with different seeds never share a scene.
+    """
+    write_camera(root, sensor, camera)
+    jobs = []
+    for s in range(surfaces):
+        for f in range(frames_per_surface):
+            index = s * frames_per_surface + f
+            jobs.append((str(root), sensor, f"surface_{s:02d}", f"{f:02d}", seed * 1_000_003 + index, camera, split))
+    bar = tqdm(total=len(jobs), desc=f"render {sensor}", unit="pair", disable=not progress)
+    if workers > 1:
+        with mp.get_context("spawn").Pool(workers) as pool:
+            for _ in pool.imap_unordered(_render_job, jobs):
+                bar.update()
+    else:
+        for job in jobs:
+            _render_job(job)
+            bar.update()
+    bar.close()
+    return len(jobs)

@@ -1,0 +1,164 @@
+"""Training loop: single process, or DistributedDataParallel under torchrun (gloo on CPU, nccl on GPU).
+
+    instr train --data ROOT --out runs/lite --steps 20000           # one process
+    torchrun --nproc_per_node 2 -m instr.cli train --data ROOT ...  # data parallel, same options
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from torch.utils.data import DataLoader, DistributedSampler
+from tqdm import tqdm
+
+from .checkpoint import extract, load_strict, safe_torch_load, save_checkpoint
+from .criterion import SetCriterion
+from .data import RenderedStream, StiosTrainSet
+from .metrics import stios_scores
+from .predictor import preprocess
+from .presets import build_model, get_config
+from .stios import StiosDataset
+
+
+@dataclass
+class TrainOptions:
+    out: Path
+    data: Path | None = None  # STIOS-layout training set; None renders on the fly
+    preset: str = "lite"
+    steps: int = 10000
+    batch_size: int = 8
+    lr: float = 3e-4
+    weight_decay: float = 0.01
+    warmup: int = 200
+    workers: int = 1
+    seed: int = 0
+    val_data: Path | None = None
+    val_every: int = 1000
+    val_frames: int = 48
+    save_every: int = 200
+    init: Path | None = None  # start from these weights (fine-tuning)
+    device: str = "cpu"
+    threads: int = 0
+    progress: bool = True
+
+
+def _dist_setup(device: str) -> tuple[int, int]:
+    if "WORLD_SIZE" not in os.environ or int(os.environ["WORLD_SIZE"]) == 1:
+        return 0, 1
+    backend = "nccl" if device.startswith("cuda") else "gloo"
+    dist.init_process_group(backend)
+    return dist.get_rank(), dist.get_world_size()
+
+
+def lr_at(step: int, opts: TrainOptions) -> float:
+    """Linear warm-up, then cosine decay to 5% of the peak."""
+    if step < opts.warmup:
+        return opts.lr * (step + 1) / opts.warmup
+    t = (step - opts.warmup) / max(1, opts.steps - opts.warmup)
+    return opts.lr * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(t, 1.0))))
+
+
+@torch.no_grad()
+def validate(model: torch.nn.Module, root: Path, size: tuple[int, int], frames: int) -> dict[str, float]:
+    """STIOS-protocol mIoU / F1 (percent) on the first ``frames`` labelled frames of a folder."""
+    ds = StiosDataset(root)
+    refs = [f for f in ds.frames if f.gt is not None]
+    idx = np.linspace(0, len(refs) - 1, min(frames, len(refs))).astype(int)
+    was_training = model.training
+    model.eval()
+    ious, f1s = [], []
+    for i in idx:
+        fr = ds.load(refs[i])
+        model.adapt_to_intrinsics(fr.camera.focal_640, fr.camera.baseline)
+        out = model(preprocess(fr.left, size), preprocess(fr.right, size))
+        logits = torch.nn.functional.interpolate(out.logits[0, -1][None], size=fr.gt.shape, mode="bilinear",
+                                                 align_corners=False)[0]
+        s = stios_scores((logits >= 0).numpy(), fr.gt)
+        ious.append(s["iou"])
+        f1s.append(s["f1"])
+    model.train(was_training)
+    return {"miou": 100 * float(np.mean(ious)), "f1": 100 * float(np.mean(f1s)), "frames": len(idx)}
+
+
+def train(opts: TrainOptions) -> Path:
+    rank, world = _dist_setup(opts.device)
+    if opts.threads:
+        torch.set_num_threads(opts.threads)
+    torch.manual_seed(opts.seed + rank)
+    out = Path(opts.out)
+    last = out / "last.pt"
+    config = {**get_config(opts.preset), "preset": opts.preset}
+    size = tuple(config["input_size"])
+    model = build_model(config).to(opts.device)
+    optim = torch.optim.AdamW(model.parameters(), lr=opts.lr, weight_decay=opts.weight_decay)
+    step, history = 0, []
+    if last.is_file():  # resume after an interruption
+        ckpt = safe_torch_load(last)
+        load_strict(model, extract(ckpt)[0], str(last))
+        optim.load_state_dict(ckpt["optimizer"])
+        step, history = int(ckpt["step"]), list(ckpt.get("meta", {}).get("history", []))
+    elif opts.init:
+        load_strict(model, extract(safe_torch_load(opts.init))[0], str(opts.init))
+    ddp = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
+    criterion = SetCriterion()
+
+    if opts.data:
+        ds = StiosTrainSet(opts.data, size, augment=True, seed=opts.seed)
+        sampler = DistributedSampler(ds, world, rank, shuffle=True, seed=opts.seed) if world > 1 else None
+        loader = DataLoader(ds, opts.batch_size, shuffle=sampler is None, sampler=sampler, drop_last=True,
+                            num_workers=opts.workers, persistent_workers=opts.workers > 0)
+    else:
+        sampler = None
+        loader = DataLoader(RenderedStream(size, opts.seed + step, rank), opts.batch_size, num_workers=opts.workers)
+
+    def batches():
+        epoch = step // max(1, len(loader)) if opts.data else 0
+        while True:
+            if sampler is not None:
+                sampler.set_epoch(epoch)
+            if opts.data:
+                loader.dataset.epoch = epoch
+            yield from loader
+            epoch += 1
+
+    bar = tqdm(total=opts.steps, initial=step, desc="train", disable=not opts.progress or rank != 0, unit="step")
+    t0, seen = time.time(), 0
+    model.train()
+    for batch in batches():
+        if step >= opts.steps:
+            break
+        for g in optim.param_groups:
+            g["lr"] = lr_at(step, opts)
+        dev = {k: v.to(opts.device) for k, v in batch.items()}
+        res = ddp(dev["left"], dev["right"], decode="all", ratio=dev["ratio"], full_res=False)
+        terms = criterion(res.logits, dev["segmap"], res.disparity, dev["disparity"])
+        optim.zero_grad(set_to_none=True)
+        terms.total.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        optim.step()
+        step += 1
+        seen += dev["left"].shape[0] * world
+        rec = {"step": step, "loss": float(terms.total), "mask": float(terms.mask), "disp": float(terms.disparity),
+               "pairs_per_s": seen / (time.time() - t0)}
+        bar.set_postfix(loss=f"{rec['loss']:.3f}", mask=f"{rec['mask']:.3f}", disp=f"{rec['disp']:.3f}")
+        bar.update()
+        if rank == 0 and opts.val_data and (step % opts.val_every == 0 or step == opts.steps):
+            rec.update({f"val_{k}": v for k, v in validate(model, opts.val_data, size, opts.val_frames).items()})
+            tqdm.write(f"step {step}: val mIoU {rec['val_miou']:.1f} F1 {rec['val_f1']:.1f}")
+        history.append(rec)
+        if rank == 0 and (step % opts.save_every == 0 or step == opts.steps):
+            meta = {"history": history[-2000:], "steps": step, "batch_size": opts.batch_size * world,
+                    "world_size": world}
+            save_checkpoint(last, model, config, meta, {"optimizer": optim.state_dict(), "step": step})
+    bar.close()
+    if world > 1:
+        dist.barrier()
+        dist.destroy_process_group()
+    return last
