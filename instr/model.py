@@ -59,15 +59,16 @@ class INSTR(nn.Module):
                  num_queries: int, query_decoder: FPNDecoder, disp_decoder: FPNDecoder,
                  disparity_scale: float = 1.0):
         super().__init__()
+        # Registration order = the released checkpoint's key order.
         self.layer1, self.layer2 = layer1, layer2
-        self.corr_layer1, self.corr_layer2 = corr_layer1, corr_layer2
-        self.corr_reduction = corr_reduction
         self.layer3, self.layer4 = layer3, layer4
         self.backbone_reduction = backbone_reduction
         self.transformer = transformer
         self.query_embed = nn.Embedding(num_queries, transformer.d_model)
+        self.corr_layer1, self.corr_layer2 = corr_layer1, corr_layer2
+        self.corr_reduction = corr_reduction
+        self.disp_decoder, self.query_decoder = disp_decoder, query_decoder
         self.pos_embed = PositionEmbeddingSine(transformer.d_model // 2)
-        self.query_decoder, self.disp_decoder = query_decoder, disp_decoder
         # Multiplies the disparity head's output: lets a lite model regress O(1) numbers.
         self.disparity_scale = disparity_scale
 

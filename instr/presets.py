@@ -44,6 +44,9 @@ PRESETS: dict[str, dict[str, Any]] = {
         "gn_groups": [8, 8, 8, 8, 4],
         "first_kernel": 3,
         "disparity_scale": 1.0,
+        # The published grid_sample arithmetic, bit for bit: the random-weight parity network
+        # amplifies rounding (~30x per axial block), so only this reproduces the fixtures.
+        "corr_method": "grid",
     },
     "lite": {
         "input_size": [192, 256],
@@ -81,9 +84,10 @@ def get_config(preset: str | dict[str, Any]) -> dict[str, Any]:
     return copy.deepcopy(PRESETS[preset])
 
 
-def build_model(preset: str | dict[str, Any] = "paper", corr_method: str = "shift") -> INSTR:
-    """Build an INSTR from a preset name or config dict."""
+def build_model(preset: str | dict[str, Any] = "paper", corr_method: str | None = None) -> INSTR:
+    """Build an INSTR from a preset name or config dict; corr_method overrides the preset's."""
     cfg = get_config(preset)
+    corr_method = corr_method or cfg.get("corr_method", "shift")
     block = BLOCKS[cfg["block"]]
     p1, p2 = cfg["stage_planes"]
     c1 = p1 * block.expansion

@@ -43,7 +43,6 @@ def load_model(weights: str | Path, corr_method: str | None = None) -> tuple[INS
             problems[name] = problem
         else:
             raise CheckpointError(f"{path} matches no INSTR preset (paper: {problems['paper']})")
-    method = corr_method or config.get("corr_method", "grid" if config.get("preset") == "paper" else "shift")
-    model = build_model({k: v for k, v in config.items() if k not in ("preset", "corr_method")}, method)
+    model = build_model(config, corr_method)
     load_strict(model, sd, str(path))
     return model.eval(), config, meta

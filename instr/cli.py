@@ -1,0 +1,166 @@
+"""`instr` command line: predict, render, train, eval. Bad input: one line on stderr, exit code 2."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from .camera import CAMERA_PRESETS, Camera, CameraError
+from .checkpoint import CheckpointError
+from .image_io import ImageError
+from .stios import StiosError
+
+USER_ERRORS = (ImageError, CameraError, CheckpointError, StiosError, FileNotFoundError, IsADirectoryError,
+               NotADirectoryError, PermissionError, ValueError)
+
+
+def camera_arg(value: str | None, width: int, height: int) -> Camera:
+    """A preset name or a camera YAML path, scaled to the image size."""
+    if value is None:
+        return Camera.preset("rc_visard", width, height)
+    if value in CAMERA_PRESETS:
+        return Camera.preset(value, width, height)
+    return Camera.from_yaml(value).scaled(width, height)
+
+
+def cmd_predict(args: argparse.Namespace) -> int:
+    from .export import write_prediction
+    from .image_io import read_image
+    from .predictor import Predictor
+
+    left, right = read_image(args.left), read_image(args.right)
+    if left.shape != right.shape:
+        raise ImageError(f"left is {left.shape[1]}x{left.shape[0]} but right is {right.shape[1]}x{right.shape[0]}")
+    camera = camera_arg(args.camera, left.shape[1], left.shape[0])
+    predictor = Predictor.load(args.weights, precision=args.precision)
+    predictor.set_stereo_pair(left, right, camera)
+    pred = predictor.predict(score_threshold=args.score_threshold)
+    points, colors = predictor.point_cloud()
+    out = Path(args.out)
+    files = write_prediction(out, Path(args.left).stem, pred, points, colors)
+    if args.rerun:
+        from .rerun_log import log_prediction_file
+
+        log_prediction_file(args.rerun, predictor, pred)
+    print(f"{len(pred.scores)} instances in {pred.latency_ms:.0f} ms; wrote {', '.join(p.name for p in files)} to {out}")
+    return 0
+
+
+def cmd_render(args: argparse.Namespace) -> int:
+    from .synth.generate import render_dataset
+
+    if args.sensor in CAMERA_PRESETS:
+        camera = Camera.preset(args.sensor, args.width, args.height)
+        sensor = args.sensor
+    else:
+        camera = Camera.from_yaml(args.sensor).scaled(args.width, args.height)
+        sensor = Path(args.sensor).stem
+    n = render_dataset(Path(args.out), camera, sensor, args.surfaces, args.frames_per_surface, args.seed,
+                       split=args.split, workers=args.workers)
+    print(f"rendered {n} stereo pairs into {args.out}/{sensor}")
+    return 0
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from .train import TrainOptions, train
+
+    opts = TrainOptions(out=Path(args.out), data=Path(args.data) if args.data else None, preset=args.preset,
+                        steps=args.steps, batch_size=args.batch_size, lr=args.lr, workers=args.workers,
+                        seed=args.seed, val_data=Path(args.val_data) if args.val_data else None,
+                        val_every=args.val_every, save_every=args.save_every,
+                        init=Path(args.init) if args.init else None, device=args.device, threads=args.threads)
+    path = train(opts)
+    print(f"checkpoint: {path}")
+    return 0
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    from .evaluate import evaluate, format_table
+    from .predictor import Predictor
+
+    predictor = Predictor.load(args.weights, precision=args.precision)
+    res = evaluate(predictor, args.data, args.sensor, with_sgbm=not args.no_sgbm, limit=args.limit)
+    print(format_table(res))
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(res, indent=1))
+    if args.rerun:
+        from .rerun_log import log_eval_file
+
+        log_eval_file(args.rerun, res)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="instr", description="INSTR: unknown object segmentation from stereo images")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    pr = sub.add_parser("predict", help="segment one stereo pair")
+    pr.add_argument("left")
+    pr.add_argument("right")
+    pr.add_argument("--camera", help="rc_visard, zed, train or a camera.yaml (default rc_visard)")
+    pr.add_argument("--weights", default="lite", help="lite (shipped) or a checkpoint path")
+    pr.add_argument("--out", default="out")
+    pr.add_argument("--score-threshold", type=float, default=0.5)
+    pr.add_argument("--precision", default="fp32", choices=["fp32", "bf16", "auto"])
+    pr.add_argument("--rerun", metavar="FILE.rrd", help="also log the prediction to a rerun recording")
+    pr.set_defaults(func=cmd_predict)
+
+    rd = sub.add_parser("render", help="render synthetic table-top stereo scenes in the STIOS layout")
+    rd.add_argument("--out", required=True)
+    rd.add_argument("--sensor", default="rc_visard", help="rc_visard, zed or a camera.yaml")
+    rd.add_argument("--surfaces", type=int, default=2)
+    rd.add_argument("--frames-per-surface", type=int, default=12)
+    rd.add_argument("--seed", type=int, default=0)
+    rd.add_argument("--width", type=int, default=640)
+    rd.add_argument("--height", type=int, default=480)
+    rd.add_argument("--split", default="train", choices=["train", "val"], help="val draws held-out families")
+    rd.add_argument("--workers", type=int, default=2)
+    rd.set_defaults(func=cmd_render)
+
+    tr = sub.add_parser("train", help="train a preset (DDP under torchrun)")
+    tr.add_argument("--out", required=True)
+    tr.add_argument("--data", help="STIOS-layout training set; omit to render on the fly")
+    tr.add_argument("--preset", default="lite")
+    tr.add_argument("--steps", type=int, default=10000)
+    tr.add_argument("--batch-size", type=int, default=8)
+    tr.add_argument("--lr", type=float, default=3e-4)
+    tr.add_argument("--workers", type=int, default=1)
+    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--val-data")
+    tr.add_argument("--val-every", type=int, default=1000)
+    tr.add_argument("--save-every", type=int, default=200)
+    tr.add_argument("--init", help="initial weights (fine-tuning)")
+    tr.add_argument("--device", default="cpu")
+    tr.add_argument("--threads", type=int, default=0)
+    tr.set_defaults(func=cmd_train)
+
+    ev = sub.add_parser("eval", help="STIOS protocol on a STIOS-layout folder")
+    ev.add_argument("--data", required=True)
+    ev.add_argument("--sensor", required=True)
+    ev.add_argument("--weights", default="lite")
+    ev.add_argument("--json")
+    ev.add_argument("--limit", type=int)
+    ev.add_argument("--no-sgbm", action="store_true")
+    ev.add_argument("--precision", default="fp32", choices=["fp32", "bf16", "auto"])
+    ev.add_argument("--rerun", metavar="FILE.rrd")
+    ev.set_defaults(func=cmd_eval)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except USER_ERRORS as exc:
+        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        print(f"instr: error: {msg}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,44 @@
+"""Writing a prediction to disk: STIOS-style instance PNG, masks + scores, disparity, point cloud."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .palette import colorize
+from .predictor import Prediction
+from .stios import atomic_write_bytes, encode_png
+
+
+def write_ply(path: Path, points: np.ndarray, colors: np.ndarray) -> None:
+    """Point cloud as binary PLY through open3d (float32 xyz, uint8 rgb)."""
+    import open3d as o3d
+
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points.astype(np.float64)))
+    pcd.colors = o3d.utility.Vector3dVector(colors.astype(np.float64) / 255.0)
+    tmp = path.with_name(path.name + ".tmp.ply")
+    if not o3d.io.write_point_cloud(str(tmp), pcd, write_ascii=False):
+        raise OSError(f"cannot write {path}")
+    tmp.replace(path)
+
+
+def write_prediction(out: Path, stem: str, pred: Prediction, points: np.ndarray, colors: np.ndarray) -> list[Path]:
+    """Files: <stem>_instances.png (uint8 ids, 0 = background), <stem>_masks.npz (masks, scores,
+    query_ids), <stem>_disparity.npy / .png, <stem>_depth.npy, <stem>_points.ply."""
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {
+        "instances": out / f"{stem}_instances.png",
+        "masks": out / f"{stem}_masks.npz",
+        "disparity": out / f"{stem}_disparity.npy",
+        "disparity_png": out / f"{stem}_disparity.png",
+        "depth": out / f"{stem}_depth.npy",
+        "points": out / f"{stem}_points.ply",
+    }
+    atomic_write_bytes(paths["instances"], encode_png(pred.instances))
+    np.savez_compressed(paths["masks"], masks=pred.masks, scores=pred.scores, query_ids=pred.query_ids)
+    np.save(paths["disparity"], pred.disparity)
+    np.save(paths["depth"], pred.depth)
+    atomic_write_bytes(paths["disparity_png"], encode_png(colorize(pred.disparity)))
+    write_ply(paths["points"], points, colors)
+    return list(paths.values())
