@@ -13,6 +13,7 @@ them instead, so neither pytorch_lightning nor any of the file's code is importe
 
 from __future__ import annotations
 
+import pickle
 from pathlib import Path
 from typing import Any
 
@@ -44,15 +45,44 @@ def _placeholder(qualified: str) -> type:
     return type(name or "Inert", (_Inert,), {"__module__": module or "builtins"})
 
 
+# Globals a state_dict legitimately needs; anything else becomes an inert placeholder.
+_ALLOWED_MODULES = ("torch._utils", "torch._tensor", "torch.storage", "torch.serialization")
+_ALLOWED = {("collections", "OrderedDict"), ("torch.nn.parameter", "Parameter"), ("torch", "Size"),
+            ("builtins", "set"), ("builtins", "frozenset"), ("builtins", "slice"), ("builtins", "complex")}
+
+
+class _RestrictedUnpickler(pickle.Unpickler):
+    """For files the weights-only unpickler refuses outright (globals from blocked modules such as
+    os/posix): tensors and containers are rebuilt, every other global is an inert placeholder."""
+
+    def find_class(self, module: str, name: str) -> Any:
+        if module in _ALLOWED_MODULES or (module, name) in _ALLOWED or (
+                module == "torch" and (name.endswith("Storage") or isinstance(getattr(torch, name, None), torch.dtype))):
+            return super().find_class(module, name)
+        return _placeholder(f"{module}.{name}")
+
+
+class _RestrictedPickle:
+    Unpickler = _RestrictedUnpickler
+    load = staticmethod(pickle.load)
+    __name__ = "instr_restricted_pickle"
+
+
 def safe_torch_load(path: str | Path) -> Any:
-    """torch.load with weights_only=True, unknown globals replaced by inert placeholders."""
+    """Load without executing pickled code: weights_only with inert placeholders for unknown
+    classes, else (blocked globals) a restricted unpickler that never calls anything unknown."""
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"checkpoint not found: {path}")
     try:
-        unsafe = torch.serialization.get_unsafe_globals_in_checkpoint(str(path))
-        with torch.serialization.safe_globals([(_placeholder(n), n) for n in unsafe]):
-            return torch.load(str(path), map_location="cpu", weights_only=True)
+        try:
+            unsafe = torch.serialization.get_unsafe_globals_in_checkpoint(str(path))
+            with torch.serialization.safe_globals([(_placeholder(n), n) for n in unsafe]):
+                return torch.load(str(path), map_location="cpu", weights_only=True)
+        except pickle.UnpicklingError as exc:
+            if "blocked" not in str(exc) and "Unsupported global" not in str(exc):
+                raise
+            return torch.load(str(path), map_location="cpu", weights_only=False, pickle_module=_RestrictedPickle)
     except CheckpointError:
         raise
     except Exception as exc:  # corrupt zip, not a torch file, truncated download, ...

@@ -68,6 +68,7 @@ class Predictor:
         self.lock = threading.Lock()
         self._out: INSTROutput | None = None
         self._left: np.ndarray | None = None
+        self._right: np.ndarray | None = None
         self._camera: Camera | None = None
         self._pair: tuple[torch.Tensor, torch.Tensor] | None = None
         self._probs_cache: dict[int, torch.Tensor] = {}
@@ -97,7 +98,7 @@ class Predictor:
         camera = Camera.preset("train", w, h) if camera is None else camera
         if (camera.width, camera.height) != (w, h):
             camera = camera.scaled(w, h)
-        self._left, self._camera = left, camera
+        self._left, self._right, self._camera = left, right, camera
         self._pair = (preprocess(left, self.input_size).to(self.device),
                       preprocess(right, self.input_size).to(self.device))
         self._run(decode)
@@ -125,6 +126,18 @@ class Predictor:
         self.latency_ms = (time.perf_counter() - t0) * 1000
 
     # ---------------------------------------------------------------------------------- output
+    @property
+    def left_image(self) -> np.ndarray:
+        if self._left is None:
+            raise RuntimeError("set_stereo_pair first")
+        return self._left
+
+    @property
+    def right_image(self) -> np.ndarray:
+        if self._right is None:
+            raise RuntimeError("set_stereo_pair first")
+        return self._right
+
     @property
     def camera(self) -> Camera:
         if self._camera is None:

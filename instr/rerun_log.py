@@ -1,0 +1,147 @@
+"""Rerun logging: one function per artifact; entity paths mirror the viser scene tree.
+
+    world/camera                 rr.Pinhole from the Camera
+    world/camera/left, /right    rr.Image
+    world/camera/instances       rr.SegmentationImage (+ static rr.AnnotationContext)
+    world/camera/gt              rr.SegmentationImage of the ground truth
+    world/camera/errors          rr.SegmentationImage: 1 = false positive, 2 = false negative
+    world/camera/depth           rr.DepthImage (meter = 1: values are metres)
+    world/points                 rr.Points3D
+    attention/layer_k            rr.Tensor (query, height, width)
+    metrics/*                    rr.Scalars
+    annotator/edits              rr.TextLog on the "edit" timeline
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from .camera import Camera
+from .palette import PALETTE
+from .stios import YCB_OBJECTS
+
+APP_ID = "instr"
+
+
+def default_blueprint() -> rrb.Blueprint:
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(
+                rrb.Spatial2DView(origin="world/camera", name="left + instances"),
+                rrb.Spatial3DView(origin="world", name="point cloud"),
+            ),
+            rrb.Vertical(
+                rrb.TensorView(origin="attention", name="attention"),
+                rrb.TimeSeriesView(origin="metrics", name="metrics"),
+                rrb.TextLogView(origin="annotator", name="edits"),
+            ),
+        ),
+        collapse_panels=True,
+    )
+
+
+def new_recording(path: str | Path | None = None, name: str = APP_ID) -> rr.RecordingStream:
+    """A recording that streams into ``path`` (.rrd) when given, with the default blueprint."""
+    rec = rr.RecordingStream(APP_ID, recording_id=None)
+    if path is not None:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        rec.save(str(path), default_blueprint=default_blueprint())
+    log_annotation_context(rec)
+    return rec
+
+
+def log_annotation_context(rec: rr.RecordingStream, labels: dict[int, str] | None = None) -> None:
+    """Static class colours: instance k gets the app's palette colour k; labels name gt ids."""
+    names = labels or {i + 1: n for i, n in enumerate(YCB_OBJECTS)}
+    info = [rr.AnnotationInfo(id=0, label="background", color=(0, 0, 0))]
+    info += [rr.AnnotationInfo(id=i, label=names.get(i, f"object {i}"), color=tuple(int(c) for c in PALETTE[i]))
+             for i in range(1, 256)]
+    rec.log("world", rr.AnnotationContext(info), static=True)
+    rec.log("world/camera/errors", rr.AnnotationContext([
+        rr.AnnotationInfo(id=0, label="correct", color=(0, 0, 0)),
+        rr.AnnotationInfo(id=1, label="false positive", color=(255, 60, 60)),
+        rr.AnnotationInfo(id=2, label="false negative", color=(60, 120, 255))]), static=True)
+
+
+def log_camera(rec: rr.RecordingStream, camera: Camera) -> None:
+    rec.log("world/camera", rr.Pinhole(image_from_camera=camera.K, resolution=[camera.width, camera.height],
+                                       camera_xyz=rr.ViewCoordinates.RDF))
+
+
+def log_stereo(rec: rr.RecordingStream, left: np.ndarray, right: np.ndarray) -> None:
+    rec.log("world/camera/left", rr.Image(left).compress(jpeg_quality=90))
+    rec.log("world/camera/right", rr.Image(right).compress(jpeg_quality=90))
+
+
+def log_instances(rec: rr.RecordingStream, instances: np.ndarray) -> None:
+    rec.log("world/camera/instances", rr.SegmentationImage(instances.astype(np.uint8)))
+
+
+def log_gt(rec: rr.RecordingStream, gt: np.ndarray, instances: np.ndarray | None = None) -> None:
+    rec.log("world/camera/gt", rr.SegmentationImage(gt.astype(np.uint8)))
+    if instances is not None:
+        errors = np.zeros(gt.shape, np.uint8)
+        errors[(instances > 0) & (gt == 0)] = 1
+        errors[(gt > 0) & (instances == 0)] = 2
+        rec.log("world/camera/errors", rr.SegmentationImage(errors))
+
+
+def log_depth(rec: rr.RecordingStream, depth: np.ndarray) -> None:
+    rec.log("world/camera/depth", rr.DepthImage(depth.astype(np.float32), meter=1.0))
+
+
+def log_points(rec: rr.RecordingStream, points: np.ndarray, colors: np.ndarray) -> None:
+    rec.log("world/points", rr.Points3D(points.astype(np.float32), colors=colors.astype(np.uint8), radii=0.002))
+
+
+def log_attention(rec: rr.RecordingStream, layer: int, maps: np.ndarray) -> None:
+    """maps: (Q, h, w) head-mean attention of one decoder layer."""
+    rec.log(f"attention/layer_{layer}", rr.Tensor(maps.astype(np.float32), dim_names=["query", "height", "width"]))
+
+
+def log_metrics(rec: rr.RecordingStream, **values: float) -> None:
+    for name, value in values.items():
+        if value is not None and np.isfinite(value):
+            rec.log(f"metrics/{name}", rr.Scalars(float(value)))
+
+
+def log_edit(rec: rr.RecordingStream, index: int, tool: str, instance: int, pixels: int) -> None:
+    rec.set_time("edit", sequence=index)
+    rec.log("annotator/edits", rr.TextLog(f"{tool} on instance {instance}: {pixels} px changed"))
+    rec.log("metrics/edit_pixels", rr.Scalars(float(pixels)))
+
+
+def log_prediction(rec: rr.RecordingStream, predictor, prediction, frame: int = 0, gt: np.ndarray | None = None,
+                   points: tuple[np.ndarray, np.ndarray] | None = None) -> None:
+    """Everything about one predicted frame, on the "frame" timeline."""
+    rec.set_time("frame", sequence=frame)
+    log_camera(rec, prediction.camera)
+    log_stereo(rec, predictor.left_image, predictor.right_image)
+    log_instances(rec, prediction.instances)
+    log_depth(rec, prediction.depth)
+    pts, cols = points if points is not None else predictor.point_cloud(stride=2)
+    log_points(rec, pts, cols)
+    for k in range(predictor.num_layers):
+        log_attention(rec, k, predictor.attention(layer=k))
+    if gt is not None:
+        log_gt(rec, gt, prediction.instances)
+    log_metrics(rec, latency_ms=prediction.latency_ms)
+
+
+def log_prediction_file(path: str | Path, predictor, prediction) -> None:
+    rec = new_recording(path)
+    log_prediction(rec, predictor, prediction)
+    rec.flush()
+
+
+def log_eval_file(path: str | Path, result: dict) -> None:
+    rec = new_recording(path)
+    for i, r in enumerate(result["per_frame"]):
+        rec.set_time("frame", sequence=i)
+        log_metrics(rec, iou=100 * r["iou"], f1=100 * r["f1"], latency_ms=r.get("latency_ms"))
+        rec.log("eval/frames", rr.TextLog(f"{r['frame']}: IoU {100 * r['iou']:.1f} F1 {100 * r['f1']:.1f}"))
+    rec.flush()

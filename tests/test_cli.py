@@ -1,0 +1,76 @@
+"""`instr predict` end to end, and one-line errors with exit code 2 for bad input."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from instr.stios import encode_png
+
+
+def run(*args):
+    return subprocess.run([sys.executable, "-m", "instr.cli", *map(str, args)], capture_output=True, text=True,
+                          timeout=300)
+
+
+@pytest.fixture(scope="module")
+def pair_files(tmp_path_factory, stereo_pair):
+    d = tmp_path_factory.mktemp("pair")
+    left, right = stereo_pair
+    (d / "left.png").write_bytes(encode_png(left))
+    (d / "right.png").write_bytes(encode_png(right))
+    cv2.imwrite(str(d / "small.png"), cv2.resize(right, (320, 240)))
+    cv2.imwrite(str(d / "gray16.png"), (cv2.cvtColor(left, cv2.COLOR_RGB2GRAY).astype(np.uint16) * 257))
+    cv2.imwrite(str(d / "gray16r.png"), (cv2.cvtColor(right, cv2.COLOR_RGB2GRAY).astype(np.uint16) * 257))
+    (d / "notimage.png").write_text("hello")
+    (d / "cam.yaml").write_text("fx: 1082.28\ncx: 640\ncy: 480\nbaseline: 0.065\nwidth: 1280\nheight: 960\n")
+    (d / "badcam.yaml").write_text("fx: 1\n")
+    torch.save({"foo.weight": torch.zeros(2)}, d / "wrong.pth")
+    return d
+
+
+def test_predict_writes_all_outputs(pair_files, lite_checkpoint, tmp_path):
+    d = pair_files
+    res = run("predict", d / "left.png", d / "right.png", "--camera", d / "cam.yaml", "--weights", lite_checkpoint,
+              "--out", tmp_path, "--score-threshold", "0")
+    assert res.returncode == 0, res.stderr
+    inst = cv2.imread(str(tmp_path / "left_instances.png"), cv2.IMREAD_UNCHANGED)
+    assert inst.shape == (480, 640) and inst.dtype == np.uint8
+    masks = np.load(tmp_path / "left_masks.npz")
+    assert masks["masks"].shape[1:] == (480, 640) and len(masks["scores"]) == len(masks["masks"])
+    assert np.load(tmp_path / "left_disparity.npy").shape == (480, 640)
+    assert cv2.imread(str(tmp_path / "left_disparity.png")).shape == (480, 640, 3)
+    assert (tmp_path / "left_points.ply").stat().st_size > 1000
+    # 16-bit grayscale inputs are converted, not rejected
+    assert run("predict", d / "gray16.png", d / "gray16r.png", "--weights", lite_checkpoint, "--out",
+               tmp_path / "g").returncode == 0
+
+
+@pytest.mark.parametrize(("case", "needle"), [
+    ("missing", "not found"), ("notimage", "not a readable image"), ("sizes", "right is 320x240"),
+    ("badcam", "missing"), ("wrongckpt", "matches no INSTR preset"), ("corruptckpt", "cannot read"),
+])
+def test_bad_input_one_line_exit_2(pair_files, lite_checkpoint, case, needle):
+    d = pair_files
+    left, right, extra = d / "left.png", d / "right.png", ["--weights", lite_checkpoint]
+    if case == "missing":
+        left = d / "nope.png"
+    elif case == "notimage":
+        right = d / "notimage.png"
+    elif case == "sizes":
+        right = d / "small.png"
+    elif case == "badcam":
+        extra += ["--camera", d / "badcam.yaml"]
+    elif case == "wrongckpt":
+        extra = ["--weights", d / "wrong.pth"]
+    elif case == "corruptckpt":
+        extra = ["--weights", d / "notimage.png"]
+    res = run("predict", left, right, *extra, "--out", d / "o")
+    assert res.returncode == 2
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("instr: error:") and needle in lines[0], res.stderr

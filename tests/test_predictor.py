@@ -1,0 +1,76 @@
+"""Predictor: any input size maps back exactly; disparity scales with width; API shapes."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from instr.camera import Camera
+from instr.image_io import ImageError
+from instr.predictor import Predictor
+
+
+@pytest.fixture(scope="module")
+def predictor(lite_checkpoint):
+    return Predictor.load(lite_checkpoint)
+
+
+def test_outputs_at_input_resolution(predictor, stereo_pair):
+    left, right = stereo_pair
+    big_l, big_r = (cv2.resize(x, (1280, 960), interpolation=cv2.INTER_LINEAR) for x in (left, right))
+    predictor.set_stereo_pair(big_l, big_r, Camera.preset("rc_visard"))
+    r = predictor.predict(score_threshold=0.0)
+    assert r.instances.shape == (960, 1280) and r.instances.dtype == np.uint8
+    assert r.masks.shape[1:] == (960, 1280) and r.masks.dtype == bool
+    assert r.disparity.shape == (960, 1280) and r.disparity.dtype == np.float32
+    assert r.depth.shape == (960, 1280)
+    assert r.camera.width == 1280 and r.camera.fx == pytest.approx(1082.28)
+    for k, m in enumerate(r.masks):
+        assert np.array_equal(m, r.instances == k + 1)
+
+
+def test_disparity_scales_with_width_and_depth_does_not(predictor, stereo_pair):
+    left, right = stereo_pair
+    predictor.set_stereo_pair(left, right, Camera.preset("rc_visard"))
+    d640, z640 = predictor.disparity(), predictor.depth()
+    big_l, big_r = (cv2.resize(x, (1280, 960), interpolation=cv2.INTER_LINEAR) for x in (left, right))
+    predictor.set_stereo_pair(big_l, big_r, Camera.preset("rc_visard"))
+    d1280 = cv2.resize(predictor.disparity(), (640, 480), interpolation=cv2.INTER_AREA)
+    z1280 = cv2.resize(predictor.depth(), (640, 480), interpolation=cv2.INTER_AREA)
+    valid = (np.abs(d640) > 1) & (z640 > 0)
+    assert np.median(d1280[valid] / d640[valid]) == pytest.approx(2.0, rel=0.05)
+    assert np.median(z1280[valid] / z640[valid]) == pytest.approx(1.0, rel=0.05)
+
+
+def test_attention_layers_heads_and_point_cloud(predictor, stereo_pair):
+    left, right = stereo_pair
+    predictor.set_stereo_pair(left, right, Camera.preset("zed", 640, 480))
+    q = predictor.model.num_queries
+    n = predictor.num_layers
+    for layer in range(-n, n):
+        a = predictor.attention(layer=layer)
+        assert a.shape == (q, 6, 8)
+        assert np.allclose(a.reshape(q, -1).sum(1), 1, atol=1e-4)  # softmax over tokens
+    assert predictor.attention(layer=0, head=3).shape == (q, 6, 8)
+    with pytest.raises(IndexError):
+        predictor.attention(layer=n)
+    first = predictor.instances(score_threshold=0.0, layer=0)  # decodes all layers on demand
+    assert first.instances.shape == (480, 640)
+    pts, cols = predictor.point_cloud(stride=2)
+    assert pts.dtype == np.float32 and cols.dtype == np.uint8 and len(pts) == len(cols) > 0
+    uv = predictor.camera.project(pts)
+    assert (uv[:, 0] >= -1).all() and (uv[:, 0] <= 640).all()
+
+
+def test_bad_and_unusual_inputs(predictor, stereo_pair):
+    left, right = stereo_pair
+    with pytest.raises(ImageError, match="right"):
+        predictor.set_stereo_pair(left, right[:-10])
+    gray = cv2.cvtColor(left, cv2.COLOR_RGB2GRAY)
+    predictor.set_stereo_pair(gray, cv2.cvtColor(right, cv2.COLOR_RGB2GRAY))
+    rgba = np.dstack([left, np.full(left.shape[:2], 255, np.uint8)])
+    predictor.set_stereo_pair(rgba, np.dstack([right, rgba[..., 3]]))
+    predictor.set_stereo_pair(left.astype(np.uint16) * 257, right.astype(np.uint16) * 257)
+    with pytest.raises(ImageError):
+        predictor.set_stereo_pair(np.zeros((10, 10, 5), np.uint8), np.zeros((10, 10, 5), np.uint8))
