@@ -62,6 +62,41 @@ def instances_from_probs(probs: Tensor, score_threshold: float = 0.5, min_area: 
     return Instances(instances.numpy(), masks.numpy(), scores[keep].float().numpy(), keep.numpy())
 
 
+def instances_from_logits(logits: Tensor, size: tuple[int, int], score_threshold: float = 0.5,
+                          min_area: int = 0) -> Instances:
+    """Fast path for the predictor: score all queries at the network resolution, then upsample only
+    the kept queries' logits to ``size`` (bilinear) and assign pixels there. logits: (Q, h, w)."""
+    probs = torch.sigmoid(logits)
+    scores = query_scores(probs)
+    keep = torch.nonzero((scores >= score_threshold) & (scores > 0)).flatten()
+    keep = keep[torch.argsort(scores[keep], descending=True)]
+    h, w = size
+    if keep.numel() == 0:
+        return Instances(np.zeros((h, w), np.uint8), np.zeros((0, h, w), bool), np.zeros(0, np.float32),
+                         np.zeros(0, np.int64))
+    up = logits[keep]
+    if up.shape[-2:] != (h, w):
+        up = torch.nn.functional.interpolate(up[None], size=(h, w), mode="bilinear", align_corners=False)[0]
+    # sigmoid is monotonic: the most probable query is the largest logit, foreground is logit >= 0.
+    return instances_from_probs_sorted(up, keep, scores[keep], min_area)
+
+
+def instances_from_probs_sorted(logits: Tensor, keep: Tensor, scores: Tensor, min_area: int) -> Instances:
+    """Assign pixels among already-kept, score-sorted queries (logits (K, H, W))."""
+    best_val, best = logits.max(0)
+    instances = torch.where(best_val >= 0, best + 1, 0).to(torch.uint8)
+    counts = torch.bincount(instances.flatten().long(), minlength=len(keep) + 1)[1:]
+    alive = counts >= max(min_area, 1)
+    if not bool(alive.all()):  # renumber densely after dropping queries that lost their pixels
+        remap = torch.zeros(len(keep) + 1, dtype=torch.uint8)
+        remap[1:][alive] = torch.arange(1, int(alive.sum()) + 1, dtype=torch.uint8)
+        instances = remap[instances.long()]
+        keep, scores = keep[alive], scores[alive]
+    ids = torch.arange(1, len(keep) + 1, dtype=torch.uint8).view(-1, 1, 1)
+    masks = instances.unsqueeze(0) == ids
+    return Instances(instances.numpy(), masks.numpy(), scores.float().numpy(), keep.numpy())
+
+
 def query_index_map(logits: Tensor) -> np.ndarray:
     """The published ``_preds_to_map`` with its bug fixed: argmax query + 1, 0 where no query fires.
 

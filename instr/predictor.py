@@ -21,7 +21,7 @@ from .correlation import TRAIN_BASELINE, TRAIN_FOCAL
 from .image_io import ImageError, to_rgb_uint8
 from .model import INSTR, INSTROutput
 from .palette import instance_colors
-from .postprocess import Instances, instances_from_probs
+from .postprocess import Instances, instances_from_logits
 from .precision import autocast, resolve_precision
 from .weights import load_model
 
@@ -34,7 +34,7 @@ def preprocess(rgb: np.ndarray, size: tuple[int, int]) -> torch.Tensor:
     resize (antialiased) on uint8, then to_tensor and ImageNet normalisation in float32."""
     h, w = size
     if rgb.shape[:2] != (h, w):
-        rgb = np.asarray(Image.fromarray(rgb).resize((w, h), Image.BILINEAR))
+        rgb = np.array(Image.fromarray(rgb).resize((w, h), Image.BILINEAR))
     x = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1).float() / 255
     return ((x - MEAN) / STD).unsqueeze(0)
 
@@ -181,7 +181,10 @@ class Predictor:
         return out.logits[0, out.layers.index(self._layer_index(layer))].numpy()
 
     def instances(self, score_threshold: float = 0.5, min_area: int = 0, layer: int = -1) -> Instances:
-        return instances_from_probs(self.probabilities(layer), score_threshold, min_area)
+        """Scored, exclusive instances at the input resolution (ids 1..K in score order)."""
+        out = self._require()
+        logits = out.logits[0, out.layers.index(self._layer_index(layer))]
+        return instances_from_logits(logits, (self.camera.height, self.camera.width), score_threshold, min_area)
 
     def disparity(self) -> np.ndarray:
         """(H, W) float32 disparity in pixels of this camera at the input resolution."""

@@ -1,0 +1,206 @@
+"""Inference speed and memory of the paper and lite presets at 480x640 on this CPU, one table.
+
+    python benchmarks/bench_inference.py [--runs 5] [--paper-weights PATH] [--lite-weights PATH]
+
+Each configuration runs in its own subprocess so its peak RSS is its own. A large fp32 (and bf16)
+matmul is timed in the same run so figures can be compared across machines. The paper preset
+uses the parity weights (../shared/reference/parity/make_weights.py) when present, else random.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+CONFIGS = {
+    "published (paper fp32)": {"preset": "paper", "mode": "published"},
+    "paper fp32 (exact)": {"preset": "paper", "mode": "predictor", "precision": "fp32"},
+    "paper fp32 (shift corr)": {"preset": "paper", "mode": "predictor", "precision": "fp32", "corr": "shift"},
+    "paper bf16": {"preset": "paper", "mode": "predictor", "precision": "bf16", "corr": "shift"},
+    "lite fp32": {"preset": "lite", "mode": "predictor", "precision": "fp32"},
+    "lite bf16": {"preset": "lite", "mode": "predictor", "precision": "bf16"},
+    "OpenCV SGBM 3-way": {"mode": "sgbm"},
+}
+
+
+def scene(seed: int = 3):
+    from instr.camera import Camera
+    from instr.synth.generate import render_frame
+
+    fr = render_frame(seed, Camera.preset("rc_visard", 640, 480))
+    return fr.left, fr.right
+
+
+def make_predictor(cfg: dict, paper_weights: str | None, lite_weights: str | None, precision: str):
+    import torch
+
+    from instr.predictor import Predictor
+    from instr.presets import build_model, get_config
+    from instr.weights import load_model
+
+    if cfg["preset"] == "paper":
+        model = build_model("paper", cfg.get("corr"))
+        if paper_weights:
+            model, _, _ = load_model(paper_weights, cfg.get("corr"))
+        else:
+            parity = ROOT.parent / "shared" / "reference" / "parity"
+            if (parity / "make_weights.py").is_file():
+                sys.path.insert(0, str(parity))
+                from make_weights import make_state_dict
+
+                model.load_state_dict(make_state_dict(0), strict=True)
+        config = {**get_config("paper"), "preset": "paper"}
+    else:
+        torch.manual_seed(0)
+        model, config = build_model("lite"), {**get_config("lite"), "preset": "lite"}
+        path = lite_weights or ROOT / "assets" / "instr_lite.pt"
+        if Path(path).is_file():
+            model, config, _ = load_model(path)
+    return Predictor(model, config, precision=precision)
+
+
+def child(name: str, runs: int, paper_weights: str | None, lite_weights: str | None) -> dict:
+    import torch
+
+    cfg = CONFIGS[name]
+    left, right = scene()
+    times = []
+    if cfg["mode"] == "sgbm":
+        from instr.sgbm import sgbm_disparity
+
+        for _ in range(runs + 2):
+            t0 = time.perf_counter()
+            sgbm_disparity(left, right)
+            times.append(time.perf_counter() - t0)
+    elif cfg["mode"] == "published":
+        from published_equivalent import published_forward
+
+        from instr.camera import Camera
+        from instr.predictor import preprocess
+
+        p = make_predictor(cfg, paper_weights, lite_weights, "fp32")
+        cam = Camera.preset("rc_visard", 640, 480)
+        p.model.adapt_to_intrinsics(cam.focal_640, cam.baseline)
+        for _ in range(runs + 1):
+            t0 = time.perf_counter()
+            out = published_forward(p.model, preprocess(left, (480, 640)), preprocess(right, (480, 640)))
+            probs = torch.sigmoid(out["predictions_0"][0])
+            probs[probs < 0.5] = 0
+            probs.argmax(0)
+            times.append(time.perf_counter() - t0)
+    else:
+        from instr.camera import Camera
+        from instr.precision import resolve_precision
+
+        precision = resolve_precision(cfg["precision"])
+        p = make_predictor(cfg, paper_weights, lite_weights, precision)
+        cam = Camera.preset("rc_visard", 640, 480)
+        for _ in range(runs + 2):
+            t0 = time.perf_counter()
+            p.set_stereo_pair(left, right, cam)
+            p.predict()
+            times.append(time.perf_counter() - t0)
+        cfg = {**cfg, "precision": precision}
+    times = times[2:] if len(times) > runs else times[1:]
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    return {"name": name, "median_ms": 1000 * float(np.median(times)), "min_ms": 1000 * float(np.min(times)),
+            "peak_rss_mb": rss, "runs": len(times), "precision": cfg.get("precision", "-")}
+
+
+def agreement(preset: str, paper_weights: str | None, lite_weights: str | None, seeds=(11, 12, 13)) -> float:
+    """Fraction of pixels whose instance id (after matching ids) agrees between fp32 and bf16."""
+    from scipy.optimize import linear_sum_assignment
+
+    from instr.camera import Camera
+
+    cfg = {"preset": preset, "corr": "shift"}
+    p32 = make_predictor(cfg, paper_weights, lite_weights, "fp32")
+    p16 = make_predictor(cfg, paper_weights, lite_weights, "bf16")
+    agree = []
+    for s in seeds:
+        left, right = scene(s)
+        cam = Camera.preset("rc_visard", 640, 480)
+        p32.set_stereo_pair(left, right, cam)
+        p16.set_stereo_pair(left, right, cam)
+        a, b = p32.predict().instances, p16.predict().instances
+        na, nb = int(a.max()) + 1, int(b.max()) + 1
+        conf = np.zeros((na, nb))
+        np.add.at(conf, (a.ravel(), b.ravel()), 1)
+        r, c = linear_sum_assignment(-conf)
+        agree.append(conf[r, c].sum() / a.size)
+    return float(np.mean(agree))
+
+
+def matmul_gflops(dtype_name: str, n: int = 2048, reps: int = 10) -> float:
+    import torch
+
+    dtype = {"fp32": torch.float32, "bf16": torch.bfloat16}[dtype_name]
+    a, b = torch.randn(n, n, dtype=dtype), torch.randn(n, n, dtype=dtype)
+    a @ b
+    times = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        a @ b
+        times.append(time.perf_counter() - t0)
+    return 2 * n**3 / float(np.median(times)) / 1e9
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=5)
+    ap.add_argument("--paper-weights")
+    ap.add_argument("--lite-weights")
+    ap.add_argument("--only", nargs="*", help="subset of configuration names")
+    ap.add_argument("--child")
+    ap.add_argument("--agreement")
+    ap.add_argument("--json")
+    args = ap.parse_args()
+    if args.child:
+        print(json.dumps(child(args.child, args.runs, args.paper_weights, args.lite_weights)))
+        return
+    if args.agreement:
+        print(json.dumps({"agreement": agreement(args.agreement, args.paper_weights, args.lite_weights)}))
+        return
+    extra = [f"--paper-weights={args.paper_weights}"] if args.paper_weights else []
+    extra += [f"--lite-weights={args.lite_weights}"] if args.lite_weights else []
+    rows = []
+    mm = {"fp32": matmul_gflops("fp32"), "bf16": matmul_gflops("bf16")}
+    for name in args.only or CONFIGS:
+        out = subprocess.run([sys.executable, __file__, "--child", name, "--runs", str(args.runs), *extra],
+                             capture_output=True, text=True, check=True)
+        rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
+    mm_after = {"fp32": matmul_gflops("fp32"), "bf16": matmul_gflops("bf16")}
+    agree = {}
+    for preset in ("paper", "lite"):
+        out = subprocess.run([sys.executable, __file__, "--agreement", preset, *extra], capture_output=True, text=True,
+                             check=True)
+        agree[preset] = json.loads(out.stdout.strip().splitlines()[-1])["agreement"]
+    base = next((r["median_ms"] for r in rows if r["name"].startswith("published")), None)
+    sgbm = next((r["median_ms"] for r in rows if "SGBM" in r["name"]), None)
+    print(f"{'configuration (480x640, batch 1)':<30}{'median ms':>11}{'min ms':>9}{'peak RSS MB':>13}"
+          f"{'vs published':>14}{'vs SGBM':>9}")
+    for r in rows:
+        vs = f"{base / r['median_ms']:.2f}x" if base else "-"
+        vsg = f"{r['median_ms'] / sgbm:.2f}" if sgbm else "-"
+        print(f"{r['name']:<30}{r['median_ms']:>11.1f}{r['min_ms']:>9.1f}{r['peak_rss_mb']:>13.0f}{vs:>14}{vsg:>9}")
+    print(f"matmul 2048^3 GFLOP/s: fp32 {mm['fp32']:.0f} -> {mm_after['fp32']:.0f}, "
+          f"bf16 {mm['bf16']:.0f} -> {mm_after['bf16']:.0f} (before -> after the table)")
+    print(f"bf16 vs fp32 instance agreement on rendered scenes: paper {100 * agree['paper']:.2f}%, "
+          f"lite {100 * agree['lite']:.2f}%")
+    if args.json:
+        Path(args.json).write_text(json.dumps({"rows": rows, "matmul": [mm, mm_after], "agreement": agree}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
