@@ -1,0 +1,83 @@
+"""Pure image composition for the app: overlays, error maps, attention gallery. numpy in, numpy out."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from instr.palette import PALETTE, colorize
+from instr.postprocess import Instances
+
+
+def instance_overlay(left: np.ndarray, inst: Instances, opacity: float, hidden: set[int]) -> np.ndarray:
+    """Instances over the left image with stable per-query colours (a query keeps its colour across
+    thresholds and frames); instances whose query id is in ``hidden`` are not drawn."""
+    out = left.astype(np.float32)
+    for k, q in enumerate(inst.query_ids):
+        if int(q) in hidden:
+            continue
+        m = inst.instances == k + 1
+        out[m] = (1 - opacity) * out[m] + opacity * PALETTE[int(q) + 1]
+        edge = m & ~cv2.erode(m.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+        out[edge] = PALETTE[int(q) + 1]
+    return out.clip(0, 255).astype(np.uint8)
+
+
+def error_overlay(left: np.ndarray, pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
+    """False-positive pixels (predicted object on background) red, false negatives blue."""
+    out = (left.astype(np.float32) * 0.5).astype(np.uint8)
+    out[(pred > 0) & (gt == 0)] = (255, 60, 60)
+    out[(gt > 0) & (pred == 0)] = (60, 120, 255)
+    out[(gt > 0) & (pred > 0)] = (out[(gt > 0) & (pred > 0)] * 0.6 + np.array([60, 200, 60]) * 0.4).astype(np.uint8)
+    return out
+
+
+def attention_overlay(left: np.ndarray, attn: np.ndarray, opacity: float = 0.6) -> np.ndarray:
+    """One query's (th, tw) attention map, bilinearly upsampled and colour-mapped over the image."""
+    h, w = left.shape[:2]
+    a = cv2.resize(attn.astype(np.float32), (w, h), interpolation=cv2.INTER_LINEAR)
+    heat = colorize(a, 0.0, float(a.max()) + 1e-9, cv2.COLORMAP_INFERNO)
+    return (left * (1 - opacity) + heat * opacity).clip(0, 255).astype(np.uint8)
+
+
+def attention_gallery(left: np.ndarray, maps: np.ndarray, active: set[int], cols: int = 5,
+                      tile_w: int = 128) -> np.ndarray:
+    """All queries side by side (Q tiles), each labelled with its query id; queries that produced
+    an instance get a frame in their instance colour, so one sees which query found which object."""
+    q = maps.shape[0]
+    h, w = left.shape[:2]
+    tile_h = int(round(tile_w * h / w))
+    small = cv2.resize(left, (tile_w, tile_h), interpolation=cv2.INTER_AREA)
+    rows = (q + cols - 1) // cols
+    canvas = np.full((rows * (tile_h + 4), cols * (tile_w + 4), 3), 30, np.uint8)
+    for i in range(q):
+        tile = attention_overlay(small, maps[i], 0.7)
+        if i in active:
+            cv2.rectangle(tile, (0, 0), (tile_w - 1, tile_h - 1), tuple(int(c) for c in PALETTE[i + 1]), 3)
+        cv2.putText(tile, str(i), (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
+        r, c = divmod(i, cols)
+        canvas[r * (tile_h + 4) + 2: r * (tile_h + 4) + 2 + tile_h, c * (tile_w + 4) + 2: c * (tile_w + 4) + 2 + tile_w] = tile
+    return canvas
+
+
+def depth_image(values: np.ndarray, vmin: float, vmax: float) -> np.ndarray:
+    return colorize(np.where(values > 0, values, np.nan), vmin, vmax)
+
+
+def matched_ious(inst: Instances, gt: np.ndarray) -> dict[int, float]:
+    """IoU of each predicted instance (by query id) with its Hungarian-matched gt object."""
+    from scipy.optimize import linear_sum_assignment
+
+    ids = [i for i in np.unique(gt) if i > 0]
+    if not ids or not len(inst.query_ids):
+        return {int(q): 0.0 for q in inst.query_ids}
+    pm = inst.masks.reshape(len(inst.masks), -1).astype(np.float32)
+    gm = np.stack([(gt == i).ravel() for i in ids]).astype(np.float32)
+    inter = pm @ gm.T
+    union = pm.sum(1)[:, None] + gm.sum(1)[None] - inter
+    iou = inter / np.maximum(union, 1)
+    r, c = linear_sum_assignment(-iou)
+    out = {int(q): 0.0 for q in inst.query_ids}
+    for i, j in zip(r, c):
+        out[int(inst.query_ids[i])] = float(iou[i, j])
+    return out

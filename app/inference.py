@@ -1,0 +1,73 @@
+"""One model shared by every browser tab: runs off viser's event loop, one prediction at a time."""
+
+from __future__ import annotations
+
+import threading
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+
+from instr.camera import Camera
+from instr.postprocess import Instances, instances_from_logits
+from instr.predictor import Predictor
+
+MAX_SIDE = 4096  # larger uploads are refused with a notification
+
+
+@dataclass(frozen=True)
+class PredictionBundle:
+    """An immutable snapshot of one prediction, so tabs never read the shared predictor's state.
+
+    logits: (L, Q, h, w) network-resolution mask logits of every decoder layer;
+    attention: (L, heads, Q, th, tw); disparity/depth: (H, W) at the input resolution.
+    """
+
+    left: np.ndarray
+    right: np.ndarray
+    camera: Camera
+    logits: np.ndarray
+    attention: np.ndarray
+    disparity: np.ndarray
+    depth: np.ndarray
+    latency_ms: float
+
+    def instances(self, score_threshold: float, layer: int = -1) -> Instances:
+        import torch
+
+        return instances_from_logits(torch.from_numpy(self.logits[layer]), self.left.shape[:2], score_threshold)
+
+    def attention_maps(self, layer: int, head: int | None) -> np.ndarray:
+        """(Q, th, tw) head mean or one head."""
+        a = self.attention[layer]
+        return a.mean(0) if head is None else a[head]
+
+
+class ModelService:
+    """Owns the Predictor; ``submit`` returns a Future resolved on a worker thread."""
+
+    def __init__(self, predictor: Predictor):
+        self.predictor = predictor
+        self._lock = threading.Lock()
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="instr-infer")
+
+    @property
+    def num_layers(self) -> int:
+        return len(self.predictor.model.transformer.decoder.layers)
+
+    def predict(self, left: np.ndarray, right: np.ndarray, camera: Camera) -> PredictionBundle:
+        if max(left.shape[:2]) > MAX_SIDE:
+            raise ValueError(f"image is {left.shape[1]}x{left.shape[0]}; the largest side may be {MAX_SIDE} px")
+        with self._lock:
+            p = self.predictor
+            p.set_stereo_pair(left, right, camera, decode="all")
+            out = p._require()
+            return PredictionBundle(
+                left=p.left_image, right=p.right_image, camera=p.camera,
+                logits=out.logits[0].numpy().copy(),
+                attention=np.stack([a[0].numpy() for a in out.attention]),
+                disparity=p.disparity(), depth=p.depth(), latency_ms=p.latency_ms,
+            )
+
+    def submit(self, left: np.ndarray, right: np.ndarray, camera: Camera) -> Future:
+        return self._pool.submit(self.predict, left, right, camera)

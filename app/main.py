@@ -1,0 +1,97 @@
+"""`instr-app`: the viser web UI. With no arguments it opens the bundled demo scenes and weights."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import viser
+
+from instr.checkpoint import CheckpointError
+from instr.predictor import Predictor
+from instr.stios import StiosDataset, StiosError
+
+from .inference import ModelService
+from .panels import TabUI
+from .recording import Recorder, session_path
+from .state import AppContext, ClientState
+
+DEMO = Path(__file__).resolve().parent.parent / "assets" / "demo"
+
+
+def build_server(ctx: AppContext, host: str = "127.0.0.1", port: int = 8080) -> tuple[viser.ViserServer, dict]:
+    """A server whose every new tab gets its own ClientState and panels. Returns (server, tabs)."""
+    server = viser.ViserServer(host=host, port=port, label="INSTR", verbose=False)
+    tabs: dict[int, TabUI] = {}
+
+    @server.on_client_connect
+    def _(client: viser.ClientHandle) -> None:
+        client.scene.set_up_direction("+y")
+        if ctx.annotate_root is not None:
+            from .annotate_panel import AnnotateUI
+
+            tabs[client.client_id] = AnnotateUI(client, ctx)
+            return
+        ui = TabUI(client, ctx, ClientState())
+        tabs[client.client_id] = ui
+        if ctx.recorder is not None and ctx.recorder.url:
+            client.gui.add_markdown(f"rerun viewer stream: `{ctx.recorder.url}`")
+
+    @server.on_client_disconnect
+    def _(client: viser.ClientHandle) -> None:
+        tabs.pop(client.client_id, None)
+
+    return server, tabs
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="instr-app", description=__doc__)
+    ap.add_argument("--host", default="127.0.0.1")
+    ap.add_argument("--port", type=int, default=8080)
+    ap.add_argument("--data", help="a STIOS-layout folder to browse beside the demo scenes")
+    ap.add_argument("--weights", default="lite", help="lite (shipped) or a checkpoint path")
+    ap.add_argument("--precision", default="fp32", choices=["fp32", "bf16", "auto"])
+    ap.add_argument("--annotate", metavar="ROOT", help="open the annotator on a STIOS-layout folder")
+    ap.add_argument("--rerun", metavar="FILE.rrd", help="record the session to this file")
+    ap.add_argument("--rerun-serve", action="store_true", help="stream to a rerun viewer on 127.0.0.1")
+    ap.add_argument("--sessions", default="sessions", help="folder for the default per-session recordings")
+    ap.add_argument("--no-record", action="store_true", help="do not record the session to rerun")
+    args = ap.parse_args(argv)
+    try:
+        predictor = Predictor.load(args.weights, precision=args.precision)
+        datasets = {"demo": StiosDataset(DEMO)}
+        if args.data:
+            datasets[Path(args.data).name or "data"] = StiosDataset(args.data)
+        if args.annotate:
+            datasets = {Path(args.annotate).name or "annotate": StiosDataset(args.annotate)}
+    except (CheckpointError, StiosError, ValueError, OSError) as exc:
+        print(f"instr-app: error: {str(exc).splitlines()[0]}", file=sys.stderr)
+        return 2
+    ctx = AppContext(ModelService(predictor), datasets,
+                     annotate_root=Path(args.annotate) if args.annotate else None)
+    if not args.no_record or args.rerun or args.rerun_serve:
+        path = Path(args.rerun) if args.rerun else (None if args.no_record else session_path(Path(args.sessions)))
+        try:
+            ctx.recorder = Recorder(path, serve=args.rerun_serve)
+            print(f"recording this session to {path}" if path else "", flush=True)
+            if ctx.recorder.url:
+                print(f"rerun viewer stream: {ctx.recorder.url}", flush=True)
+        except Exception as exc:  # recording is optional: report, go on
+            print(f"instr-app: warning: recording disabled ({exc})", file=sys.stderr)
+    server, _ = build_server(ctx, args.host, args.port)
+    print(f"INSTR app on http://{args.host}:{server.get_port()}", flush=True)
+    try:
+        while True:
+            time.sleep(3600)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        if ctx.recorder is not None:
+            ctx.recorder.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,366 @@
+"""The per-tab GUI: input, camera, display, attention, 3-D and evaluation panels, wired as closures."""
+
+from __future__ import annotations
+
+import io
+import threading
+
+import numpy as np
+import viser
+
+from instr.camera import CAMERA_PRESETS, Camera, CameraError
+from instr.image_io import ImageError, decode_image
+from instr.metrics import stios_scores
+from instr.sgbm import sgbm_disparity
+
+from . import compose
+from .scene_view import DisplaySettings, refresh, show_mode
+from .state import AppContext, ClientState, FrameInput
+
+
+def notify_error(client: viser.ClientHandle, title: str, exc: BaseException) -> None:
+    msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+    client.add_notification(title, msg, color="red", auto_close_seconds=8.0)
+
+
+class TabUI:
+    """Builds one tab's panels; holds only GUI handles. Tab state lives in ``ClientState``."""
+
+    def __init__(self, client: viser.ClientHandle, ctx: AppContext, state: ClientState):
+        self.client, self.ctx, self.state = client, ctx, state
+        self.lock = threading.Lock()
+        gui = client.gui
+        tabs = gui.add_tab_group()
+        n_layers = ctx.service.num_layers
+        q = ctx.service.predictor.model.num_queries
+
+        with tabs.add_tab("Input", viser.Icon.PHOTO):
+            names = list(ctx.datasets)
+            self.dataset = gui.add_dropdown("Dataset", names, initial_value=names[0])
+            self.sensor = gui.add_dropdown("Sensor", ["-"])
+            self.surface = gui.add_dropdown("Surface", ["-"])
+            self.frame = gui.add_dropdown("Frame", ["-"])
+            prev_next = gui.add_button_group("Browse", ["Previous", "Next"])
+            gui.add_markdown("**Upload a rectified pair** (camera YAML optional)")
+            up_left = gui.add_upload_button("Left image", mime_type="image/*")
+            up_right = gui.add_upload_button("Right image", mime_type="image/*")
+            up_cam = gui.add_upload_button("Camera YAML", mime_type="*/*")
+            run_uploads = gui.add_button("Run on uploaded pair")
+            self.status = gui.add_markdown("")
+
+        with tabs.add_tab("Camera", viser.Icon.CAMERA):
+            self.cam_preset = gui.add_dropdown("Preset", ["frame", *CAMERA_PRESETS, "custom"], initial_value="frame")
+            self.fx = gui.add_number("fx (px)", 541.14, min=1.0, step=0.01)
+            self.cx = gui.add_number("cx (px)", 320.0, step=0.01)
+            self.cy = gui.add_number("cy (px)", 240.0, step=0.01)
+            self.baseline = gui.add_number("baseline (m)", 0.065, min=1e-4, step=0.0001)
+            apply_cam = gui.add_button("Apply and re-run")
+            self.adapt_info = gui.add_markdown("")
+
+        with tabs.add_tab("Display", viser.Icon.EYE):
+            self.opacity = gui.add_slider("Mask opacity", 0.0, 1.0, 0.05, 0.5)
+            self.threshold = gui.add_slider("Score threshold", 0.0, 1.0, 0.05, 0.5)
+            self.errors = gui.add_checkbox("Show FP/FN vs gt", False)
+            self.map_kind = gui.add_dropdown("Map", ["disparity", "depth"], initial_value="disparity")
+            self.map_range = gui.add_vector2("Map range (0 0 = auto)", (0.0, 0.0), step=0.1)
+            self.metrics = gui.add_markdown("")
+            self.instance_folder = gui.add_folder("Instances")
+            self.toggles: list = []
+
+        with tabs.add_tab("Attention", viser.Icon.FOCUS_2):
+            self.layer = gui.add_dropdown("Decoder layer", [str(i) for i in range(n_layers)],
+                                          initial_value=str(n_layers - 1))
+            self.head = gui.add_dropdown("Head", ["mean", *[str(i) for i in range(8)]], initial_value="mean")
+            self.query = gui.add_slider("Query", 0, q - 1, 1, 0)
+            self.gallery = gui.add_image(np.zeros((8, 8, 3), np.uint8), label="All queries (framed = found an object)",
+                                         format="jpeg")
+
+        with tabs.add_tab("3D", viser.Icon.CUBE):
+            self.mode = gui.add_button_group("View", ["2D", "3D"])
+            self.point_size = gui.add_slider("Point size", 0.0005, 0.01, 0.0005, 0.003)
+            self.cloud_colors = gui.add_dropdown("Colours", ["rgb", "instances"], initial_value="rgb")
+            self.reference_cloud = gui.add_dropdown("Reference cloud", ["none", "sgbm", "gt"], initial_value="none")
+            self.max_depth = gui.add_slider("Max depth (m)", 0.2, 10.0, 0.1, 3.0)
+
+        with tabs.add_tab("Eval", viser.Icon.CHART_BAR):
+            run_eval = gui.add_button("Evaluate this sensor (STIOS protocol)")
+            self.worst = gui.add_dropdown("Frames, worst first", ["-"])
+            self.eval_info = gui.add_markdown("")
+
+        self.settings_mode = "2D"
+        self._wire(prev_next, up_left, up_right, up_cam, run_uploads, apply_cam, run_eval)
+        self._fill_sensors()
+
+    # --------------------------------------------------------------------------- settings
+    def settings(self) -> DisplaySettings:
+        lo, hi = self.map_range.value
+        return DisplaySettings(
+            opacity=self.opacity.value, score_threshold=self.threshold.value, layer=int(self.layer.value),
+            head=None if self.head.value == "mean" else int(self.head.value), query=int(self.query.value),
+            show_errors=self.errors.value, map_kind=self.map_kind.value, map_min=lo, map_max=hi,
+            mode=self.settings_mode, point_size=self.point_size.value, cloud_colors=self.cloud_colors.value,
+            reference_cloud=self.reference_cloud.value, max_depth=self.max_depth.value)
+
+    # ----------------------------------------------------------------------------- wiring
+    def _wire(self, prev_next, up_left, up_right, up_cam, run_uploads, apply_cam, run_eval) -> None:
+        redraw = lambda _: self.redraw()  # noqa: E731
+        for h in (self.opacity, self.threshold, self.errors, self.map_kind, self.map_range, self.layer, self.head,
+                  self.query, self.point_size, self.cloud_colors, self.reference_cloud, self.max_depth):
+            h.on_update(redraw)
+        self.threshold.on_update(lambda _: self.update_panels())
+        self.layer.on_update(lambda _: self.update_panels())
+        self.head.on_update(lambda _: self.update_panels())
+        self.dataset.on_update(lambda _: self._fill_sensors())
+        self.sensor.on_update(lambda _: self._fill_surfaces())
+        self.surface.on_update(lambda _: self._fill_frames())
+        self.frame.on_update(lambda _: self.load_selected())
+        self.reference_cloud.on_update(lambda _: self._ensure_sgbm())
+
+        @prev_next.on_click
+        def _(event) -> None:
+            opts = list(self.frame.options)
+            i = opts.index(self.frame.value) if self.frame.value in opts else 0
+            self.frame.value = opts[(i + (1 if event.target.value == "Next" else -1)) % len(opts)]
+
+        @self.mode.on_click
+        def _(event) -> None:
+            self.settings_mode = event.target.value
+            fr = self.state.frame
+            show_mode(self.client, self.settings_mode, fr.left.shape[0] / fr.left.shape[1] if fr else 0.75)
+            self.redraw()
+
+        def on_upload(which: str):
+            def handler(event) -> None:
+                f = event.target.value
+                try:
+                    if which == "camera":
+                        import yaml
+
+                        self.state.upload_camera = Camera.from_dict(yaml.safe_load(io.BytesIO(f.content)))
+                    else:
+                        img = decode_image(f.content, f.name)
+                        setattr(self.state, f"upload_{which}", img)
+                    self.status.content = f"uploaded {which}: {f.name}"
+                except (ImageError, CameraError, ValueError, Exception) as exc:  # noqa: B014
+                    notify_error(self.client, f"Bad {which} upload", exc)
+            return handler
+
+        up_left.on_upload(on_upload("left"))
+        up_right.on_upload(on_upload("right"))
+        up_cam.on_upload(on_upload("camera"))
+
+        @run_uploads.on_click
+        def _(_) -> None:
+            s = self.state
+            if s.upload_left is None or s.upload_right is None:
+                self.client.add_notification("Upload both images", "a left and a right image are needed",
+                                             color="yellow", auto_close_seconds=5.0)
+                return
+            if s.upload_left.shape != s.upload_right.shape:
+                notify_error(self.client, "Mismatched pair", ValueError(
+                    f"left is {s.upload_left.shape[1]}x{s.upload_left.shape[0]}, right is "
+                    f"{s.upload_right.shape[1]}x{s.upload_right.shape[0]}"))
+                return
+            h, w = s.upload_left.shape[:2]
+            cam = (s.upload_camera or Camera.preset("rc_visard")).scaled(w, h)
+            self.set_frame(FrameInput(s.upload_left, s.upload_right, cam, label="upload"))
+
+        @apply_cam.on_click
+        def _(_) -> None:
+            fr = self.state.frame
+            if fr is None:
+                return
+            try:
+                cam = self.camera_from_panel(fr)
+            except CameraError as exc:
+                notify_error(self.client, "Bad camera", exc)
+                return
+            self.set_frame(FrameInput(fr.left, fr.right, cam, fr.gt, fr.depth, fr.label, fr.key))
+
+        self.cam_preset.on_update(lambda _: self._preset_to_fields())
+
+        @run_eval.on_click
+        def _(_) -> None:
+            self.run_eval()
+
+        self.worst.on_update(lambda _: self._jump_to_worst())
+
+    # ------------------------------------------------------------------------- browsing
+    def _ds(self):
+        return self.ctx.datasets[self.dataset.value]
+
+    def _fill_sensors(self) -> None:
+        sensors = sorted(self._ds().sensors(), key=lambda n: (n not in CAMERA_PRESETS, n))
+        self.sensor.options = sensors
+        self.sensor.value = sensors[0]
+        self._fill_surfaces()
+
+    def _fill_surfaces(self) -> None:
+        surfaces = self._ds().surfaces(self.sensor.value)
+        self.surface.options = surfaces
+        self.surface.value = surfaces[0]
+        self._fill_frames()
+        self._fill_worst()
+
+    def _fill_frames(self) -> None:
+        names = [f.name for f in self._ds().frames if f.sensor == self.sensor.value and f.surface == self.surface.value]
+        self.frame.options = names
+        if self.frame.value != names[0]:
+            self.frame.value = names[0]  # triggers load_selected
+        else:
+            self.load_selected()
+
+    def load_selected(self) -> None:
+        key = f"{self.sensor.value}/{self.surface.value}/{self.frame.value}"
+        try:
+            fr = self._ds().load(self._ds().find(key))
+        except Exception as exc:  # a broken file in the user's folder must not take the tab down
+            notify_error(self.client, f"Cannot load {key}", exc)
+            return
+        self.set_frame(FrameInput(fr.left, fr.right, fr.camera, fr.gt, fr.depth, f"{self.dataset.value}: {key}", key))
+
+    # ------------------------------------------------------------------------ inference
+    def set_frame(self, frame: FrameInput) -> None:
+        self.state.frame, self.state.sgbm = frame, None
+        self.state.hidden = set()
+        self._camera_to_fields(frame.camera)
+        show_mode(self.client, self.settings_mode, frame.left.shape[0] / frame.left.shape[1])
+        self.run()
+
+    def run(self) -> None:
+        fr = self.state.frame
+        if fr is None:
+            return
+        note = self.client.add_notification("Running INSTR", fr.label, loading=True, with_close_button=False)
+        fut = self.ctx.service.submit(fr.left, fr.right, fr.camera)
+
+        def done(f) -> None:
+            note.remove()
+            if self.state.frame is not fr:
+                return  # the user moved on while this ran
+            try:
+                self.state.bundle = f.result()
+            except Exception as exc:
+                notify_error(self.client, "Prediction failed", exc)
+                return
+            if self.reference_cloud.value == "sgbm":
+                self._ensure_sgbm()
+            self.redraw()
+            self.update_panels()
+            if self.ctx.recorder is not None:
+                self.ctx.recorder.log_bundle(self.state)
+
+        fut.add_done_callback(done)
+
+    def _ensure_sgbm(self) -> None:
+        fr = self.state.frame
+        if fr is not None and self.state.sgbm is None and self.reference_cloud.value == "sgbm":
+            self.state.sgbm = sgbm_disparity(fr.left, fr.right, max_disparity=min(256, fr.left.shape[1] // 2))
+        self.redraw()
+
+    def redraw(self) -> None:
+        if self.state.frame is not None:
+            with self.lock:
+                refresh(self.client, self.state, self.settings())
+
+    def update_panels(self) -> None:
+        b, fr = self.state.bundle, self.state.frame
+        if b is None or fr is None:
+            return
+        s = self.settings()
+        inst = b.instances(s.score_threshold, s.layer)
+        ious = compose.matched_ious(inst, fr.gt) if fr.gt is not None else {}
+        lines = [f"**{fr.label}** · {len(inst.scores)} instances · {b.latency_ms:.0f} ms"]
+        if fr.gt is not None:
+            probs = 1 / (1 + np.exp(-b.logits[s.layer]))
+            import cv2
+
+            h, w = fr.gt.shape
+            up = np.stack([cv2.resize(p, (w, h)) for p in probs]) >= 0.5
+            sc = stios_scores(up, fr.gt)
+            lines.append(f"frame mIoU **{100 * sc['iou']:.1f}** · F1 **{100 * sc['f1']:.1f}**")
+        self.metrics.content = "  \n".join(lines)
+        for t in self.toggles:
+            t.remove()
+        self.toggles = []
+        with self.instance_folder:
+            for k, (qid, score) in enumerate(zip(inst.query_ids, inst.scores)):
+                label = f"#{k + 1} q{int(qid)} score {score:.2f}" + (f" IoU {ious[int(qid)]:.2f}" if ious else "")
+                cb = self.client.gui.add_checkbox(label, int(qid) not in self.state.hidden)
+
+                def toggle(event, qid=int(qid)) -> None:
+                    (self.state.hidden.discard if event.target.value else self.state.hidden.add)(qid)
+                    self.redraw()
+
+                cb.on_update(toggle)
+                self.toggles.append(cb)
+        maps = b.attention_maps(s.layer, s.head)
+        self.gallery.image = compose.attention_gallery(fr.left, maps, {int(x) for x in inst.query_ids})
+
+    # --------------------------------------------------------------------------- camera
+    def _camera_to_fields(self, cam: Camera) -> None:
+        self.fx.value, self.cx.value, self.cy.value, self.baseline.value = cam.fx, cam.cx, cam.cy, cam.baseline
+        c1 = self.ctx.service.predictor.model.corr_layer1
+        d = c1.d_max_train * cam.focal_640 * cam.baseline / (541.14 * 0.065)
+        self.adapt_info.content = (f"f at 640 px = {cam.focal_640:.1f}, f·b = {cam.focal_640 * cam.baseline:.2f}: "
+                                   f"level-1 range d_max = {d:.2f} px, step {d / (c1.channels - 1):.3f} px")
+
+    def _preset_to_fields(self) -> None:
+        fr = self.state.frame
+        if fr is None or self.cam_preset.value in ("custom",):
+            return
+        cam = fr.camera if self.cam_preset.value == "frame" else Camera.preset(
+            self.cam_preset.value, fr.left.shape[1], fr.left.shape[0])
+        self._camera_to_fields(cam)
+
+    def camera_from_panel(self, fr: FrameInput) -> Camera:
+        h, w = fr.left.shape[:2]
+        ratio = fr.camera.fy / fr.camera.fx
+        return Camera(float(self.fx.value), float(self.fx.value) * ratio, float(self.cx.value), float(self.cy.value),
+                      float(self.baseline.value), w, h)
+
+    # ----------------------------------------------------------------------------- eval
+    def _eval_key(self) -> str:
+        return f"{self.dataset.value}/{self.sensor.value}"
+
+    def run_eval(self) -> None:
+        from instr.evaluate import evaluate
+
+        ds, sensor, key = self._ds(), self.sensor.value, self._eval_key()
+        note = self.client.add_notification("Evaluating", key, loading=True, with_close_button=False)
+
+        def job():
+            with self.ctx.service._lock:
+                return evaluate(self.ctx.service.predictor, ds.root, sensor, with_sgbm=False, progress=False)
+
+        def done(f) -> None:
+            note.remove()
+            try:
+                res = f.result()
+            except Exception as exc:
+                notify_error(self.client, "Evaluation failed", exc)
+                return
+            self.ctx.eval_results[key] = res["per_frame"]
+            self.eval_info.content = f"{res['frames']} frames: mIoU **{res['miou']:.1f}**, F1 **{res['f1']:.1f}**"
+            self._fill_worst()
+
+        self.ctx.service._pool.submit(job).add_done_callback(done)
+
+    def _fill_worst(self) -> None:
+        rows = self.ctx.eval_results.get(self._eval_key())
+        if not rows:
+            self.worst.options = ["-"]
+            return
+        rows = sorted(rows, key=lambda r: r["iou"])
+        self.worst.options = ["-"] + [f"{r['frame']}  IoU {100 * r['iou']:.1f}" for r in rows]
+
+    def _jump_to_worst(self) -> None:
+        if self.worst.value == "-":
+            return
+        sensor, surface, name = self.worst.value.split()[0].split("/")
+        if self.sensor.value != sensor:
+            self.sensor.value = sensor
+        if self.surface.value != surface:
+            self.surface.value = surface
+        if self.frame.value != name:
+            self.frame.value = name

@@ -1,0 +1,91 @@
+"""Session recording to rerun: a background thread so logging never blocks the UI; failures are
+reported once and never fatal."""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from pathlib import Path
+
+from instr import rerun_log
+
+log = logging.getLogger(__name__)
+
+
+class Recorder:
+    """Writes one .rrd per session (and/or streams to a served viewer)."""
+
+    def __init__(self, path: Path | None, serve: bool = False):
+        self.path = path
+        self.url: str | None = None
+        self.error: str | None = None
+        self.frame = 0
+        self.edits = 0
+        self._q: queue.Queue = queue.Queue(maxsize=32)
+        self.rec = rerun_log.new_recording(path)
+        if serve:
+            import rerun as rr
+
+            self.url = rr.serve_grpc(recording=self.rec, default_blueprint=rerun_log.default_blueprint())
+        self._thread = threading.Thread(target=self._loop, daemon=True, name="rerun-recorder")
+        self._thread.start()
+
+    def _loop(self) -> None:
+        while True:
+            job = self._q.get()
+            if job is None:
+                return
+            try:
+                job()
+            except Exception as exc:  # reported, not fatal
+                self.error = f"{type(exc).__name__}: {exc}"
+                log.warning("rerun recording failed: %s", self.error)
+
+    def _put(self, job) -> None:
+        try:
+            self._q.put_nowait(job)
+        except queue.Full:
+            self.error = "recorder queue full; frame skipped"
+
+    def log_bundle(self, state) -> None:
+        """Log the tab's current prediction (camera, images, instances, depth, points, attention)."""
+        b, fr = state.bundle, state.frame
+        if b is None or fr is None:
+            return
+        self.frame += 1
+        frame = self.frame
+
+        def job() -> None:
+            rec = self.rec
+            rec.set_time("frame", sequence=frame)
+            rerun_log.log_camera(rec, b.camera)
+            rerun_log.log_stereo(rec, b.left, b.right)
+            inst = b.instances(0.5)
+            rerun_log.log_instances(rec, inst.instances)
+            rerun_log.log_depth(rec, b.depth)
+            pts, pix = b.camera.backproject(b.depth)
+            rerun_log.log_points(rec, pts[::4], b.left[pix[::4, 0], pix[::4, 1]])
+            for k in range(b.attention.shape[0]):
+                rerun_log.log_attention(rec, k, b.attention_maps(k, None))
+            if fr.gt is not None:
+                rerun_log.log_gt(rec, fr.gt, inst.instances)
+            rerun_log.log_metrics(rec, latency_ms=b.latency_ms)
+
+        self._put(job)
+
+    def log_edit(self, tool: str, instance: int, pixels: int) -> None:
+        self.edits += 1
+        index = self.edits
+        self._put(lambda: rerun_log.log_edit(self.rec, index, tool, instance, pixels))
+
+    def close(self, timeout: float = 5.0) -> None:
+        self._q.put(None)
+        self._thread.join(timeout)
+        self.rec.flush()
+
+
+def session_path(folder: Path) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder / time.strftime("session-%Y%m%d-%H%M%S.rrd")

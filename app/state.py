@@ -1,0 +1,49 @@
+"""Per-tab state (a small dataclass per browser tab) and the server-wide shared context."""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from instr.camera import Camera
+from instr.stios import StiosDataset
+
+from .inference import ModelService, PredictionBundle
+
+
+@dataclass
+class FrameInput:
+    """What the tab is looking at: a stereo pair, its camera, optional gt/depth, where it came from."""
+
+    left: np.ndarray
+    right: np.ndarray
+    camera: Camera
+    gt: np.ndarray | None = None
+    depth: np.ndarray | None = None
+    label: str = ""
+    key: str | None = None  # "sensor/surface/frame" when it comes from a dataset
+
+
+@dataclass
+class ClientState:
+    frame: FrameInput | None = None
+    bundle: PredictionBundle | None = None
+    hidden: set[int] = field(default_factory=set)  # query ids the user switched off
+    sgbm: np.ndarray | None = None
+    busy: bool = False
+    upload_left: np.ndarray | None = None
+    upload_right: np.ndarray | None = None
+    upload_camera: Camera | None = None
+
+
+@dataclass
+class AppContext:
+    service: ModelService
+    datasets: dict[str, StiosDataset]  # name -> dataset ("demo", and --data)
+    eval_results: dict[str, list[dict]] = field(default_factory=dict)  # "dataset/sensor" -> per-frame rows
+    recorder: object | None = None  # app.recording.Recorder
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    annotate_root: Path | None = None
