@@ -67,7 +67,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     from .train import TrainOptions, train
 
     opts = TrainOptions(out=Path(args.out), data=Path(args.data) if args.data else None, preset=args.preset,
-                        steps=args.steps, batch_size=args.batch_size, lr=args.lr, workers=args.workers,
+                        steps=args.steps, batch_size=args.batch_size, lr=args.lr, disp_weight=args.disp_weight,
+                        workers=args.workers,
                         seed=args.seed, val_data=Path(args.val_data) if args.val_data else None,
                         val_every=args.val_every, save_every=args.save_every,
                         init=Path(args.init) if args.init else None, device=args.device, threads=args.threads)
@@ -127,6 +128,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--steps", type=int, default=10000)
     tr.add_argument("--batch-size", type=int, default=8)
     tr.add_argument("--lr", type=float, default=3e-4)
+    tr.add_argument("--disp-weight", type=float, default=1.0, help="weight of the disparity Huber loss")
     tr.add_argument("--workers", type=int, default=1)
     tr.add_argument("--seed", type=int, default=0)
     tr.add_argument("--val-data")

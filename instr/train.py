@@ -36,6 +36,7 @@ class TrainOptions:
     batch_size: int = 8
     lr: float = 3e-4
     weight_decay: float = 0.01
+    disp_weight: float = 1.0  # the paper's 1; the lite run uses 0.1 so disparity does not swamp masks
     warmup: int = 200
     workers: int = 1
     seed: int = 0
@@ -87,6 +88,15 @@ def validate(model: torch.nn.Module, root: Path, size: tuple[int, int], frames: 
     return {"miou": 100 * float(np.mean(ious)), "f1": 100 * float(np.mean(f1s)), "frames": len(idx)}
 
 
+def _check_optimizer(optim: torch.optim.Optimizer) -> None:
+    """Adam moments must have their parameter's shape (they do not when the module order changed)."""
+    for group in optim.param_groups:
+        for p in group["params"]:
+            st = optim.state.get(p, {})
+            if "exp_avg" in st and st["exp_avg"].shape != p.shape:
+                raise ValueError("optimizer state does not match the parameters")
+
+
 def train(opts: TrainOptions) -> Path:
     rank, world = _dist_setup(opts.device)
     if opts.threads:
@@ -102,12 +112,17 @@ def train(opts: TrainOptions) -> Path:
     if last.is_file():  # resume after an interruption
         ckpt = safe_torch_load(last)
         load_strict(model, extract(ckpt)[0], str(last))
-        optim.load_state_dict(ckpt["optimizer"])
+        try:
+            optim.load_state_dict(ckpt["optimizer"])
+            _check_optimizer(optim)
+        except (ValueError, RuntimeError, KeyError) as exc:  # parameter order changed: fresh moments
+            optim = torch.optim.AdamW(model.parameters(), lr=opts.lr, weight_decay=opts.weight_decay)
+            tqdm.write(f"optimizer state not resumed ({exc}); starting fresh moments")
         step, history = int(ckpt["step"]), list(ckpt.get("meta", {}).get("history", []))
     elif opts.init:
         load_strict(model, extract(safe_torch_load(opts.init))[0], str(opts.init))
     ddp = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
-    criterion = SetCriterion()
+    criterion = SetCriterion(disp_weight=opts.disp_weight)
 
     if opts.data:
         ds = StiosTrainSet(opts.data, size, augment=True, seed=opts.seed)

@@ -1,0 +1,144 @@
+"""The viser app: server-side logic through real handles, and real-browser flows (Debian Chromium)."""
+
+from __future__ import annotations
+
+import socket
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from app import compose
+from app.inference import ModelService
+from app.main import DEMO, build_server
+from app.scene_view import image_layout, pixel_from_ray
+from app.state import AppContext
+from instr.predictor import Predictor
+from instr.stios import StiosDataset
+
+CHROMIUM = Path("/usr/bin/chromium")
+ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+        "--disable-component-update", "--no-first-run", "--disable-sync"]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_for(cond, timeout: float = 60.0, what: str = "condition"):
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        value = cond()
+        if value:
+            return value
+        time.sleep(0.1)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+@pytest.fixture(scope="module")
+def app_server(lite_checkpoint):
+    ctx = AppContext(ModelService(Predictor.load(lite_checkpoint)), {"demo": StiosDataset(DEMO)})
+    port = free_port()
+    server, tabs = build_server(ctx, "127.0.0.1", port)
+    yield server, tabs, f"http://127.0.0.1:{port}", ctx
+    server.stop()
+
+
+@pytest.fixture(scope="module")
+def browser():
+    if not CHROMIUM.exists():
+        pytest.skip("Debian chromium not installed")
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
+        yield b
+        b.close()
+
+
+def test_click_ray_maps_to_left_image_pixels():
+    shape = (480, 640)
+    cx, cy = image_layout(0.75)["left"]
+    # a ray straight down the z axis through the plane's top-left quarter point
+    u, v = pixel_from_ray((cx - 0.25, cy + 0.1875, 2.0), (0, 0, -1), shape)
+    assert u == pytest.approx(160, abs=1e-6) and v == pytest.approx(120, abs=1e-6)
+    assert pixel_from_ray((50, 50, 1), (0, 0, -1), shape) is None
+
+
+def test_gallery_and_overlays_shapes(stereo_pair):
+    left, _ = stereo_pair
+    maps = np.random.default_rng(0).random((15, 6, 8)).astype(np.float32)
+    g = compose.attention_gallery(left, maps, {0, 3})
+    assert g.shape[2] == 3 and g.shape[1] == 5 * (128 + 4) and g.shape[0] == 3 * (96 + 4)
+    err = compose.error_overlay(left, np.ones((480, 640), np.uint8), np.zeros((480, 640), np.uint8))
+    assert (err == (255, 60, 60)).all()
+
+
+def test_end_to_end_flow_in_browser(app_server, browser, tmp_path):
+    server, tabs, url, ctx = app_server
+    page = browser.new_page(viewport={"width": 1280, "height": 800})
+    page.goto(url)
+    ui = wait_for(lambda: next(iter(tabs.values()), None), what="a tab")
+    wait_for(lambda: ui.state.bundle is not None, what="the first prediction")
+    assert ui.sensor.value == "rc_visard" and ui.state.frame.gt is not None
+    first = ui.state.bundle
+    assert first.logits.shape[0] == ctx.service.num_layers
+    # load another demo scene through the GUI handle (runs the same callbacks as the browser)
+    ui.frame.value = "01"
+    wait_for(lambda: ui.state.bundle is not None and ui.state.bundle is not first, what="second prediction")
+    assert ui.state.frame.key == "rc_visard/demo/01"
+    # change the attention query: the attention plane is redrawn with that query's map
+    ui.query.value = 7
+    assert ui.settings().query == 7
+    # switch to the point cloud by clicking in the real page
+    page.get_by_text("3D", exact=True).first.click()
+    page.get_by_role("button", name="3D").click()
+    wait_for(lambda: ui.settings_mode == "3D", what="3-D mode")
+    time.sleep(1.0)
+    shot = tmp_path / "app.png"
+    page.screenshot(path=str(shot))
+    import cv2
+
+    img = cv2.imread(str(shot))
+    assert img is not None and img.std() > 5, "screenshot is blank"
+    assert "instances" in ui.metrics.content
+    page.close()
+
+
+def test_bad_upload_notifies_and_server_keeps_running(app_server, browser):
+    server, tabs, url, ctx = app_server
+    page = browser.new_page()
+    before = set(tabs)
+    page.goto(url)
+    ui = wait_for(lambda: next((tabs[k] for k in tabs if k not in before), None), what="a new tab")
+    wait_for(lambda: ui.state.bundle is not None, what="prediction")
+    ui.state.upload_left = np.zeros((100, 120, 3), np.uint8)
+    ui.state.upload_right = np.zeros((90, 120, 3), np.uint8)
+    page.get_by_role("button", name="Run on uploaded pair").click()
+    page.get_by_text("Mismatched pair").wait_for(timeout=10000)
+    ui.state.upload_right = np.zeros((100, 120, 3), np.uint8)
+    huge = np.zeros((5000, 200, 3), np.uint8)
+    ui.state.upload_left = ui.state.upload_right = huge
+    page.get_by_role("button", name="Run on uploaded pair").click()
+    page.get_by_text("Prediction failed").wait_for(timeout=10000)
+    ui.frame.value = "02"  # still serving
+    wait_for(lambda: ui.state.frame.key == "rc_visard/demo/02" and ui.state.bundle is not None, what="recovery")
+    page.close()
+
+
+def test_eight_tabs_each_with_own_state(app_server, browser):
+    server, tabs, url, ctx = app_server
+    before = set(tabs)
+    context = browser.new_context()
+    pages = [context.new_page() for _ in range(8)]
+    for p in pages:
+        p.goto(url)
+    new = wait_for(lambda: [tabs[k] for k in tabs if k not in before] if len(set(tabs) - before) >= 8 else None,
+                   timeout=120, what="8 tabs")
+    wait_for(lambda: all(t.state.bundle is not None for t in new), timeout=180, what="8 predictions")
+    new[0].opacity.value = 0.9
+    assert new[1].opacity.value == 0.5 and len({id(t.state) for t in new}) == 8
+    context.close()
