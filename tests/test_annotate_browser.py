@@ -1,0 +1,145 @@
+"""The annotator in a real browser, and a server killed with SIGKILL mid-session."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import cv2
+import numpy as np
+import pytest
+
+from app.inference import ModelService
+from app.main import DEMO, build_server
+from app.state import AppContext
+from instr.predictor import Predictor
+from instr.stios import StiosDataset
+
+from .test_app import ARGS, CHROMIUM, free_port, wait_for
+
+
+@pytest.fixture()
+def label_root(tmp_path):
+    root = tmp_path / "labels"
+    shutil.copytree(DEMO / "rc_visard", root / "rc_visard")
+    for gt in (root / "rc_visard" / "demo" / "gt").glob("*.png"):
+        gt.unlink()  # start unlabelled
+    return root
+
+
+@pytest.fixture()
+def page():
+    if not CHROMIUM.exists():
+        pytest.skip("Debian chromium not installed")
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
+        pg = b.new_page(viewport={"width": 1200, "height": 800})
+        yield pg
+        b.close()
+
+
+def canvas_center(page):
+    box = page.locator("canvas").first.bounding_box()
+    return box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+
+
+def test_polygon_brush_undo_in_browser(label_root, page, lite_checkpoint):
+    ctx = AppContext(ModelService(Predictor.load(lite_checkpoint)), {"labels": StiosDataset(label_root)},
+                     annotate_root=label_root)
+    port = free_port()
+    server, tabs = build_server(ctx, "127.0.0.1", port)
+    try:
+        page.goto(f"http://127.0.0.1:{port}")
+        ui = wait_for(lambda: next(iter(tabs.values()), None), what="annotate tab")
+        wait_for(lambda: ui.s.session is not None and ui.s.disparity is not None, what="frame opened")
+        page.get_by_role("button", name="Add instance").click()
+        wait_for(lambda: ui.current.value != "-", what="instance added")
+        iid = ui.selected()
+        ui.tool.value = "polygon"
+        time.sleep(1.0)
+        cx, cy = canvas_center(page)
+        for n, (dx, dy) in enumerate(((-50, -40), (50, -40), (50, 40), (-50, 40))):
+            for _attempt in range(5):  # the first click can land before the scene is interactive
+                page.mouse.click(cx + dx, cy + dy)
+                t0 = time.time()
+                while len(ui.s.polygon) <= n and time.time() - t0 < 2:
+                    time.sleep(0.05)
+                if len(ui.s.polygon) > n:
+                    break
+        assert len(ui.s.polygon) == 4, "clicks on the image did not add polygon vertices"
+        page.get_by_role("button", name="Commit polygon").click()
+        gt_path = label_root / "rc_visard" / "demo" / "gt" / "00.png"
+        wait_for(lambda: gt_path.is_file() and cv2.imread(str(gt_path), cv2.IMREAD_UNCHANGED)[240, 320] == iid,
+                 what="polygon written")
+        after_polygon = cv2.imread(str(gt_path), cv2.IMREAD_UNCHANGED)
+        assert after_polygon[240, 320] == iid and (after_polygon == iid).sum() > 1000
+        ui.tool.value = "brush"
+        ui.size.value = 20
+        time.sleep(0.5)
+        page.mouse.move(cx - 150, cy + 120)
+        page.mouse.down()
+        for k in range(12):
+            page.mouse.move(cx - 150 + 25 * k, cy + 120, steps=2)
+            time.sleep(0.06)
+        page.mouse.up()
+        wait_for(lambda: (cv2.imread(str(gt_path), cv2.IMREAD_UNCHANGED) == iid).sum()
+                 > (after_polygon == iid).sum() + 200, what="brush stroke saved")
+        page.get_by_role("button", name="Undo").click()
+        wait_for(lambda: np.array_equal(cv2.imread(str(gt_path), cv2.IMREAD_UNCHANGED), after_polygon),
+                 what="undo restored the polygon-only labels on disk")
+    finally:
+        server.stop()
+
+
+def test_sigkill_loses_no_committed_edit(label_root, page, lite_checkpoint):
+    port = free_port()
+    cmd = [sys.executable, "-m", "app.main", "--annotate", str(label_root), "--port", str(port),
+           "--weights", str(lite_checkpoint), "--no-record"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    state = label_root / "rc_visard" / "demo" / ".annotations" / "00.npz"
+    gt_path = label_root / "rc_visard" / "demo" / "gt" / "00.png"
+    try:
+        wait_for(lambda: "INSTR app on" in (proc.stdout.readline() or ""), timeout=120, what="server start")
+        page.goto(f"http://127.0.0.1:{port}")
+        page.get_by_role("button", name="Add instance").wait_for(timeout=60000)
+        time.sleep(3.0)  # the frame opens (INSTR pre-label runs) before editing
+        page.get_by_role("button", name="Add instance").click()
+        wait_for(lambda: state.is_file(), timeout=30, what="instance saved")
+        cx, cy = canvas_center(page)
+
+        def painted() -> int:
+            img = cv2.imread(str(gt_path), cv2.IMREAD_UNCHANGED) if gt_path.is_file() else None
+            return 0 if img is None else int((img > 0).sum())
+
+        for row in range(6):  # strokes until three have been committed (early ones may land too soon)
+            count = painted()
+            page.mouse.move(cx - 120, cy - 60 + 25 * row)
+            page.mouse.down()
+            for k in range(8):
+                page.mouse.move(cx - 120 + 30 * k, cy - 60 + 25 * row, steps=2)
+                time.sleep(0.06)
+            page.mouse.up()
+            t0 = time.time()
+            while painted() <= count and time.time() - t0 < 3:
+                time.sleep(0.1)
+        saved = painted()
+        if not saved:
+            page.screenshot(path="/tmp/sigkill_fail.png")
+        before = cv2.imread(str(gt_path), cv2.IMREAD_UNCHANGED)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(10)
+        after = cv2.imread(str(gt_path), cv2.IMREAD_UNCHANGED)
+        assert saved > 0 and np.array_equal(before, after)
+        from annotator.formats import load_state
+
+        doc = load_state(state)
+        assert np.array_equal(doc.flatten(), after)  # state and PNG agree: resumable exactly
+    finally:
+        if proc.poll() is None:
+            proc.kill()
