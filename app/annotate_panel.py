@@ -16,7 +16,7 @@ from annotator.session import FrameLockedError, FrameSession
 from instr.palette import PALETTE
 
 from .panels import notify_error
-from .scene_view import IMAGE_W, image_layout, pixel_from_ray, pixel_from_world
+from .scene_view import IMAGE_W, image_layout, pixel_from_ray, pixel_from_world, place_camera
 from .state import AppContext
 
 TOOLS = ["brush", "eraser", "polygon", "grabcut box", "superpixel", "stereo fill", "select"]
@@ -95,8 +95,7 @@ class AnnotateUI:
             self._readonly_doc = read_stios(ref.gt) if ref.gt else None
         h, w = fr.left.shape[:2]
         cx, cy = image_layout(h / w)["left"]
-        self.client.camera.up_direction = (0.0, 1.0, 0.0)
-        self.client.camera.position, self.client.camera.look_at = (cx, cy, 1.1), (cx, cy, 0.0)
+        place_camera(self.client, (cx, cy, 1.1), (cx, cy, 0.0))
         self._predict(fr)
         self.redraw()
         self._fill_instances()

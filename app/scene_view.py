@@ -162,18 +162,34 @@ def show_cloud(client: viser.ClientHandle, state: ClientState, s: DisplaySetting
                                     image=fr.left[::4, ::4], format="jpeg", wxyz=CAM_TO_WORLD_WXYZ)
 
 
+def place_camera(client: viser.ClientHandle, position, look_at) -> None:
+    """Point the viewer's camera; re-applied once when the browser first reports its camera, since a
+    freshly connected client can overwrite an earlier setting with its own initial view."""
+    def apply() -> None:
+        client.camera.up_direction = (0.0, 1.0, 0.0)
+        client.camera.position = position
+        client.camera.look_at = look_at
+
+    apply()
+    if not getattr(client, "_instr_camera_hooked", False):
+        client._instr_camera_hooked = True
+        pending = {"n": 1}
+
+        @client.camera.on_update
+        def _(_cam) -> None:
+            if pending["n"] > 0:
+                pending["n"] -= 1
+                apply()
+
+
 def show_mode(client: viser.ClientHandle, mode: str, aspect: float) -> None:
     """Switch between the 2-D image grid and the 3-D point cloud, moving the viewer's camera."""
     client.scene.add_frame("/images", show_axes=False, visible=mode == "2D")
     client.scene.add_frame("/cloud", show_axes=False, visible=mode == "3D")
     if mode == "2D":
-        client.camera.position = (0.0, 0.0, 1.2 + aspect)
-        client.camera.look_at = (0.0, 0.0, 0.0)
-        client.camera.up_direction = (0.0, 1.0, 0.0)
+        place_camera(client, (0.0, 0.0, 1.2 + aspect), (0.0, 0.0, 0.0))
     else:
-        client.camera.position = (0.0, 0.15, 0.35)
-        client.camera.look_at = (0.0, 0.0, -0.8)
-        client.camera.up_direction = (0.0, 1.0, 0.0)
+        place_camera(client, (0.0, 0.15, 0.35), (0.0, 0.0, -0.8))
 
 
 def refresh(client: viser.ClientHandle, state: ClientState, s: DisplaySettings) -> None:

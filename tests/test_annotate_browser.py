@@ -72,6 +72,8 @@ def test_polygon_brush_undo_in_browser(label_root, page, lite_checkpoint):
                     time.sleep(0.05)
                 if len(ui.s.polygon) > n:
                     break
+        if len(ui.s.polygon) != 4:
+            page.screenshot(path="/tmp/poly_fail.png")
         assert len(ui.s.polygon) == 4, "clicks on the image did not add polygon vertices"
         page.get_by_role("button", name="Commit polygon").click()
         gt_path = label_root / "rc_visard" / "demo" / "gt" / "00.png"
