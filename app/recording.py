@@ -83,7 +83,7 @@ class Recorder:
     def close(self, timeout: float = 5.0) -> None:
         self._q.put(None)
         self._thread.join(timeout)
-        self.rec.flush()
+        rerun_log.close_recording(self.rec)
 
 
 def session_path(folder: Path) -> Path:

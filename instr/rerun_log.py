@@ -135,7 +135,7 @@ def log_prediction(rec: rr.RecordingStream, predictor, prediction, frame: int = 
 def log_prediction_file(path: str | Path, predictor, prediction) -> None:
     rec = new_recording(path)
     log_prediction(rec, predictor, prediction)
-    rec.flush()
+    close_recording(rec)
 
 
 def log_eval_file(path: str | Path, result: dict) -> None:
@@ -144,4 +144,11 @@ def log_eval_file(path: str | Path, result: dict) -> None:
         rec.set_time("frame", sequence=i)
         log_metrics(rec, iou=100 * r["iou"], f1=100 * r["f1"], latency_ms=r.get("latency_ms"))
         rec.log("eval/frames", rr.TextLog(f"{r['frame']}: IoU {100 * r['iou']:.1f} F1 {100 * r['f1']:.1f}"))
+    log_metrics(rec, miou=result["miou"], f1=result["f1"])
+    close_recording(rec)
+
+
+def close_recording(rec: rr.RecordingStream) -> None:
+    """Flush and close the sinks so the .rrd gets its footer (readable without a full scan)."""
     rec.flush()
+    rec.disconnect()

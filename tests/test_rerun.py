@@ -1,0 +1,80 @@
+"""Rerun recordings read back with rerun's own reader: entity paths, shapes, class ids, depth scale."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pyarrow as pa
+import rerun as rr
+
+from instr.stios import encode_png
+
+
+def entities(path) -> dict[str, list]:
+    """entity path -> list of (column name -> pyarrow column) record batches."""
+    store = rr.chunk.RrdReader(str(path)).store()
+    out: dict[str, list] = {}
+    for chunk in store.stream():
+        rb = chunk.to_record_batch()
+        out.setdefault(chunk.entity_path, []).append(rb)
+    return out
+
+
+def column(batches, suffix: str):
+    for rb in batches:
+        for name in rb.schema.names:
+            if name.endswith(suffix):
+                return rb.column(name)
+    raise KeyError(suffix)
+
+
+def test_predict_recording(tmp_path, stereo_pair, lite_checkpoint):
+    left, right = stereo_pair
+    (tmp_path / "l.png").write_bytes(encode_png(left))
+    (tmp_path / "r.png").write_bytes(encode_png(right))
+    rrd = tmp_path / "predict.rrd"
+    res = subprocess.run([sys.executable, "-m", "instr.cli", "predict", tmp_path / "l.png", tmp_path / "r.png",
+                          "--weights", lite_checkpoint, "--out", tmp_path / "o", "--rerun", rrd, "--score-threshold", "0"],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    ent = entities(rrd)
+    for path in ("/world/camera", "/world/camera/left", "/world/camera/right", "/world/camera/instances",
+                 "/world/camera/depth", "/world/points", "/attention/layer_0", "/attention/layer_2", "/world"):
+        assert path in ent, path
+    meter = column(ent["/world/camera/depth"], "DepthImage:meter")
+    assert pa.array(meter).flatten().to_pylist() == [1.0]
+    fmt = column(ent["/world/camera/instances"], "SegmentationImage:format").to_pylist()[0][0]
+    assert fmt["width"] == 640 and fmt["height"] == 480
+    tensor = column(ent["/attention/layer_0"], "Tensor:data").to_pylist()[0][0]
+    assert tensor["names"] == ["query", "height", "width"] and tensor["shape"] == [15, 6, 8]
+    seg = np.array(column(ent["/world/camera/instances"], "SegmentationImage:buffer").to_pylist()[0][0])
+    assert seg.size == 480 * 640 and seg.max() <= 15
+    ctx = column(ent["/world"], "AnnotationContext:context").to_pylist()[0][0]
+    ids = {c["class_id"]: c["class_description"]["info"]["label"] for c in ctx}
+    assert ids[1] == "003_cracker_box" and ids[0] == "background"
+
+
+def test_annotator_edits_recorded(tmp_path):
+    from app.recording import Recorder
+
+    rec = Recorder(tmp_path / "s.rrd")
+    for k in range(5):
+        rec.log_edit("brush", 3, 100 + k)
+    rec.close()
+    ent = entities(tmp_path / "s.rrd")
+    logs = column(ent["/annotator/edits"], "TextLog:text").to_pylist()
+    assert sum(len(x) for x in logs) == 5
+    assert rec.error is None
+
+
+def test_recording_failure_is_reported_not_fatal(tmp_path):
+    from app.recording import Recorder
+
+    rec = Recorder(tmp_path / "f.rrd")
+    rec._put(lambda: (_ for _ in ()).throw(RuntimeError("disk full")))
+    rec.log_edit("brush", 1, 1)
+    rec.close()
+    assert rec.error and "disk full" in rec.error
+    assert np.isfinite(1.0)
