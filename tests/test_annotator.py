@@ -44,7 +44,8 @@ def test_paint_erase_undo_redo_bounded_diffs():
 
 def test_zorder_flatten_select_delete_rename_are_undoable():
     doc = Document((10, 10))
-    a, b = doc.add_instance("a", 3), doc.add_instance("b", 7)
+    doc.add_instance("a", 3)
+    doc.add_instance("b", 7)
     doc.paint(3, rect(doc.shape, 0, 6, 0, 6))
     doc.paint(7, rect(doc.shape, 4, 10, 4, 10))
     assert doc.flatten()[5, 5] == 7 and doc.instance_at(5, 5) == 7

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from functools import lru_cache
+from functools import cache
 
 import cv2
 import numpy as np
@@ -50,7 +50,7 @@ def dots(rng: np.random.Generator) -> np.ndarray:
     return img
 
 
-@lru_cache(maxsize=None)
+@cache
 def _photo(name: str) -> np.ndarray:
     img = getattr(skdata, name)()
     if img.ndim == 2:
