@@ -177,13 +177,15 @@ class Predictor:
 
     def logits(self, layer: int = -1) -> np.ndarray:
         """(Q, h, w) raw mask logits at the network resolution."""
+        idx = self._layer_index(layer)  # may re-run with all layers decoded
         out = self._require()
-        return out.logits[0, out.layers.index(self._layer_index(layer))].numpy()
+        return out.logits[0, out.layers.index(idx)].numpy()
 
     def instances(self, score_threshold: float = 0.5, min_area: int = 0, layer: int = -1) -> Instances:
         """Scored, exclusive instances at the input resolution (ids 1..K in score order)."""
+        idx = self._layer_index(layer)  # may re-run with all layers decoded
         out = self._require()
-        logits = out.logits[0, out.layers.index(self._layer_index(layer))]
+        logits = out.logits[0, out.layers.index(idx)]
         return instances_from_logits(logits, (self.camera.height, self.camera.width), score_threshold, min_area)
 
     def disparity(self) -> np.ndarray:
