@@ -31,7 +31,7 @@ from .stios import StiosDataset
 class TrainOptions:
     out: Path
     data: Path | None = None  # STIOS-layout training set; None renders on the fly
-    preset: str = "lite"
+    preset: str | dict = "lite"  # a preset name or a full config dict
     steps: int = 10000
     batch_size: int = 8
     lr: float = 3e-4
@@ -104,7 +104,7 @@ def train(opts: TrainOptions) -> Path:
     torch.manual_seed(opts.seed + rank)
     out = Path(opts.out)
     last = out / "last.pt"
-    config = {**get_config(opts.preset), "preset": opts.preset}
+    config = {**get_config(opts.preset), "preset": opts.preset if isinstance(opts.preset, str) else "custom"}
     size = tuple(config["input_size"])
     model = build_model(config).to(opts.device)
     optim = torch.optim.AdamW(model.parameters(), lr=opts.lr, weight_decay=opts.weight_decay)
@@ -121,7 +121,8 @@ def train(opts: TrainOptions) -> Path:
         step, history = int(ckpt["step"]), list(ckpt.get("meta", {}).get("history", []))
     elif opts.init:
         load_strict(model, extract(safe_torch_load(opts.init))[0], str(opts.init))
-    ddp = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
+    # The last decoder layer's FFN and the final norm feed no output (as published): unused parameters.
+    ddp = torch.nn.parallel.DistributedDataParallel(model, find_unused_parameters=True) if world > 1 else model
     criterion = SetCriterion(disp_weight=opts.disp_weight)
 
     if opts.data:
