@@ -1,0 +1,110 @@
+"""STIOS layout reader, renderer determinism, and the evaluation metrics on hand-computed cases."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from instr.camera import Camera
+from instr.metrics import disparity_errors, stios_scores, xie_scores
+from instr.stios import StiosDataset, StiosError, write_camera, write_frame
+from instr.synth.generate import render_frame
+
+
+def test_reader_real_stios_conventions(tmp_path):
+    img = np.zeros((96, 128, 3), np.uint8)
+    gt_big = np.zeros((192, 256), np.uint8)
+    gt_big[:96, :128] = 5  # YCB id 5 stored at twice the colour resolution
+    write_frame(tmp_path, "zed", "white_table", "00", img, img, gt_big, np.full((96, 128), 800.0, np.float32))
+    depth = np.load(tmp_path / "zed/white_table/depth/00.npy")
+    depth[0, 0] = np.nan
+    np.save(tmp_path / "zed/white_table/depth/00.npy", depth)
+    write_frame(tmp_path, "zed", "white_table", "01", img, img)  # no gt: prediction only
+    (tmp_path / "zed" / "notes").mkdir()  # an extra folder without left_rgb is ignored
+    (tmp_path / "zed" / "README.txt").write_text("x")
+    ds = StiosDataset(tmp_path)
+    assert [f.key for f in ds.frames] == ["zed/white_table/00", "zed/white_table/01"]
+    fr = ds.load(0)
+    assert fr.gt.shape == (96, 128) and set(np.unique(fr.gt)) == {0, 5} and (fr.gt == 5).sum() == 48 * 64
+    assert fr.depth[1, 1] == pytest.approx(0.8) and fr.depth[0, 0] == 0  # mm -> m, NaN -> invalid
+    assert fr.camera.width == 128 and fr.camera.fx == pytest.approx(1390.0277 * 128 / 2208, rel=1e-5)
+    assert ds.load(1).gt is None
+
+
+def test_reader_errors(tmp_path):
+    with pytest.raises(StiosError, match="not found"):
+        StiosDataset(tmp_path / "nope")
+    img = np.zeros((10, 12, 3), np.uint8)
+    write_frame(tmp_path, "cam", "s", "00", img, np.zeros((10, 10, 3), np.uint8))
+    write_camera(tmp_path, "cam", Camera(10, 10, 6, 5, 0.1, 12, 10))
+    ds = StiosDataset(tmp_path)
+    with pytest.raises(StiosError, match="differ in size"):
+        ds.load(0)
+    (tmp_path / "cam/s/right_rgb/00.png").unlink()
+    with pytest.raises(StiosError, match="right image"):
+        StiosDataset(tmp_path)
+
+
+def test_renderer_is_deterministic_and_exact():
+    cam = Camera.preset("zed", 160, 120)
+    a, b = render_frame(3, cam), render_frame(3, cam)
+    assert np.array_equal(a.left, b.left) and np.array_equal(a.gt, b.gt) and np.array_equal(a.depth, b.depth)
+    c = render_frame(4, cam)
+    assert not np.array_equal(a.left, c.left)
+    assert a.gt.max() >= 1 and (a.depth > 0).mean() > 0.9
+
+
+def test_renderer_pair_is_geometrically_consistent():
+    """Warping the right view by the gt disparity reproduces the left view on visible object pixels."""
+    cam = Camera.preset("rc_visard", 320, 240)
+    fr = render_frame(11, cam)
+    disp = cam.depth_to_disparity(fr.depth)
+    xs = np.arange(320)[None].repeat(240, 0).astype(np.float32) - disp
+    ys = np.arange(240)[:, None].repeat(320, 1).astype(np.float32)
+    warped = cv2.remap(fr.right, xs, ys, cv2.INTER_LINEAR)
+    m = (fr.gt > 0) & (xs > 2)
+    m = cv2.erode(m.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+    err = np.abs(warped.astype(int) - fr.left.astype(int))[m].mean()
+    assert err < 12  # noise sigma up to 4 grey levels, plus occlusions
+
+
+def masks(*rects, shape=(10, 10)):
+    out = []
+    for y0, y1, x0, x1 in rects:
+        m = np.zeros(shape, bool)
+        m[y0:y1, x0:x1] = True
+        out.append(m)
+    return np.stack(out)
+
+
+def test_stios_protocol_hand_cases():
+    gt = np.zeros((10, 10), np.uint8)
+    gt[0:5, 0:5] = 3
+    gt[5:10, 5:10] = 9
+    perfect = np.concatenate([masks((5, 10, 5, 10), (0, 5, 0, 5)), np.zeros((13, 10, 10), bool)])  # swapped order
+    s = stios_scores(perfect, gt)
+    assert s["iou"] == pytest.approx(1.0) and s["f1"] == pytest.approx(1.0)
+    empty = np.zeros((15, 10, 10), bool)
+    assert stios_scores(empty, gt)["iou"] == pytest.approx(0.0)
+    # over-segmented: object 3 split into two halves -> one half TP, the other FP; TP 10+25, FP 15? -> hand count
+    over = np.concatenate([masks((0, 5, 0, 2), (0, 5, 2, 5), (5, 10, 5, 10)), np.zeros((12, 10, 10), bool)])
+    s = stios_scores(over, gt)
+    tp, fp, fn = 15 + 25, 10, 10  # matched: the 3-wide half (15 px) and object 9; the 2-wide half is FP
+    assert s["iou"] == pytest.approx(tp / (tp + fp + fn))
+    assert s["precision"] == pytest.approx(tp / (tp + fp)) and s["recall"] == pytest.approx(tp / (tp + fn))
+
+
+def test_xie_metrics_and_disparity_error():
+    gt = np.zeros((20, 20), np.uint8)
+    gt[2:10, 2:10] = 1
+    gt[12:18, 12:18] = 2
+    assert xie_scores(gt.copy(), gt)["overlap_f"] == pytest.approx(1.0)
+    assert xie_scores(gt.copy(), gt)["boundary_f"] == pytest.approx(1.0)
+    pred = np.zeros_like(gt)
+    pred[2:10, 2:6] = 1  # half of object 1, object 2 missed
+    x = xie_scores(pred, gt)
+    assert x["overlap_p"] == pytest.approx(1.0) and x["overlap_r"] == pytest.approx(32 / (64 + 36))
+    assert x["obj_f75"] == 0.0
+    d = disparity_errors(np.full((4, 4), 10.0), np.full((4, 4), 12.0), np.ones((4, 4), bool))
+    assert d["epe"] == pytest.approx(2.0) and d["bad3"] == 0.0
