@@ -36,16 +36,16 @@ def _rays(camera: Camera, rot: np.ndarray, center: np.ndarray) -> np.ndarray:
 
 
 def _triplanar(obj: SceneObject, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
-    """Albedo (N, 3) sampled from the object's texture on the three local planes, blended by normal."""
+    """Albedo (N, 3) from the object's texture projected along the dominant local normal axis
+    (box mapping: one texture lookup per pixel, fixed to the object, so both views agree)."""
     local = (points - obj.translation) @ obj.rotation
-    n_local = np.abs(normals @ obj.rotation) ** 4
-    n_local /= n_local.sum(1, keepdims=True) + 1e-8
+    axis = np.abs(normals @ obj.rotation).argmax(1)
     size = obj.texture.shape[0]
-    out = np.zeros((len(points), 3), np.float32)
-    for k, (a, b) in enumerate(((1, 2), (0, 2), (0, 1))):
-        uv = (local[:, [a, b]] / obj.texture_scale * size).astype(np.int64) % size
-        out += obj.texture[uv[:, 1], uv[:, 0]] * n_local[:, k : k + 1]
-    return out
+    coords = (local / obj.texture_scale * size).astype(np.int64) % size
+    # axis 0 -> (y, z) plane, 1 -> (x, z), 2 -> (x, y)
+    u = np.where(axis == 0, coords[:, 1], coords[:, 0])
+    v = np.where(axis == 2, coords[:, 1], coords[:, 2])
+    return obj.texture[v, u]
 
 
 class StereoRenderer:
@@ -82,9 +82,11 @@ class StereoRenderer:
         n = np.where(((n * rays[idx, 3:]).sum(1) > 0)[:, None], -n, n)  # face the camera
         albedo = np.zeros((len(idx), 3), np.float32)
         g = gids[idx]
+        order = np.argsort(g, kind="stable")
+        bounds = np.searchsorted(g[order], np.arange(len(self.owners) + 1))
         for gid, (obj, inst) in enumerate(self.owners):
-            sel = g == gid
-            if sel.any():
+            sel = order[bounds[gid]:bounds[gid + 1]]
+            if len(sel):
                 albedo[sel] = _triplanar(obj, pts[sel], n[sel])
                 ids[idx[sel]] = inst
         light = np.full((len(idx), 1), ambient, np.float32)
