@@ -107,7 +107,7 @@ class AnnotateUI:
             notify_error(self.client, "INSTR pre-label unavailable", exc)
             return
         self.s.disparity = b.disparity
-        inst = b.instances(0.5)
+        inst = b.instances(0.5, with_masks=True)
         self.s.prelabels = list(inst.masks)
         self.pre_sel.options = ["-"] + [f"{k + 1} (score {sc:.2f})" for k, sc in enumerate(inst.scores)]
 

@@ -11,15 +11,22 @@ from instr.postprocess import Instances
 
 def instance_overlay(left: np.ndarray, inst: Instances, opacity: float, hidden: set[int]) -> np.ndarray:
     """Instances over the left image with stable per-query colours (a query keeps its colour across
-    thresholds and frames); instances whose query id is in ``hidden`` are not drawn."""
-    out = left.astype(np.float32)
+    thresholds and frames) and 1-px outlines; instances whose query id is in ``hidden`` are skipped.
+    Vectorised: one colour lookup and one morphological gradient for the whole image."""
+    lut = np.zeros((256, 3), np.float32)
+    show = np.zeros(256, bool)
     for k, q in enumerate(inst.query_ids):
-        if int(q) in hidden:
-            continue
-        m = inst.instances == k + 1
-        out[m] = (1 - opacity) * out[m] + opacity * PALETTE[int(q) + 1]
-        edge = m & ~cv2.erode(m.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
-        out[edge] = PALETTE[int(q) + 1]
+        if int(q) not in hidden:
+            lut[k + 1] = PALETTE[int(q) + 1]
+            show[k + 1] = True
+    ids = np.where(show[inst.instances], inst.instances, 0).astype(np.uint8)
+    fg = ids > 0
+    out = left.astype(np.float32)
+    color = lut[ids]
+    out[fg] = (1 - opacity) * out[fg] + opacity * color[fg]
+    edge = cv2.morphologyEx(ids, cv2.MORPH_GRADIENT, np.ones((3, 3), np.uint8)) > 0
+    edge &= fg
+    out[edge] = color[edge]
     return out.clip(0, 255).astype(np.uint8)
 
 
@@ -71,7 +78,7 @@ def matched_ious(inst: Instances, gt: np.ndarray) -> dict[int, float]:
     ids = [i for i in np.unique(gt) if i > 0]
     if not ids or not len(inst.query_ids):
         return {int(q): 0.0 for q in inst.query_ids}
-    pm = inst.masks.reshape(len(inst.masks), -1).astype(np.float32)
+    pm = np.stack([(inst.instances == k + 1).ravel() for k in range(len(inst.query_ids))]).astype(np.float32)
     gm = np.stack([(gt == i).ravel() for i in ids]).astype(np.float32)
     inter = pm @ gm.T
     union = pm.sum(1)[:, None] + gm.sum(1)[None] - inter

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import threading
 from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -31,11 +31,19 @@ class PredictionBundle:
     disparity: np.ndarray
     depth: np.ndarray
     latency_ms: float
+    _cache: dict = field(default_factory=dict, compare=False, repr=False)
 
-    def instances(self, score_threshold: float, layer: int = -1) -> Instances:
+    def instances(self, score_threshold: float, layer: int = -1, with_masks: bool = False) -> Instances:
+        """Memoised per (threshold, layer): the redraw and the panels share one computation."""
         import torch
 
-        return instances_from_logits(torch.from_numpy(self.logits[layer]), self.left.shape[:2], score_threshold)
+        key = (round(float(score_threshold), 4), layer % len(self.logits), with_masks)
+        if key not in self._cache:
+            if len(self._cache) > 16:
+                self._cache.clear()
+            self._cache[key] = instances_from_logits(torch.from_numpy(self.logits[key[1]]), self.left.shape[:2],
+                                                     score_threshold, with_masks=with_masks)
+        return self._cache[key]
 
     def attention_maps(self, layer: int, head: int | None) -> np.ndarray:
         """(Q, th, tw) head mean or one head."""

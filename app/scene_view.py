@@ -75,9 +75,10 @@ def pixel_from_ray(origin, direction, shape: tuple[int, int]) -> tuple[float, fl
 
 
 def _map_range(values: np.ndarray, s: DisplaySettings) -> tuple[float, float]:
-    valid = values[values > 0]
     if s.map_max > s.map_min:
         return s.map_min, s.map_max
+    sub = values[::4, ::4]  # percentiles of a subsample: same range, 16x less sorting
+    valid = sub[sub > 0]
     if not valid.size:
         return 0.0, 1.0
     return float(np.percentile(valid, 2)), float(np.percentile(valid, 98))
@@ -195,6 +196,7 @@ def show_mode(client: viser.ClientHandle, mode: str, aspect: float) -> None:
 def refresh(client: viser.ClientHandle, state: ClientState, s: DisplaySettings) -> None:
     """Everything for the current prediction in one batched message."""
     with client.atomic():
-        show_images(client, state, s)
         if s.mode == "3D":
-            show_cloud(client, state, s)
+            show_cloud(client, state, s)  # the image planes are hidden: they are redrawn on the way back
+        else:
+            show_images(client, state, s)

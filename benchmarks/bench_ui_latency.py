@@ -69,11 +69,12 @@ def main() -> None:
             st = ClientState(frame=FrameInput(left, right, Camera.preset("rc_visard", w, h)))
             st.bundle = ctx.service.predict(left, right, st.frame.camera)
             s2 = ui.settings()
-            t = median_ms(lambda st=st, s2=s2: (refresh(ui.client, st, s2), ui.client.flush()))
+            # the bundle memoises instances: clear it so each run pays for one full computation
+            t = median_ms(lambda st=st, s2=s2: (st.bundle._cache.clear(), refresh(ui.client, st, s2), ui.client.flush()))
             print(f"{'app: prediction -> images pushed (2D)':<44}{f'{w}x{h}':>11}{t:>11.1f}")
             s3 = ui.settings()
             s3.mode = "3D"
-            t = median_ms(lambda st=st, s3=s3: (refresh(ui.client, st, s3), ui.client.flush()))
+            t = median_ms(lambda st=st, s3=s3: (st.bundle._cache.clear(), refresh(ui.client, st, s3), ui.client.flush()))
             print(f"{'app: prediction -> images + cloud (3D)':<44}{f'{w}x{h}':>11}{t:>11.1f}")
             # annotator: one committed brush edit = paint + atomic save + overlay JPEG push
             tmp = Path(tempfile.mkdtemp())

@@ -94,6 +94,20 @@ def cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_export(args: argparse.Namespace) -> int:
+    """Strip a training checkpoint to weights + config (what assets/ ships)."""
+    from .checkpoint import extract, safe_torch_load, save_checkpoint
+    from .weights import load_model
+
+    model, config, meta = load_model(args.checkpoint)
+    raw = safe_torch_load(args.checkpoint)
+    meta = {k: v for k, v in (extract(raw)[2] or {}).items() if k != "history"}
+    meta["steps"] = int(raw.get("step", meta.get("steps", 0))) if isinstance(raw, dict) else 0
+    save_checkpoint(args.out, model, config, meta)
+    print(f"wrote {args.out} ({meta['steps']} steps)")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="instr", description="INSTR: unknown object segmentation from stereo images")
     sub = p.add_subparsers(dest="command", required=True)
@@ -138,6 +152,11 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--device", default="cpu")
     tr.add_argument("--threads", type=int, default=0)
     tr.set_defaults(func=cmd_train)
+
+    ex = sub.add_parser("export-weights", help="strip a training checkpoint to shippable weights")
+    ex.add_argument("checkpoint")
+    ex.add_argument("out")
+    ex.set_defaults(func=cmd_export)
 
     ev = sub.add_parser("eval", help="STIOS protocol on a STIOS-layout folder")
     ev.add_argument("--data", required=True)

@@ -63,7 +63,7 @@ def instances_from_probs(probs: Tensor, score_threshold: float = 0.5, min_area: 
 
 
 def instances_from_logits(logits: Tensor, size: tuple[int, int], score_threshold: float = 0.5,
-                          min_area: int = 0) -> Instances:
+                          min_area: int = 0, with_masks: bool = True) -> Instances:
     """Fast path for the predictor: score all queries at the network resolution, then upsample only
     the kept queries' logits to ``size`` (bilinear) and assign pixels there. logits: (Q, h, w)."""
     probs = torch.sigmoid(logits)
@@ -78,10 +78,11 @@ def instances_from_logits(logits: Tensor, size: tuple[int, int], score_threshold
     if up.shape[-2:] != (h, w):
         up = torch.nn.functional.interpolate(up[None], size=(h, w), mode="bilinear", align_corners=False)[0]
     # sigmoid is monotonic: the most probable query is the largest logit, foreground is logit >= 0.
-    return instances_from_probs_sorted(up, keep, scores[keep], min_area)
+    return instances_from_probs_sorted(up, keep, scores[keep], min_area, with_masks)
 
 
-def instances_from_probs_sorted(logits: Tensor, keep: Tensor, scores: Tensor, min_area: int) -> Instances:
+def instances_from_probs_sorted(logits: Tensor, keep: Tensor, scores: Tensor, min_area: int,
+                                with_masks: bool = True) -> Instances:
     """Assign pixels among already-kept, score-sorted queries (logits (K, H, W))."""
     best_val, best = logits.max(0)
     instances = torch.where(best_val >= 0, best + 1, 0).to(torch.uint8)
@@ -92,6 +93,8 @@ def instances_from_probs_sorted(logits: Tensor, keep: Tensor, scores: Tensor, mi
         remap[1:][alive] = torch.arange(1, int(alive.sum()) + 1, dtype=torch.uint8)
         instances = remap[instances.long()]
         keep, scores = keep[alive], scores[alive]
+    if not with_masks:  # callers that only draw the id map skip the (K, H, W) stack
+        return Instances(instances.numpy(), np.zeros((0, *instances.shape), bool), scores.float().numpy(), keep.numpy())
     ids = torch.arange(1, len(keep) + 1, dtype=torch.uint8).view(-1, 1, 1)
     masks = instances.unsqueeze(0) == ids
     return Instances(instances.numpy(), masks.numpy(), scores.float().numpy(), keep.numpy())
