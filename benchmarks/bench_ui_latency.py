@@ -79,8 +79,8 @@ def main() -> None:
             # annotator: one committed brush edit = paint + atomic save + overlay JPEG push
             tmp = Path(tempfile.mkdtemp())
             try:
-                from app.annotate_panel import AnnotateUI, AnnotateState
                 from annotator import tools
+                from app.annotate_panel import AnnotateState, AnnotateUI
 
                 sess = FrameSession(tmp, "00", (h, w), owner="bench")
                 inst = sess.doc.add_instance("x")
@@ -89,7 +89,7 @@ def main() -> None:
                 ann.opacity, ann.tool, ann.size, ann.status = ui.opacity, ui.map_kind, ui.opacity, ui.metrics
                 k = [0]
 
-                def edit(ann=ann, inst=inst, h=h, w=w):
+                def edit(ann=ann, inst=inst, h=h, w=w, k=k, sess=sess):
                     k[0] += 1
                     y = 20 + (k[0] * 7) % (h - 40)
                     region = tools.stroke_region((h, w), [(20, y), (w - 20, y)], 5)
