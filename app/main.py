@@ -21,6 +21,34 @@ from .state import AppContext, ClientState
 DEMO = Path(__file__).resolve().parent.parent / "assets" / "demo"
 
 
+def add_recording_controls(client: viser.ClientHandle, recorder: Recorder) -> None:
+    """Session recording: on/off and "new recording"; shows the file and the viewer URL."""
+    with client.gui.add_folder("Recording (rerun)", expand_by_default=False):
+        on = client.gui.add_checkbox("Record session", recorder.enabled)
+        new = client.gui.add_button("Start a new recording")
+        info = client.gui.add_markdown("")
+
+        def show() -> None:
+            lines = [f"file: `{recorder.path}`" if recorder.path else "no file"]
+            if recorder.url:
+                lines.append(f"viewer: [{recorder.url}]({recorder.url})")
+            if recorder.error:
+                lines.append(f"**recording problem:** {recorder.error}")
+            info.content = "  \n".join(lines)
+
+        @on.on_update
+        def _(_) -> None:
+            recorder.enabled = on.value
+            show()
+
+        @new.on_click
+        def _(_) -> None:
+            recorder.new_recording()
+            show()
+
+        show()
+
+
 def build_server(ctx: AppContext, host: str = "127.0.0.1", port: int = 8080) -> tuple[viser.ViserServer, dict]:
     """A server whose every new tab gets its own ClientState and panels. Returns (server, tabs)."""
     server = viser.ViserServer(host=host, port=port, label="INSTR", verbose=False)
@@ -36,8 +64,8 @@ def build_server(ctx: AppContext, host: str = "127.0.0.1", port: int = 8080) -> 
             return
         ui = TabUI(client, ctx, ClientState())
         tabs[client.client_id] = ui
-        if ctx.recorder is not None and ctx.recorder.url:
-            client.gui.add_markdown(f"rerun viewer stream: `{ctx.recorder.url}`")
+        if ctx.recorder is not None:
+            add_recording_controls(client, ctx.recorder)
 
     @server.on_client_disconnect
     def _(client: viser.ClientHandle) -> None:
@@ -74,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     if not args.no_record or args.rerun or args.rerun_serve:
         path = Path(args.rerun) if args.rerun else (None if args.no_record else session_path(Path(args.sessions)))
         try:
-            ctx.recorder = Recorder(path, serve=args.rerun_serve)
+            ctx.recorder = Recorder(path, serve=args.rerun_serve, sessions=None if args.rerun else Path(args.sessions))
             print(f"recording this session to {path}" if path else "", flush=True)
             if ctx.recorder.url:
                 print(f"rerun viewer stream: {ctx.recorder.url}", flush=True)

@@ -17,18 +17,21 @@ log = logging.getLogger(__name__)
 class Recorder:
     """Writes one .rrd per session (and/or streams to a served viewer)."""
 
-    def __init__(self, path: Path | None, serve: bool = False):
+    def __init__(self, path: Path | None, serve: bool = False, sessions: Path | None = None):
         self.path = path
+        self.sessions = sessions
         self.url: str | None = None
+        self.grpc: str | None = None
+        self.viewer = None
         self.error: str | None = None
+        self.enabled = True
         self.frame = 0
         self.edits = 0
         self._q: queue.Queue = queue.Queue(maxsize=32)
-        self.rec = rerun_log.new_recording(path)
         if serve:
-            import rerun as rr
-
-            self.url = rr.serve_grpc(recording=self.rec, default_blueprint=rerun_log.default_blueprint())
+            self.viewer, self.grpc, self.url = rerun_log.serve_viewer()
+            time.sleep(1.0)  # let the viewer's server bind before the SDK connects
+        self.rec = rerun_log.new_recording(path, self.grpc)
         self._thread = threading.Thread(target=self._loop, daemon=True, name="rerun-recorder")
         self._thread.start()
 
@@ -43,7 +46,18 @@ class Recorder:
                 self.error = f"{type(exc).__name__}: {exc}"
                 log.warning("rerun recording failed: %s", self.error)
 
+    def new_recording(self) -> Path | None:
+        """Close the current file and start a fresh one in the sessions folder (GUI control)."""
+        old = self.rec
+        self.path = session_path(self.sessions) if self.sessions else self.path
+        self.frame = self.edits = 0
+        self._put(lambda: rerun_log.close_recording(old))
+        self.rec = rerun_log.new_recording(self.path, self.grpc)
+        return self.path
+
     def _put(self, job) -> None:
+        if not self.enabled:
+            return
         try:
             self._q.put_nowait(job)
         except queue.Full:
@@ -84,6 +98,8 @@ class Recorder:
         self._q.put(None)
         self._thread.join(timeout)
         rerun_log.close_recording(self.rec)
+        if self.viewer is not None:
+            self.viewer.terminate()
 
 
 def session_path(folder: Path) -> Path:

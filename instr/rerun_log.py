@@ -14,6 +14,9 @@
 
 from __future__ import annotations
 
+import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -44,14 +47,31 @@ def default_blueprint() -> rrb.Blueprint:
     )
 
 
-def new_recording(path: str | Path | None = None, name: str = APP_ID) -> rr.RecordingStream:
-    """A recording that streams into ``path`` (.rrd) when given, with the default blueprint."""
+def new_recording(path: str | Path | None = None, grpc_url: str | None = None) -> rr.RecordingStream:
+    """A recording written to ``path`` (.rrd) and/or streamed to a viewer at ``grpc_url``."""
     rec = rr.RecordingStream(APP_ID, recording_id=None)
+    sinks = []
     if path is not None:
         Path(path).parent.mkdir(parents=True, exist_ok=True)
-        rec.save(str(path), default_blueprint=default_blueprint())
+        sinks.append(rr.FileSink(str(path)))
+    if grpc_url is not None:
+        sinks.append(rr.GrpcSink(grpc_url))
+    if sinks:
+        rec.set_sinks(*sinks, default_blueprint=default_blueprint())
     log_annotation_context(rec)
     return rec
+
+
+def serve_viewer(grpc_port: int = 9876, web_port: int = 9090) -> tuple[subprocess.Popen, str, str]:
+    """Start the viewer bundled with rerun-sdk, bound to 127.0.0.1 only (never 0.0.0.0).
+
+    Returns (process, gRPC url for the SDK, web viewer url for a browser)."""
+    exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
+    proc = subprocess.Popen([exe, "--serve-web", "--bind", "127.0.0.1", "--port", str(grpc_port),
+                             "--web-viewer-port", str(web_port)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    grpc = f"rerun+http://127.0.0.1:{grpc_port}/proxy"
+    web = f"http://127.0.0.1:{web_port}/?url={grpc.replace('+', '%2B')}"
+    return proc, grpc, web
 
 
 def log_annotation_context(rec: rr.RecordingStream, labels: dict[int, str] | None = None) -> None:

@@ -78,3 +78,31 @@ def test_recording_failure_is_reported_not_fatal(tmp_path):
     rec.close()
     assert rec.error and "disk full" in rec.error
     assert np.isfinite(1.0)
+
+
+def test_served_viewer_binds_loopback_only(tmp_path):
+    import socket
+    import time
+
+    from instr.rerun_log import close_recording, log_metrics, new_recording, serve_viewer
+
+    ports = []
+    for _ in range(2):
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            ports.append(s.getsockname()[1])
+    proc, grpc, web = serve_viewer(*ports)
+    try:
+        time.sleep(2.0)
+        assert "127.0.0.1" in grpc and web.startswith("http://127.0.0.1:")
+        listening = open("/proc/net/tcp").read().split("\n")[1:]
+        local = {line.split()[1] for line in listening if line.split() and line.split()[3] == "0A"}
+        for port in ports:
+            assert f"0100007F:{port:04X}" in local  # 127.0.0.1
+            assert f"00000000:{port:04X}" not in local  # never 0.0.0.0
+        rec = new_recording(tmp_path / "both.rrd", grpc)
+        log_metrics(rec, miou=50.0)
+        close_recording(rec)
+        assert "/metrics/miou" in entities(tmp_path / "both.rrd")
+    finally:
+        proc.terminate()
