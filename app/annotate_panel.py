@@ -19,7 +19,7 @@ from .panels import notify_error
 from .scene_view import IMAGE_W, image_layout, pixel_from_ray, pixel_from_world, place_camera
 from .state import AppContext
 
-TOOLS = ["brush", "eraser", "polygon", "grabcut box", "superpixel", "stereo fill", "select"]
+TOOLS = ["brush", "eraser", "polygon", "grabcut box", "grabcut clicks", "superpixel", "stereo fill", "select"]
 
 
 @dataclass
@@ -33,6 +33,7 @@ class AnnotateState:
     polygon: list[tuple[float, float]] = field(default_factory=list)
     stroke: list[tuple[float, float]] = field(default_factory=list)
     drag_vertex: int | None = None
+    clicks: list[tuple[float, float]] = field(default_factory=list)  # GrabCut foreground clicks
     read_only: bool = False
 
 
@@ -60,6 +61,9 @@ class AnnotateUI:
         with gui.add_folder("Polygon"):
             close_poly = gui.add_button("Commit polygon")
             poly_edit = gui.add_button_group("Vertices", ["Delete last", "Clear"])
+        with gui.add_folder("Click-to-segment"):
+            run_grabcut = gui.add_button("GrabCut from clicks")
+            snap = gui.add_button("Snap selected to superpixels")
         with gui.add_folder("INSTR pre-label"):
             self.pre_sel = gui.add_dropdown("Predicted instance", ["-"])
             pre_buttons = gui.add_button_group("Accept", ["Selected", "All"])
@@ -67,6 +71,7 @@ class AnnotateUI:
         coco = gui.add_button("Export COCO JSON")
         self.status = gui.add_markdown("")
         self._wire(add, rename, order, delete, close_poly, poly_edit, pre_buttons, history, coco)
+        self._wire_segment(run_grabcut, snap)
         self._fill_frames()
 
     # ---------------------------------------------------------------------------- frames
@@ -211,6 +216,10 @@ class AnnotateUI:
         if tool == "polygon":
             self.s.polygon.append((u, v))
             self.draw_pending()
+        elif tool == "grabcut clicks":
+            self.s.clicks.append((u, v))
+            self.s.polygon = []
+            self.status.content = f"{len(self.s.clicks)} foreground clicks; press 'GrabCut from clicks'"
         elif tool == "select":
             iid = self.doc.instance_at(int(v), int(u))
             if iid is not None:
@@ -356,6 +365,30 @@ class AnnotateUI:
                 path = self.s.session.paths["gt"].parent.parent / "coco" / f"{self.s.session.name}.json"
                 write_coco(path, self.doc, f"left_rgb/{self.s.session.name}.png")
                 self.status.content = f"wrote {path}"
+            self.guarded(go)()
+
+    def _wire_segment(self, run_grabcut, snap) -> None:
+        @run_grabcut.on_click
+        def _(_) -> None:
+            def go():
+                if not self.s.clicks:
+                    raise AnnotationError("click on the object with the 'grabcut clicks' tool first")
+                pts = np.array(self.s.clicks)
+                pad = 40
+                box = (pts[:, 0].min() - pad, pts[:, 1].min() - pad, pts[:, 0].max() + pad, pts[:, 1].max() + pad)
+                region = tools.grabcut_region(self.s.left, box, fg_points=[tuple(p) for p in pts])
+                self.s.clicks = []
+                self.commit(self.doc.paint(self.selected(), region, tool="grabcut"), "grabcut")
+            self.guarded(go)()
+
+        @snap.on_click
+        def _(_) -> None:
+            def go():
+                if self.s.superpixels is None:
+                    self.s.superpixels = tools.superpixels(self.s.left)
+                iid = self.selected()
+                snapped = tools.snap_to_superpixels(self.doc.get(iid).mask, self.s.superpixels)
+                self.commit(self.doc.set_mask(iid, snapped, tool="snap"), "snap")
             self.guarded(go)()
 
     def _surfaces(self) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
@@ -81,6 +82,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--data", help="a STIOS-layout folder to browse beside the demo scenes")
     ap.add_argument("--weights", default="lite", help="lite (shipped) or a checkpoint path")
     ap.add_argument("--precision", default="fp32", choices=["fp32", "bf16", "auto"])
+    ap.add_argument("--eval-json", metavar="FILE", help="an `instr eval --json` result: frames listed worst first")
     ap.add_argument("--annotate", metavar="ROOT", help="open the annotator on a STIOS-layout folder")
     ap.add_argument("--rerun", metavar="FILE.rrd", help="record the session to this file")
     ap.add_argument("--rerun-serve", action="store_true", help="stream to a rerun viewer on 127.0.0.1")
@@ -99,6 +101,14 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     ctx = AppContext(ModelService(predictor), datasets,
                      annotate_root=Path(args.annotate) if args.annotate else None)
+    if args.eval_json:
+        try:
+            res = json.loads(Path(args.eval_json).read_text())
+            name = Path(args.data).name if args.data else "demo"
+            ctx.eval_results[f"{name}/{res['sensor']}"] = res["per_frame"]
+        except (OSError, ValueError, KeyError) as exc:
+            print(f"instr-app: error: cannot read {args.eval_json}: {exc}", file=sys.stderr)
+            return 2
     if not args.no_record or args.rerun or args.rerun_serve:
         path = Path(args.rerun) if args.rerun else (None if args.no_record else session_path(Path(args.sessions)))
         try:
