@@ -140,7 +140,8 @@ def show_cloud(client: viser.ClientHandle, state: ClientState, s: DisplaySetting
     pts, pix = cam.backproject(depth, mask)
     if s.cloud_colors == "instances":
         inst = b.instances(s.score_threshold, s.layer)
-        colors = instance_colors(np.where(inst.instances > 0, inst.query_ids[np.maximum(inst.instances - 1, 0)] + 1, 0))
+        ids = inst.instances.astype(np.int64)
+        colors = instance_colors(np.where(ids > 0, inst.query_ids[np.maximum(ids - 1, 0)] + 1, 0))
         cols = np.where((inst.instances[pix[:, 0], pix[:, 1]] > 0)[:, None], colors[pix[:, 0], pix[:, 1]],
                         fr.left[pix[:, 0], pix[:, 1]] // 3)
     else:

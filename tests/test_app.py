@@ -97,6 +97,8 @@ def test_end_to_end_flow_in_browser(app_server, browser, tmp_path):
     page.get_by_text("3D", exact=True).first.click()
     page.get_by_role("button", name="3D").click()
     wait_for(lambda: ui.settings_mode == "3D", what="3-D mode")
+    ui.cloud_colors.value = "instances"  # instance-coloured cloud
+    ui.reference_cloud.value = "gt"
     time.sleep(1.0)
     shot = tmp_path / "app.png"
     page.screenshot(path=str(shot))
