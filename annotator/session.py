@@ -44,6 +44,12 @@ class FrameLock:
             raise FrameLockedError(f"frame is open for editing in another tab ({cur.get('who', 'unknown')})")
         self.refresh()
 
+    def check(self) -> None:
+        """Before writing: refuse if another tab has taken the frame over (our lock went stale)."""
+        cur = self._read()
+        if cur and cur.get("owner") != self.owner and time.time() - cur.get("time", 0) < LOCK_STALE_S:
+            raise FrameLockedError("another tab took this frame over; reopen it to continue")
+
     def refresh(self) -> None:
         atomic_write_bytes(self.path, json.dumps({"owner": self.owner, "time": time.time(),
                                                   "who": f"pid {os.getpid()}"}).encode())
@@ -79,6 +85,7 @@ class FrameSession:
 
     def commit(self, edit: Edit | None = None) -> Edit | None:
         """Persist now (called after every committed edit, undo and redo)."""
+        self.lock.check()
         save_state(self.paths["state"], self.doc)
         write_stios(self.paths["gt"], self.doc)
         labels = {i.id: i.label for i in self.doc.instances}

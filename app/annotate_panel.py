@@ -153,7 +153,7 @@ class AnnotateUI:
             try:
                 with self.lock:
                     fn(*args)
-            except (AnnotationError, ValueError) as exc:
+            except (AnnotationError, ValueError, FrameLockedError) as exc:
                 notify_error(self.client, "Annotation", exc)
         return run
 

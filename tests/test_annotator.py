@@ -123,4 +123,7 @@ def test_session_saves_every_commit_resumes_and_locks(tmp_path):
     fr = ds.load(0)
     assert fr.gt is not None and (fr.gt == 4).sum() == 36  # the project's reader sees the labels
     resumed.close()
-    FrameSession(surface, "00", (30, 40), owner="tab-b").close()
+    b = FrameSession(surface, "00", (30, 40), owner="tab-b")
+    with pytest.raises(FrameLockedError):  # tab-a's stale session must not overwrite tab-b's frame
+        resumed.commit()
+    b.close()
