@@ -99,7 +99,7 @@ class Recorder:
         self._thread.join(timeout)
         rerun_log.close_recording(self.rec)
         if self.viewer is not None:
-            self.viewer.terminate()
+            rerun_log.stop_viewer(self.viewer)
 
 
 def session_path(folder: Path) -> Path:

@@ -168,6 +168,16 @@ def log_eval_file(path: str | Path, result: dict) -> None:
     close_recording(rec)
 
 
+def stop_viewer(proc: subprocess.Popen) -> None:
+    """The viewer can ignore SIGTERM while it serves: terminate, then kill."""
+    proc.terminate()
+    try:
+        proc.wait(3)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(3)
+
+
 def close_recording(rec: rr.RecordingStream) -> None:
     """Flush and close the sinks so the .rrd gets its footer (readable without a full scan)."""
     rec.flush()

@@ -84,7 +84,7 @@ def test_served_viewer_binds_loopback_only(tmp_path):
     import socket
     import time
 
-    from instr.rerun_log import close_recording, log_metrics, new_recording, serve_viewer
+    from instr.rerun_log import close_recording, log_metrics, new_recording, serve_viewer, stop_viewer
 
     ports = []
     for _ in range(2):
@@ -105,4 +105,5 @@ def test_served_viewer_binds_loopback_only(tmp_path):
         close_recording(rec)
         assert "/metrics/miou" in entities(tmp_path / "both.rrd")
     finally:
-        proc.terminate()
+        stop_viewer(proc)
+    assert proc.poll() is not None
