@@ -68,7 +68,8 @@ def serve_viewer(grpc_port: int = 9876, web_port: int = 9090) -> tuple[subproces
     Returns (process, gRPC url for the SDK, web viewer url for a browser)."""
     exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
     proc = subprocess.Popen([exe, "--serve-web", "--bind", "127.0.0.1", "--port", str(grpc_port),
-                             "--web-viewer-port", str(web_port)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                             "--web-viewer-port", str(web_port)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)  # its own process group: the launcher spawns the binary
     grpc = f"rerun+http://127.0.0.1:{grpc_port}/proxy"
     web = f"http://127.0.0.1:{web_port}/?url={grpc.replace('+', '%2B')}"
     return proc, grpc, web
@@ -169,13 +170,20 @@ def log_eval_file(path: str | Path, result: dict) -> None:
 
 
 def stop_viewer(proc: subprocess.Popen) -> None:
-    """The viewer can ignore SIGTERM while it serves: terminate, then kill."""
-    proc.terminate()
-    try:
-        proc.wait(3)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait(3)
+    """Stop the launcher and the viewer binary it spawned (the whole process group)."""
+    import os
+    import signal
+
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        try:
+            os.killpg(proc.pid, sig)
+        except ProcessLookupError:
+            break
+        try:
+            proc.wait(3)
+            break
+        except subprocess.TimeoutExpired:
+            continue
 
 
 def close_recording(rec: rr.RecordingStream) -> None:
