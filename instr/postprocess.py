@@ -34,70 +34,62 @@ class Instances:
     query_ids: np.ndarray
 
 
+def kept_queries(scores: Tensor, score_threshold: float, extra: Tensor | None = None) -> Tensor:
+    """Indices of queries with a non-zero score >= ``score_threshold`` (and ``extra``), best first."""
+    ok = (scores >= score_threshold) & (scores > 0)
+    keep = torch.nonzero(ok if extra is None else ok & extra).flatten()
+    return keep[torch.argsort(scores[keep], descending=True)]
+
+
+def assign_pixels(margins: Tensor, keep: Tensor, scores: Tensor, size: tuple[int, int], min_area: int = 0,
+                  with_masks: bool = True) -> Instances:
+    """Each pixel goes to the kept query with the largest margin, if that margin is >= 0.
+
+    margins: (K, H, W) for the kept, score-sorted queries (logits, or probabilities minus the mask
+    threshold). A query that loses its pixels to stronger overlapping ones is dropped and the ids
+    1..K renumbered densely.
+    """
+    h, w = size
+    if keep.numel() == 0:
+        return Instances(np.zeros((h, w), np.uint8), np.zeros((0, h, w), bool), np.zeros(0, np.float32),
+                         np.zeros(0, np.int64))
+    best_val, best = margins.max(0)
+    instances = torch.where(best_val >= 0, best + 1, 0).to(torch.uint8)
+    counts = torch.bincount(instances.flatten().long(), minlength=len(keep) + 1)[1:]
+    alive = counts >= max(min_area, 1)
+    if not bool(alive.all()):
+        remap = torch.zeros(len(keep) + 1, dtype=torch.uint8)
+        remap[1:][alive] = torch.arange(1, int(alive.sum()) + 1, dtype=torch.uint8)
+        instances = remap[instances.long()]
+        keep, scores = keep[alive], scores[alive]
+    if not with_masks:  # callers that only draw the id map skip the (K, H, W) stack
+        return Instances(instances.numpy(), np.zeros((0, h, w), bool), scores.float().numpy(), keep.numpy())
+    ids = torch.arange(1, len(keep) + 1, dtype=torch.uint8).view(-1, 1, 1)
+    masks = instances.unsqueeze(0) == ids
+    return Instances(instances.numpy(), masks.numpy(), scores.float().numpy(), keep.numpy())
+
+
 def instances_from_probs(probs: Tensor, score_threshold: float = 0.5, min_area: int = 0,
                          threshold: float = MASK_THRESHOLD) -> Instances:
     """Keep queries whose score passes ``score_threshold`` and whose mask has >= ``min_area`` px;
     each pixel goes to the most probable kept query above ``threshold``. Ids follow score order."""
-    q, h, w = probs.shape
     scores = query_scores(probs, threshold)
-    fg = probs >= threshold
-    areas = fg.flatten(1).sum(1)
-    keep = torch.nonzero((scores >= score_threshold) & (scores > 0) & (areas >= max(min_area, 1))).flatten()
-    keep = keep[torch.argsort(scores[keep], descending=True)]
-    instances = torch.zeros(h, w, dtype=torch.uint8)
-    if keep.numel():
-        kp = probs[keep]
-        best = kp.argmax(0)
-        winner_fg = kp.max(0).values >= threshold
-        instances = torch.where(winner_fg, best + 1, 0).to(torch.uint8)
-    ids = torch.arange(1, keep.numel() + 1, dtype=torch.uint8).view(-1, 1, 1)
-    masks = instances.unsqueeze(0) == ids
-    # A query can lose all its pixels to stronger overlapping queries: drop it, renumber densely.
-    alive = masks.flatten(1).sum(1) >= max(min_area, 1)
-    if not bool(alive.all()):
-        keep, masks = keep[alive], masks[alive]
-        instances = torch.zeros(h, w, dtype=torch.uint8)
-        for k, m in enumerate(masks):
-            instances[m] = k + 1
-    return Instances(instances.numpy(), masks.numpy(), scores[keep].float().numpy(), keep.numpy())
+    areas = (probs >= threshold).flatten(1).sum(1)
+    keep = kept_queries(scores, score_threshold, areas >= max(min_area, 1))
+    return assign_pixels(probs[keep] - threshold, keep, scores[keep], probs.shape[-2:], min_area)
 
 
 def instances_from_logits(logits: Tensor, size: tuple[int, int], score_threshold: float = 0.5,
                           min_area: int = 0, with_masks: bool = True) -> Instances:
     """Fast path for the predictor: score all queries at the network resolution, then upsample only
     the kept queries' logits to ``size`` (bilinear) and assign pixels there. logits: (Q, h, w)."""
-    probs = torch.sigmoid(logits)
-    scores = query_scores(probs)
-    keep = torch.nonzero((scores >= score_threshold) & (scores > 0)).flatten()
-    keep = keep[torch.argsort(scores[keep], descending=True)]
-    h, w = size
-    if keep.numel() == 0:
-        return Instances(np.zeros((h, w), np.uint8), np.zeros((0, h, w), bool), np.zeros(0, np.float32),
-                         np.zeros(0, np.int64))
+    scores = query_scores(torch.sigmoid(logits))
+    keep = kept_queries(scores, score_threshold)
     up = logits[keep]
-    if up.shape[-2:] != (h, w):
-        up = torch.nn.functional.interpolate(up[None], size=(h, w), mode="bilinear", align_corners=False)[0]
-    # sigmoid is monotonic: the most probable query is the largest logit, foreground is logit >= 0.
-    return instances_from_probs_sorted(up, keep, scores[keep], min_area, with_masks)
-
-
-def instances_from_probs_sorted(logits: Tensor, keep: Tensor, scores: Tensor, min_area: int,
-                                with_masks: bool = True) -> Instances:
-    """Assign pixels among already-kept, score-sorted queries (logits (K, H, W))."""
-    best_val, best = logits.max(0)
-    instances = torch.where(best_val >= 0, best + 1, 0).to(torch.uint8)
-    counts = torch.bincount(instances.flatten().long(), minlength=len(keep) + 1)[1:]
-    alive = counts >= max(min_area, 1)
-    if not bool(alive.all()):  # renumber densely after dropping queries that lost their pixels
-        remap = torch.zeros(len(keep) + 1, dtype=torch.uint8)
-        remap[1:][alive] = torch.arange(1, int(alive.sum()) + 1, dtype=torch.uint8)
-        instances = remap[instances.long()]
-        keep, scores = keep[alive], scores[alive]
-    if not with_masks:  # callers that only draw the id map skip the (K, H, W) stack
-        return Instances(instances.numpy(), np.zeros((0, *instances.shape), bool), scores.float().numpy(), keep.numpy())
-    ids = torch.arange(1, len(keep) + 1, dtype=torch.uint8).view(-1, 1, 1)
-    masks = instances.unsqueeze(0) == ids
-    return Instances(instances.numpy(), masks.numpy(), scores.float().numpy(), keep.numpy())
+    if keep.numel() and up.shape[-2:] != tuple(size):
+        up = torch.nn.functional.interpolate(up[None], size=tuple(size), mode="bilinear", align_corners=False)[0]
+    # sigmoid is monotonic: the most probable query has the largest logit; foreground is logit >= 0.
+    return assign_pixels(up, keep, scores[keep], tuple(size), min_area, with_masks)
 
 
 def query_index_map(logits: Tensor) -> np.ndarray:
