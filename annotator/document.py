@@ -165,23 +165,20 @@ class Document:
             a, b = (e.data["to"], e.data["from"]) if undo else (e.data["from"], e.data["to"])
             self.instances.insert(b, self.instances.pop(a))
 
-    def undo(self) -> Edit | None:
-        if not self.undo_stack:
+    def _step(self, source: list[Edit], target: list[Edit], undo: bool) -> Edit | None:
+        if not source:
             return None
-        e = self.undo_stack.pop()
-        self._apply(e, undo=True)
-        self.redo_stack.append(e)
+        e = source.pop()
+        self._apply(e, undo=undo)
+        target.append(e)
         self.revision += 1
         return e
 
+    def undo(self) -> Edit | None:
+        return self._step(self.undo_stack, self.redo_stack, undo=True)
+
     def redo(self) -> Edit | None:
-        if not self.redo_stack:
-            return None
-        e = self.redo_stack.pop()
-        self._apply(e, undo=False)
-        self.undo_stack.append(e)
-        self.revision += 1
-        return e
+        return self._step(self.redo_stack, self.undo_stack, undo=False)
 
     def history_bytes(self) -> int:
         return sum(e.nbytes for e in self.undo_stack + self.redo_stack)
