@@ -9,6 +9,7 @@ import numpy as np
 import viser
 
 from instr.camera import CAMERA_PRESETS, Camera, CameraError
+from instr.correlation import max_disparity_for
 from instr.image_io import ImageError, decode_image
 from instr.metrics import stios_scores
 from instr.sgbm import sgbm_disparity
@@ -301,7 +302,7 @@ class TabUI:
     def _camera_to_fields(self, cam: Camera) -> None:
         self.fx.value, self.cx.value, self.cy.value, self.baseline.value = cam.fx, cam.cx, cam.cy, cam.baseline
         c1 = self.ctx.service.predictor.model.corr_layer1
-        d = c1.d_max_train * cam.focal_640 * cam.baseline / (541.14 * 0.065)
+        d = max_disparity_for(c1.d_max_train, cam.focal_640, cam.baseline)
         self.adapt_info.content = (f"f at 640 px = {cam.focal_640:.1f}, f·b = {cam.focal_640 * cam.baseline:.2f}: "
                                    f"level-1 range d_max = {d:.2f} px, step {d / (c1.channels - 1):.3f} px")
 
