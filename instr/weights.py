@@ -32,17 +32,19 @@ def load_model(weights: str | Path, corr_method: str | None = None) -> tuple[INS
     state_dict is matched against the presets by key names and shapes."""
     path = resolve_weights_path(weights)
     sd, config, meta = extract(safe_torch_load(path))
+    model = None
     if config is None:
         problems = {}
         for name in PRESETS:
-            model = build_model(name)
-            problem = describe_mismatch(model, sd)
+            candidate = build_model(name, corr_method)  # kept when it matches: no second build
+            problem = describe_mismatch(candidate, sd)
             if problem is None:
-                config = {**PRESETS[name], "preset": name}
+                model, config = candidate, {**PRESETS[name], "preset": name}
                 break
             problems[name] = problem
         else:
             raise CheckpointError(f"{path} matches no INSTR preset (paper: {problems['paper']})")
-    model = build_model(config, corr_method)
+    if model is None:
+        model = build_model(config, corr_method)
     load_strict(model, sd, str(path))
     return model.eval(), config, meta
