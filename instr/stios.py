@@ -197,10 +197,11 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
         raise
 
 
-def encode_png(image: np.ndarray) -> bytes:
+def encode_png(image: np.ndarray, level: int = 3) -> bytes:
+    """RGB or grey uint8 -> PNG bytes; level is zlib's 0-9 (1 is ~1.7x faster for noisy renders, ~4% larger)."""
     if image.ndim == 3:
         image = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
-    ok, buf = cv2.imencode(".png", image)
+    ok, buf = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, level])
     if not ok:
         raise StiosError("PNG encoding failed")
     return buf.tobytes()
@@ -213,8 +214,9 @@ def write_gt(path: Path, gt: np.ndarray) -> None:
 def write_frame(root: Path, sensor: str, surface: str, name: str, left: np.ndarray, right: np.ndarray,
                 gt: np.ndarray | None = None, depth: np.ndarray | None = None) -> FrameRef:
     base = Path(root) / sensor / surface
-    atomic_write_bytes(base / "left_rgb" / f"{name}.png", encode_png(left))
-    atomic_write_bytes(base / "right_rgb" / f"{name}.png", encode_png(right))
+    # Fast zlib level: sensor noise makes the colour images nearly incompressible anyway.
+    atomic_write_bytes(base / "left_rgb" / f"{name}.png", encode_png(left, 1))
+    atomic_write_bytes(base / "right_rgb" / f"{name}.png", encode_png(right, 1))
     gt_path = depth_path = None
     if gt is not None:
         gt_path = base / "gt" / f"{name}.png"
