@@ -71,7 +71,9 @@ def cmd_train(args: argparse.Namespace) -> int:
                         workers=args.workers,
                         seed=args.seed, val_data=Path(args.val_data) if args.val_data else None,
                         val_every=args.val_every, save_every=args.save_every,
-                        init=Path(args.init) if args.init else None, device=args.device, threads=args.threads)
+                        init=args.init if args.init in (None, "imagenet") else Path(args.init),
+                        freeze=tuple(n for n in args.freeze.split(",") if n), backbone_lr_scale=args.backbone_lr_scale,
+                        device=args.device, threads=args.threads)
     path = train(opts)
     print(f"checkpoint: {path}")
     return 0
@@ -148,7 +150,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--val-data")
     tr.add_argument("--val-every", type=int, default=1000)
     tr.add_argument("--save-every", type=int, default=200)
-    tr.add_argument("--init", help="initial weights (fine-tuning)")
+    tr.add_argument("--init", help="initial weights (fine-tuning), or 'imagenet' for the lite_enet backbone")
+    tr.add_argument("--freeze", default="", help="comma-separated modules to keep fixed, e.g. layer1,layer2")
+    tr.add_argument("--backbone-lr-scale", type=float, default=1.0, help="lr multiplier of layer1-4")
     tr.add_argument("--device", default="cpu")
     tr.add_argument("--threads", type=int, default=0)
     tr.set_defaults(func=cmd_train)

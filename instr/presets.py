@@ -16,6 +16,7 @@ from torch import nn
 from .axial import make_axial_stage
 from .backbone import BLOCKS, make_stage, make_stem_stage
 from .correlation import SubpixelCorrelation
+from .efficientnet import LEVEL_CHANNELS, make_levels
 from .heads import FPNDecoder
 from .model import INSTR, CorrReduction
 from .transformer import Transformer
@@ -72,6 +73,29 @@ PRESETS: dict[str, dict[str, Any]] = {
         "first_kernel": 1,
         "disparity_scale": 10.0,
     },
+    # lite with EfficientNet-Lite0 levels, so training can start from ImageNet features
+    # (instr train --init imagenet); the stride-8 features pass the correlation reduction (40 ch) into
+    # the pretrained stride-16 blocks.
+    "lite_enet": {
+        "input_size": [192, 256],
+        "backbone": "efficientnet_lite0",
+        "corr": [
+            {"reduced": 16, "channels": 24, "d_max": 24.0},
+            {"reduced": 16, "channels": 12, "d_max": 12.0},
+        ],
+        "reduction": 40,
+        "d_model": 128,
+        "nhead": 8,
+        "enc_layers": 3,
+        "dec_layers": 3,
+        "dim_feedforward": 512,
+        "dropout": 0.1,
+        "num_queries": 15,
+        "context_dim": 64,
+        "gn_groups": [8, 8, 8, 4, 2],
+        "first_kernel": 1,
+        "disparity_scale": 10.0,
+    },
 }
 
 
@@ -84,35 +108,44 @@ def get_config(preset: str | dict[str, Any]) -> dict[str, Any]:
     return copy.deepcopy(PRESETS[preset])
 
 
+def _deep_levels(cfg: dict[str, Any]) -> tuple[nn.Module, nn.Module, int, int]:
+    """layer3 and layer4 (axial or residual) and their output channels."""
+    red, deep = cfg["reduction"], cfg["deep"]
+    if deep["type"] == "axial":
+        h, w = cfg["input_size"]
+        layer3 = make_axial_stage(red, deep["planes"][0], deep["blocks"][0], (h // 8, w // 8), 2)
+        c3 = deep["planes"][0] * 2
+        layer4 = make_axial_stage(c3, deep["planes"][1], deep["blocks"][1], (h // 16, w // 16), 2)
+        return layer3, layer4, c3, deep["planes"][1] * 2
+    dblock = BLOCKS[deep["type"]]
+    layer3 = make_stage(dblock, red, deep["planes"][0], deep["blocks"][0], stride=2)
+    c3 = deep["planes"][0] * dblock.expansion
+    layer4 = make_stage(dblock, c3, deep["planes"][1], deep["blocks"][1], stride=2)
+    return layer3, layer4, c3, deep["planes"][1] * dblock.expansion
+
+
 def build_model(preset: str | dict[str, Any] = "paper", corr_method: str | None = None) -> INSTR:
     """Build an INSTR from a preset name or config dict; corr_method overrides the preset's."""
     cfg = get_config(preset)
     corr_method = corr_method or cfg.get("corr_method", "shift")
-    block = BLOCKS[cfg["block"]]
-    p1, p2 = cfg["stage_planes"]
-    c1 = p1 * block.expansion
-    c2 = p2 * block.expansion
-    layer1 = make_stem_stage(block, cfg["stem_width"], p1, cfg["stage_blocks"][0])
-    layer2 = make_stage(block, c1, p2, cfg["stage_blocks"][1], stride=2)
+    if cfg.get("backbone") == "efficientnet_lite0":
+        layer1, layer2, layer3, layer4 = make_levels()
+        c1, c2, c3, c4 = LEVEL_CHANNELS
+        if cfg["reduction"] != c2:
+            raise ValueError(f"lite_enet needs reduction == {c2}: the pretrained stride-16 blocks take {c2} channels")
+    else:
+        block = BLOCKS[cfg["block"]]
+        p1, p2 = cfg["stage_planes"]
+        c1 = p1 * block.expansion
+        c2 = p2 * block.expansion
+        layer1 = make_stem_stage(block, cfg["stem_width"], p1, cfg["stage_blocks"][0])
+        layer2 = make_stage(block, c1, p2, cfg["stage_blocks"][1], stride=2)
+        layer3, layer4, c3, c4 = _deep_levels(cfg)
     k1, k2 = cfg["corr"]
     corr1 = SubpixelCorrelation(c1, k1["reduced"], k1["channels"], k1["d_max"], corr_method)
     corr2 = SubpixelCorrelation(c2, k2["reduced"], k2["channels"], k2["d_max"], corr_method)
     l1_dim, l2_dim = c1 + k1["channels"], c2 + k2["channels"]
     red = cfg["reduction"]
-    deep = cfg["deep"]
-    if deep["type"] == "axial":
-        h, w = cfg["input_size"]
-        size3 = (h // 8, w // 8)
-        layer3 = make_axial_stage(red, deep["planes"][0], deep["blocks"][0], size3, 2)
-        c3 = deep["planes"][0] * 2
-        layer4 = make_axial_stage(c3, deep["planes"][1], deep["blocks"][1], (h // 16, w // 16), 2)
-        c4 = deep["planes"][1] * 2
-    else:
-        dblock = BLOCKS[deep["type"]]
-        layer3 = make_stage(dblock, red, deep["planes"][0], deep["blocks"][0], stride=2)
-        c3 = deep["planes"][0] * dblock.expansion
-        layer4 = make_stage(dblock, c3, deep["planes"][1], deep["blocks"][1], stride=2)
-        c4 = deep["planes"][1] * dblock.expansion
     d = cfg["d_model"]
     transformer = Transformer(d, cfg["nhead"], cfg["enc_layers"], cfg["dec_layers"],
                               cfg["dim_feedforward"], cfg["dropout"])

@@ -21,8 +21,9 @@ from tqdm import tqdm
 from .checkpoint import extract, load_strict, safe_torch_load, save_checkpoint
 from .criterion import SetCriterion
 from .data import RenderedStream, StiosTrainSet
+from .efficientnet import load_imagenet_backbone
 from .metrics import stios_scores
-from .predictor import preprocess
+from .predictor import MEAN, STD, preprocess
 from .presets import build_model, get_config
 from .stios import StiosDataset
 
@@ -44,7 +45,9 @@ class TrainOptions:
     val_every: int = 1000
     val_frames: int = 48
     save_every: int = 200
-    init: Path | None = None  # start from these weights (fine-tuning)
+    init: Path | str | None = None  # start from these weights (fine-tuning), or "imagenet" (lite_enet)
+    freeze: tuple[str, ...] = ()  # top-level modules kept fixed, BN included (e.g. layer1, layer2)
+    backbone_lr_scale: float = 1.0  # lr multiplier of the trainable layer1-4 parameters
     device: str = "cpu"
     threads: int = 0
     progress: bool = True
@@ -67,7 +70,8 @@ def lr_at(step: int, opts: TrainOptions) -> float:
 
 
 @torch.no_grad()
-def validate(model: torch.nn.Module, root: Path, size: tuple[int, int], frames: int) -> dict[str, float]:
+def validate(model: torch.nn.Module, root: Path, size: tuple[int, int], frames: int,
+             frozen: tuple[str, ...] = ()) -> dict[str, float]:
     """STIOS-protocol mIoU / F1 (percent) on the first ``frames`` labelled frames of a folder."""
     ds = StiosDataset(root)
     refs = [f for f in ds.frames if f.gt is not None]
@@ -84,8 +88,35 @@ def validate(model: torch.nn.Module, root: Path, size: tuple[int, int], frames: 
         s = stios_scores((logits >= 0).numpy(), fr.gt)
         ious.append(s["iou"])
         f1s.append(s["f1"])
-    model.train(was_training)
+    if was_training:
+        set_train_mode(model, frozen)
     return {"miou": 100 * float(np.mean(ious)), "f1": 100 * float(np.mean(f1s)), "frames": len(idx)}
+
+
+BACKBONE = ("layer1", "layer2", "layer3", "layer4")
+
+
+def set_train_mode(model: torch.nn.Module, frozen: tuple[str, ...]) -> None:
+    """model.train(), except that frozen modules keep eval-mode BatchNorm (their statistics are fixed)."""
+    model.train()
+    for name in frozen:
+        getattr(model, name).eval()
+
+
+def make_optimizer(model: torch.nn.Module, opts: TrainOptions) -> torch.optim.Optimizer:
+    """AdamW over the trainable parameters; backbone levels get ``backbone_lr_scale`` x the lr."""
+    children = dict(model.named_children())
+    for name in opts.freeze:
+        if name not in children:
+            raise ValueError(f"--freeze: no module {name!r}; choose from {', '.join(children)}")
+        children[name].requires_grad_(False)
+    groups: dict[float, list[torch.nn.Parameter]] = {}
+    for name, p in model.named_parameters():
+        if p.requires_grad:
+            scale = opts.backbone_lr_scale if name.split(".", 1)[0] in BACKBONE else 1.0
+            groups.setdefault(scale, []).append(p)
+    return torch.optim.AdamW([{"params": ps, "lr_scale": k} for k, ps in groups.items()], lr=opts.lr,
+                             weight_decay=opts.weight_decay)
 
 
 def _check_optimizer(optim: torch.optim.Optimizer) -> None:
@@ -107,7 +138,7 @@ def train(opts: TrainOptions) -> Path:
     config = {**get_config(opts.preset), "preset": opts.preset if isinstance(opts.preset, str) else "custom"}
     size = tuple(config["input_size"])
     model = build_model(config).to(opts.device)
-    optim = torch.optim.AdamW(model.parameters(), lr=opts.lr, weight_decay=opts.weight_decay)
+    optim = make_optimizer(model, opts)
     step, history = 0, []
     if last.is_file():  # resume after an interruption
         ckpt = safe_torch_load(last)
@@ -116,9 +147,11 @@ def train(opts: TrainOptions) -> Path:
             optim.load_state_dict(ckpt["optimizer"])
             _check_optimizer(optim)
         except (ValueError, RuntimeError, KeyError) as exc:  # parameter order changed: fresh moments
-            optim = torch.optim.AdamW(model.parameters(), lr=opts.lr, weight_decay=opts.weight_decay)
+            optim = make_optimizer(model, opts)
             tqdm.write(f"optimizer state not resumed ({exc}); starting fresh moments")
         step, history = int(ckpt["step"]), list(ckpt.get("meta", {}).get("history", []))
+    elif opts.init == "imagenet":
+        load_imagenet_backbone(model, MEAN, STD)
     elif opts.init:
         load_strict(model, extract(safe_torch_load(opts.init))[0], str(opts.init))
     # The last decoder layer's FFN and the final norm feed no output (as published): unused parameters.
@@ -146,12 +179,12 @@ def train(opts: TrainOptions) -> Path:
 
     bar = tqdm(total=opts.steps, initial=step, desc="train", disable=not opts.progress or rank != 0, unit="step")
     t0, seen = time.time(), 0
-    model.train()
+    set_train_mode(model, opts.freeze)
     for batch in batches():
         if step >= opts.steps:
             break
         for g in optim.param_groups:
-            g["lr"] = lr_at(step, opts)
+            g["lr"] = lr_at(step, opts) * g.get("lr_scale", 1.0)
         dev = {k: v.to(opts.device) for k, v in batch.items()}
         res = ddp(dev["left"], dev["right"], decode="all", ratio=dev["ratio"], full_res=False)
         terms = criterion(res.logits, dev["segmap"], res.disparity, dev["disparity"])
@@ -161,12 +194,13 @@ def train(opts: TrainOptions) -> Path:
         optim.step()
         step += 1
         seen += dev["left"].shape[0] * world
-        rec = {"step": step, "loss": float(terms.total), "mask": float(terms.mask), "disp": float(terms.disparity),
+        rec = {"step": step, "loss": terms.total.item(), "mask": terms.mask.item(), "disp": terms.disparity.item(),
                "pairs_per_s": seen / (time.time() - t0)}
         bar.set_postfix(loss=f"{rec['loss']:.3f}", mask=f"{rec['mask']:.3f}", disp=f"{rec['disp']:.3f}")
         bar.update()
         if rank == 0 and opts.val_data and (step % opts.val_every == 0 or step == opts.steps):
-            rec.update({f"val_{k}": v for k, v in validate(model, opts.val_data, size, opts.val_frames).items()})
+            rec.update({f"val_{k}": v for k, v in validate(model, opts.val_data, size, opts.val_frames,
+                                                                   opts.freeze).items()})
             tqdm.write(f"step {step}: val mIoU {rec['val_miou']:.1f} F1 {rec['val_f1']:.1f}")
         history.append(rec)
         if rank == 0 and (step % opts.save_every == 0 or step == opts.steps):

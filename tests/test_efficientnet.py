@@ -1,0 +1,86 @@
+"""The EfficientNet-Lite0 backbone: ImageNet weights map onto every backbone tensor, the input
+normalisation fold is exact, and frozen levels really stay fixed during training."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from instr.camera import Camera
+from instr.checkpoint import CheckpointError, extract, safe_torch_load
+from instr.efficientnet import (
+    EfficientLevel,
+    imagenet_checkpoint,
+    imagenet_state_for_levels,
+    load_imagenet_backbone,
+)
+from instr.predictor import MEAN, STD
+from instr.presets import build_model, get_config
+from instr.synth.generate import render_dataset
+from instr.train import TrainOptions, train
+
+TINY_ENET = {**get_config("lite_enet"), "input_size": [64, 96]}
+
+
+def _imagenet_sd() -> dict[str, torch.Tensor]:
+    try:
+        path = imagenet_checkpoint()
+    except CheckpointError as exc:
+        pytest.skip(str(exc))
+    return torch.load(path, map_location="cpu", weights_only=True)
+
+
+def test_key_mapping_covers_the_whole_backbone():
+    sd = _imagenet_sd()
+    mapped = imagenet_state_for_levels(sd)
+    model = build_model("lite_enet")
+    own = model.state_dict()
+    backbone = {k for k in own if k.split(".")[0] in ("layer1", "layer2", "layer3", "layer4")}
+    assert set(mapped) == backbone
+    assert all(own[k].shape == v.shape for k, v in mapped.items())
+    assert "layer3._blocks.0._expand_conv.weight" in mapped  # global block 5 is layer3's first
+    assert torch.equal(mapped["layer3._blocks.0._expand_conv.weight"], sd["_blocks.5._expand_conv.weight"])
+
+
+def test_normalisation_fold_reproduces_the_original_stem():
+    sd = _imagenet_sd()
+    ref = EfficientLevel(0, 3, stem=True).eval()
+    ref.load_state_dict({k: v for k, v in sd.items()
+                         if k.startswith(("_conv_stem", "_bn0")) or
+                         (k.startswith("_blocks.") and int(k.split(".")[1]) < 3)})
+    model = build_model("lite_enet")
+    assert load_imagenet_backbone(model, MEAN, STD) == len(model.layer1.state_dict()) + sum(
+        len(getattr(model, n).state_dict()) for n in ("layer2", "layer3", "layer4"))
+    x = torch.rand(1, 3, 128, 128)
+    with torch.no_grad():
+        want = ref((x - 0.5) / 0.5)  # what EfficientNet-Lite was trained on
+        got = model.layer1.eval()((x - MEAN) / STD)  # what INSTR feeds
+    centre = (slice(None), slice(None), slice(8, -8), slice(8, -8))  # the zero-padded border differs
+    assert torch.allclose(got[centre], want[centre], atol=1e-3 * float(want.abs().max()))
+
+
+def test_wrong_preset_is_a_clear_error():
+    _imagenet_sd()
+    with pytest.raises(CheckpointError, match="lite_enet"):
+        load_imagenet_backbone(build_model("lite"), MEAN, STD)
+
+
+def test_frozen_levels_stay_fixed_while_the_rest_trains(tmp_path):
+    _imagenet_sd()
+    root = tmp_path / "set"
+    render_dataset(root, Camera.preset("rc_visard", 96, 64), "rc_visard", 1, 2, seed=5, workers=1, progress=False)
+    opts = TrainOptions(out=tmp_path / "run", data=root, preset=TINY_ENET, steps=3, batch_size=2, lr=1e-3,
+                        warmup=1, workers=0, save_every=3, progress=False, init="imagenet",
+                        freeze=("layer1", "layer2"), backbone_lr_scale=0.3)
+    train(opts)
+    trained = extract(safe_torch_load(tmp_path / "run" / "last.pt"))[0]
+    start = build_model(TINY_ENET)
+    load_imagenet_backbone(start, MEAN, STD)
+    init = start.state_dict()
+    for name in ("layer1", "layer2"):  # weights and BN running statistics untouched
+        assert all(torch.equal(trained[k], init[k]) for k in init if k.startswith(name + "."))
+    assert not torch.equal(trained["layer3._blocks.0._expand_conv.weight"], init["layer3._blocks.0._expand_conv.weight"])
+    assert not torch.equal(trained["query_embed.weight"], init["query_embed.weight"])
+    with pytest.raises(ValueError, match="no module"):
+        train(TrainOptions(out=tmp_path / "bad", data=root, preset=TINY_ENET, steps=1, workers=0, progress=False,
+                           freeze=("layer9",)))
