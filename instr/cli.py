@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import sys
 from pathlib import Path
 
@@ -57,8 +58,10 @@ def cmd_render(args: argparse.Namespace) -> int:
     else:
         camera = Camera.from_yaml(args.sensor).scaled(args.width, args.height)
         sensor = Path(args.sensor).stem
+    # This process has not ray-cast anything, so its workers may be forked (no per-worker imports).
+    fork = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
     n = render_dataset(Path(args.out), camera, sensor, args.surfaces, args.frames_per_surface, args.seed,
-                       split=args.split, workers=args.workers)
+                       split=args.split, workers=args.workers, start_method=fork)
     print(f"rendered {n} stereo pairs into {args.out}/{sensor}")
     return 0
 

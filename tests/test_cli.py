@@ -74,3 +74,16 @@ def test_bad_input_one_line_exit_2(pair_files, lite_checkpoint, case, needle):
     assert res.returncode == 2
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("instr: error:") and needle in lines[0], res.stderr
+
+
+def test_render_output_does_not_depend_on_workers(tmp_path):
+    """`instr render` forks its workers; the set must equal a single-process render byte for byte."""
+    args = ["--sensor", "zed", "--surfaces", "2", "--frames-per-surface", "2", "--seed", "3",
+            "--width", "160", "--height", "120"]
+    for workers in (1, 2):
+        res = run("render", "--out", tmp_path / f"w{workers}", *args, "--workers", workers)
+        assert res.returncode == 0, res.stderr[-500:]
+    one = sorted(p.relative_to(tmp_path / "w1") for p in (tmp_path / "w1").rglob("*") if p.is_file())
+    two = sorted(p.relative_to(tmp_path / "w2") for p in (tmp_path / "w2").rglob("*") if p.is_file())
+    assert one == two and len(one) == 1 + 4 * 4  # camera.yaml + left, right, gt, depth per frame
+    assert all((tmp_path / "w1" / p).read_bytes() == (tmp_path / "w2" / p).read_bytes() for p in one)

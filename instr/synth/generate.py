@@ -40,10 +40,14 @@ def _render_job(args: tuple) -> tuple:
 
 
 def render_dataset(root: Path, camera: Camera, sensor: str, surfaces: int, frames_per_surface: int,
-                   seed: int, split: str = "train", workers: int = 2, progress: bool = True) -> int:
+                   seed: int, split: str = "train", workers: int = 2, progress: bool = True,
+                   start_method: str = "spawn") -> int:
     """Render surfaces x frames into ROOT/<sensor>/surface_KK/..., writing camera.yaml; returns count.
 
-    Frame seeds are seed * 1_000_003 + index, so sets with different seeds never share a scene.
+    Frame seeds are seed * 1_000_003 + index, so sets with different seeds never share a scene, and
+    the output does not depend on the number of workers. start_method "fork" saves each worker the
+    ~2 s of imports, but only a process that has not ray-cast yet may fork (open3d's TBB threads do
+    not survive a fork); `instr render` is such a process.
     """
     write_camera(root, sensor, camera)
     jobs = []
@@ -53,7 +57,7 @@ def render_dataset(root: Path, camera: Camera, sensor: str, surfaces: int, frame
             jobs.append((str(root), sensor, f"surface_{s:02d}", f"{f:02d}", seed * 1_000_003 + index, camera, split))
     bar = tqdm(total=len(jobs), desc=f"render {sensor}", unit="pair", disable=not progress)
     if workers > 1:
-        with mp.get_context("spawn").Pool(workers) as pool:
+        with mp.get_context(start_method).Pool(workers) as pool:
             for _ in pool.imap_unordered(_render_job, jobs):
                 bar.update()
     else:
