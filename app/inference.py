@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import threading
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -9,6 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from instr.camera import Camera
+from instr.metrics import stios_scores
 from instr.postprocess import Instances, instances_from_logits
 from instr.predictor import Predictor
 
@@ -43,6 +45,19 @@ class PredictionBundle:
                 self._cache.clear()
             self._cache[key] = instances_from_logits(torch.from_numpy(self.logits[key[1]]), self.left.shape[:2],
                                                      score_threshold, with_masks=with_masks)
+        return self._cache[key]
+
+    def frame_scores(self, gt: np.ndarray, layer: int = -1) -> dict[str, float]:
+        """The STIOS protocol (sigmoid >= 0.5 per query at gt resolution) for one decoder layer,
+        memoised per (layer, gt content): threshold and display changes do not recompute it."""
+        import cv2
+
+        key = ("stios", layer % len(self.logits), hashlib.blake2b(np.ascontiguousarray(gt)).hexdigest())
+        if key not in self._cache:
+            h, w = gt.shape
+            probs = 1 / (1 + np.exp(-self.logits[key[1]]))
+            up = np.stack([cv2.resize(p, (w, h)) for p in probs]) >= 0.5
+            self._cache[key] = stios_scores(up, gt)
         return self._cache[key]
 
     def attention_maps(self, layer: int, head: int | None) -> np.ndarray:

@@ -11,7 +11,6 @@ import viser
 from instr.camera import CAMERA_PRESETS, Camera, CameraError
 from instr.correlation import max_disparity_for
 from instr.image_io import ImageError, decode_image
-from instr.metrics import stios_scores
 from instr.sgbm import sgbm_disparity
 
 from . import compose
@@ -273,12 +272,7 @@ class TabUI:
         ious = compose.matched_ious(inst, fr.gt) if fr.gt is not None else {}
         lines = [f"**{fr.label}** · {len(inst.scores)} instances · {b.latency_ms:.0f} ms"]
         if fr.gt is not None:
-            probs = 1 / (1 + np.exp(-b.logits[s.layer]))
-            import cv2
-
-            h, w = fr.gt.shape
-            up = np.stack([cv2.resize(p, (w, h)) for p in probs]) >= 0.5
-            sc = stios_scores(up, fr.gt)
+            sc = b.frame_scores(fr.gt, s.layer)
             lines.append(f"frame mIoU **{100 * sc['iou']:.1f}** · F1 **{100 * sc['f1']:.1f}**")
         self.metrics.content = "  \n".join(lines)
         for t in self.toggles:

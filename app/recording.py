@@ -9,6 +9,8 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
+
 from instr import rerun_log
 
 log = logging.getLogger(__name__)
@@ -79,8 +81,10 @@ class Recorder:
             inst = b.instances(0.5)
             rerun_log.log_instances(rec, inst.instances)
             rerun_log.log_depth(rec, b.depth)
-            pts, pix = b.camera.backproject(b.depth)
-            rerun_log.log_points(rec, pts[::4], b.left[pix[::4, 0], pix[::4, 1]])
+            grid = np.zeros(b.depth.shape, bool)
+            grid[::2, ::2] = True  # a quarter of the pixels, chosen before back-projecting
+            pts, pix = b.camera.backproject(b.depth, grid)
+            rerun_log.log_points(rec, pts, b.left[pix[:, 0], pix[:, 1]])
             for k in range(b.attention.shape[0]):
                 rerun_log.log_attention(rec, k, b.attention_maps(k, None))
             if fr.gt is not None:
