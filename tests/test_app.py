@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from app import compose
-from app.inference import ModelService
+from app.inference import ModelService, PredictionBundle
 from app.main import DEMO, build_server
 from app.scene_view import image_layout, pixel_from_ray
 from app.state import AppContext
@@ -66,6 +66,26 @@ def test_click_ray_maps_to_left_image_pixels():
     u, v = pixel_from_ray((cx - 0.25, cy + 0.1875, 2.0), (0, 0, -1), shape)
     assert u == pytest.approx(160, abs=1e-6) and v == pytest.approx(120, abs=1e-6)
     assert pixel_from_ray((50, 50, 1), (0, 0, -1), shape) is None
+
+
+def test_frame_scores_follow_the_protocol_and_are_memoised():
+    from instr.camera import Camera
+    from instr.metrics import stios_scores
+
+    gt = np.zeros((32, 48), np.uint8)
+    gt[4:12, 4:20], gt[16:28, 24:44] = 1, 2
+    logits = np.full((2, 3, 32, 48), -8.0, np.float32)
+    logits[:, 0][:, gt == 1] = 8.0  # query 0 finds object 1; query 1 finds half of object 2
+    logits[:, 1, 16:28, 24:34] = 8.0
+    b = PredictionBundle(np.zeros((32, 48, 3), np.uint8), np.zeros((32, 48, 3), np.uint8), Camera.preset("zed", 48, 32),
+                         logits, np.zeros((2, 1, 3, 1, 1), np.float32), np.zeros((32, 48)), np.zeros((32, 48)), 1.0)
+    sc = b.frame_scores(gt, -1)
+    want = stios_scores(1 / (1 + np.exp(-logits[1])) >= 0.5, gt)
+    assert sc["iou"] == pytest.approx(want["iou"]) and 0.5 < sc["iou"] < 1
+    assert b.frame_scores(gt, 1) is sc  # same layer and gt: no recomputation
+    gt2 = gt.copy()
+    gt2[16:28, 34:44] = 0  # an edited gt is scored afresh
+    assert b.frame_scores(gt2, 1)["iou"] == pytest.approx(1.0, abs=1e-6)
 
 
 def test_gallery_and_overlays_shapes(stereo_pair):
