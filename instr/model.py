@@ -34,6 +34,24 @@ class CorrReduction(nn.Module):
         return F.relu(self.norm(self.conv(x)))
 
 
+class CorrInjection(nn.Module):
+    """The pretrained-backbone counterpart of CorrReduction: a 1x1 conv (with bias) from l2_cat =
+    [left2, corr2] to the next level's width, initialised to pass left2 through unchanged and the
+    correlation not at all, so pretrained stride-16 blocks start from the input they were trained on
+    and learn how much correlation to mix in. (B, Cin, H, W) -> (B, Cout, H, W), Cout <= Cin."""
+
+    def __init__(self, cin: int, cout: int):
+        super().__init__()
+        self.conv = nn.Conv2d(cin, cout, 1)
+        with torch.no_grad():
+            self.conv.weight.zero_()
+            self.conv.weight[:, :cout, 0, 0] = torch.eye(cout)
+            self.conv.bias.zero_()
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.conv(x)
+
+
 @dataclass
 class INSTROutput:
     """What one forward pass returns.

@@ -18,7 +18,7 @@ from .backbone import BLOCKS, make_stage, make_stem_stage
 from .correlation import SubpixelCorrelation
 from .efficientnet import LEVEL_CHANNELS, make_levels
 from .heads import FPNDecoder
-from .model import INSTR, CorrReduction
+from .model import INSTR, CorrInjection, CorrReduction
 from .transformer import Transformer
 
 PRESETS: dict[str, dict[str, Any]] = {
@@ -74,8 +74,9 @@ PRESETS: dict[str, dict[str, Any]] = {
         "disparity_scale": 10.0,
     },
     # lite with EfficientNet-Lite0 levels, so training can start from ImageNet features
-    # (instr train --init imagenet); the stride-8 features pass the correlation reduction (40 ch) into
-    # the pretrained stride-16 blocks.
+    # (instr train --init imagenet); [left2, corr2] enter the pretrained stride-16 blocks through a
+    # 1x1 conv initialised to the identity on left2 (CorrInjection), so they first see what they
+    # were trained on.
     "lite_enet": {
         "input_size": [192, 256],
         "backbone": "efficientnet_lite0",
@@ -128,7 +129,8 @@ def build_model(preset: str | dict[str, Any] = "paper", corr_method: str | None 
     """Build an INSTR from a preset name or config dict; corr_method overrides the preset's."""
     cfg = get_config(preset)
     corr_method = corr_method or cfg.get("corr_method", "shift")
-    if cfg.get("backbone") == "efficientnet_lite0":
+    pretrained_levels = cfg.get("backbone") == "efficientnet_lite0"
+    if pretrained_levels:
         layer1, layer2, layer3, layer4 = make_levels()
         c1, c2, c3, c4 = LEVEL_CHANNELS
         if cfg["reduction"] != c2:
@@ -153,7 +155,7 @@ def build_model(preset: str | dict[str, Any] = "paper", corr_method: str | None 
     gn = tuple(cfg["gn_groups"])
     return INSTR(
         layer1=layer1, layer2=layer2, corr_layer1=corr1, corr_layer2=corr2,
-        corr_reduction=CorrReduction(l2_dim, red), layer3=layer3, layer4=layer4,
+        corr_reduction=(CorrInjection if pretrained_levels else CorrReduction)(l2_dim, red), layer3=layer3, layer4=layer4,
         backbone_reduction=nn.Conv2d(c4, d, 1), transformer=transformer,
         num_queries=cfg["num_queries"],
         query_decoder=FPNDecoder(d, fpn_dims, cfg["context_dim"], gn, cfg.get("first_kernel", 3)),

@@ -9,10 +9,11 @@ import torch
 from instr.camera import Camera
 from instr.checkpoint import CheckpointError, extract, safe_torch_load
 from instr.efficientnet import (
-    EfficientLevel,
     imagenet_checkpoint,
     imagenet_state_for_levels,
     load_imagenet_backbone,
+    make_levels,
+    unit_scale_levels,
 )
 from instr.predictor import MEAN, STD
 from instr.presets import build_model, get_config
@@ -42,21 +43,46 @@ def test_key_mapping_covers_the_whole_backbone():
     assert torch.equal(mapped["layer3._blocks.0._expand_conv.weight"], sd["_blocks.5._expand_conv.weight"])
 
 
-def test_normalisation_fold_reproduces_the_original_stem():
+def _levels(sd: dict[str, torch.Tensor]) -> torch.nn.Module:
+    net = torch.nn.Module()
+    for i, level in enumerate(make_levels()):
+        net.add_module(f"layer{i + 1}", level)
+    net.load_state_dict(imagenet_state_for_levels(sd))
+    return net.eval()
+
+
+def _per_channel_factor(want: torch.Tensor, got: torch.Tensor) -> torch.Tensor:
+    return (want * got).sum((0, 2, 3)) / (got * got).sum((0, 2, 3))
+
+
+def test_unit_scale_reparametrisation_is_exact_up_to_a_factor_per_channel():
     sd = _imagenet_sd()
-    ref = EfficientLevel(0, 3, stem=True).eval()
-    ref.load_state_dict({k: v for k, v in sd.items()
-                         if k.startswith(("_conv_stem", "_bn0")) or
-                         (k.startswith("_blocks.") and int(k.split(".")[1]) < 3)})
-    model = build_model("lite_enet")
-    assert load_imagenet_backbone(model, MEAN, STD) == len(model.layer1.state_dict()) + sum(
-        len(getattr(model, n).state_dict()) for n in ("layer2", "layer3", "layer4"))
-    x = torch.rand(1, 3, 128, 128)
+    ref, unit = _levels(sd), _levels(unit_scale_levels(sd))
+    want = got = torch.rand(1, 3, 128, 128) * 2 - 1
     with torch.no_grad():
-        want = ref((x - 0.5) / 0.5)  # what EfficientNet-Lite was trained on
-        got = model.layer1.eval()((x - MEAN) / STD)  # what INSTR feeds
-    centre = (slice(None), slice(None), slice(8, -8), slice(8, -8))  # the zero-padded border differs
-    assert torch.allclose(got[centre], want[centre], atol=1e-3 * float(want.abs().max()))
+        for name in ("layer1", "layer2", "layer3", "layer4"):
+            want, got = getattr(ref, name)(want), getattr(unit, name)(got)
+            k = _per_channel_factor(want, got)
+            assert (k > 0).all()
+            assert torch.allclose(got * k.view(1, -1, 1, 1), want, atol=1e-4 * float(want.abs().max())), name
+            rms = float(got.pow(2).mean().sqrt())
+            assert 0.3 < rms < 3, (name, rms)
+    assert float(ref.layer1(torch.rand(1, 3, 64, 64)).pow(2).mean().sqrt()) > 3  # the original scale
+
+
+def test_loaded_stem_sees_instr_input_as_efficientnet_input():
+    """The normalisation fold: INSTR's (x - mean) / std input gives the features EfficientNet-Lite
+    computes from (x - 0.5) / 0.5 (away from the zero-padded border)."""
+    sd = _imagenet_sd()
+    unit = _levels(unit_scale_levels(sd))
+    model = build_model("lite_enet")
+    assert load_imagenet_backbone(model, MEAN, STD) == len(unit.state_dict())
+    x = torch.rand(1, 3, 256, 256)
+    with torch.no_grad():
+        want = unit.layer1((x - 0.5) / 0.5)
+        got = model.layer1.eval()((x - MEAN) / STD)
+    centre = (slice(None), slice(None), slice(16, -16), slice(16, -16))
+    assert torch.allclose(got[centre], want[centre], atol=1e-4 * float(want.abs().max()))
 
 
 def test_wrong_preset_is_a_clear_error():
@@ -84,3 +110,10 @@ def test_frozen_levels_stay_fixed_while_the_rest_trains(tmp_path):
     with pytest.raises(ValueError, match="no module"):
         train(TrainOptions(out=tmp_path / "bad", data=root, preset=TINY_ENET, steps=1, workers=0, progress=False,
                            freeze=("layer9",)))
+
+
+def test_correlation_injection_starts_as_the_identity_on_left_features():
+    model = build_model("lite_enet")
+    l2_cat = torch.randn(2, 40 + 12, 6, 8)
+    with torch.no_grad():
+        assert torch.equal(model.corr_reduction(l2_cat), l2_cat[:, :40])
