@@ -70,6 +70,9 @@ class EfficientLevel(nn.Module):
             self._conv_stem = nn.Conv2d(3, 32, 3, 2, 1, bias=False)
             self._bn0 = nn.BatchNorm2d(32, eps=BN_EPS)
         self._blocks = nn.ModuleList(MBConv(*spec) for spec in _block_specs()[first:last])
+        # Depthwise and 1x1 convs run ~15% faster end to end on CPU with channels-last weights
+        # (measured on the lite_enet predictor); load_state_dict keeps the layout.
+        self.to(memory_format=torch.channels_last)
 
     def forward(self, x: Tensor) -> Tensor:
         if self.stem:
