@@ -153,7 +153,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--val-data")
     tr.add_argument("--val-every", type=int, default=1000)
     tr.add_argument("--save-every", type=int, default=200)
-    tr.add_argument("--init", help="initial weights (fine-tuning), or 'imagenet' for the lite_enet backbone")
+    tr.add_argument("--init", help="initial weights (fine-tuning), or 'imagenet' (lite preset: EfficientNet-Lite0 levels)")
     tr.add_argument("--freeze", default="", help="comma-separated modules to keep fixed, e.g. layer1,layer2")
     tr.add_argument("--backbone-lr-scale", type=float, default=1.0, help="lr multiplier of layer1-4")
     tr.add_argument("--device", default="cpu")

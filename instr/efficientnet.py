@@ -71,7 +71,7 @@ class EfficientLevel(nn.Module):
             self._bn0 = nn.BatchNorm2d(32, eps=BN_EPS)
         self._blocks = nn.ModuleList(MBConv(*spec) for spec in _block_specs()[first:last])
         # Depthwise and 1x1 convs run ~15% faster end to end on CPU with channels-last weights
-        # (measured on the lite_enet predictor); load_state_dict keeps the layout.
+        # (measured on the lite predictor); load_state_dict keeps the layout.
         self.to(memory_format=torch.channels_last)
 
     def forward(self, x: Tensor) -> Tensor:
@@ -171,7 +171,7 @@ def load_imagenet_backbone(model: nn.Module, mean: Tensor, std: Tensor, path: Pa
     missing = sorted(wanted - mapped.keys())
     wrong = [k for k in mapped if k not in own or own[k].shape != mapped[k].shape]
     if missing or wrong:
-        raise CheckpointError(f"ImageNet backbone does not fit (use --preset lite_enet): missing {missing[:3]}, "
+        raise CheckpointError(f"ImageNet backbone does not fit (the lite preset has it): missing {missing[:3]}, "
                               f"unexpected {wrong[:3]}")
     model.load_state_dict(mapped, strict=False)
     return len(mapped)

@@ -3,7 +3,10 @@
 ``paper`` is the published architecture exactly (loads the released checkpoint strictly).
 ``lite`` keeps every concept (shared backbone, sub-pixel correlation at two levels, transformer with
 expanded cross-attention, mask and disparity FPN decoders) but is small, takes any input size that
-is a multiple of 32, and is meant to be trained on a CPU.
+is a multiple of 32, and is meant to be trained on a CPU: its backbone levels are EfficientNet-Lite0,
+so training starts from ImageNet features (``instr train --init imagenet``); it is what ships.
+``lite_scratch`` is the same head on small BasicBlock ResNet levels trained from scratch (the first
+shipped model; kept so its checkpoints and the comparison stay reproducible).
 """
 
 from __future__ import annotations
@@ -49,7 +52,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         # amplifies rounding (~30x per axial block), so only this reproduces the fixtures.
         "corr_method": "grid",
     },
-    "lite": {
+    "lite_scratch": {
         "input_size": [192, 256],
         "block": "basic",
         "stem_width": 24,
@@ -73,11 +76,10 @@ PRESETS: dict[str, dict[str, Any]] = {
         "first_kernel": 1,
         "disparity_scale": 10.0,
     },
-    # lite with EfficientNet-Lite0 levels, so training can start from ImageNet features
-    # (instr train --init imagenet); [left2, corr2] enter the pretrained stride-16 blocks through a
-    # 1x1 conv initialised to the identity on left2 (CorrInjection), so they first see what they
-    # were trained on.
-    "lite_enet": {
+    # EfficientNet-Lite0 levels, so training can start from ImageNet features (instr train --init
+    # imagenet); [left2, corr2] enter the pretrained stride-16 blocks through a 1x1 conv initialised
+    # to the identity on left2 (CorrInjection), so they first see what they were trained on.
+    "lite": {
         "input_size": [192, 256],
         "backbone": "efficientnet_lite0",
         "corr": [
@@ -134,7 +136,7 @@ def build_model(preset: str | dict[str, Any] = "paper", corr_method: str | None 
         layer1, layer2, layer3, layer4 = make_levels()
         c1, c2, c3, c4 = LEVEL_CHANNELS
         if cfg["reduction"] != c2:
-            raise ValueError(f"lite_enet needs reduction == {c2}: the pretrained stride-16 blocks take {c2} channels")
+            raise ValueError(f"the EfficientNet backbone needs reduction == {c2} (the stride-16 blocks take {c2} channels)")
     else:
         block = BLOCKS[cfg["block"]]
         p1, p2 = cfg["stage_planes"]

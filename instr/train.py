@@ -45,7 +45,7 @@ class TrainOptions:
     val_every: int = 1000
     val_frames: int = 48
     save_every: int = 200
-    init: Path | str | None = None  # start from these weights (fine-tuning), or "imagenet" (lite_enet)
+    init: Path | str | None = None  # start from these weights (fine-tuning), or "imagenet" (lite preset)
     freeze: tuple[str, ...] = ()  # top-level modules kept fixed, BN included (e.g. layer1, layer2)
     backbone_lr_scale: float = 1.0  # lr multiplier of the trainable layer1-4 parameters
     device: str = "cpu"

@@ -20,7 +20,7 @@ from instr.presets import build_model, get_config
 from instr.synth.generate import render_dataset
 from instr.train import TrainOptions, train
 
-TINY_ENET = {**get_config("lite_enet"), "input_size": [64, 96]}
+TINY_ENET = {**get_config("lite"), "input_size": [64, 96]}
 
 
 def _imagenet_sd() -> dict[str, torch.Tensor]:
@@ -34,7 +34,7 @@ def _imagenet_sd() -> dict[str, torch.Tensor]:
 def test_key_mapping_covers_the_whole_backbone():
     sd = _imagenet_sd()
     mapped = imagenet_state_for_levels(sd)
-    model = build_model("lite_enet")
+    model = build_model("lite")
     own = model.state_dict()
     backbone = {k for k in own if k.split(".")[0] in ("layer1", "layer2", "layer3", "layer4")}
     assert set(mapped) == backbone
@@ -75,7 +75,7 @@ def test_loaded_stem_sees_instr_input_as_efficientnet_input():
     computes from (x - 0.5) / 0.5 (away from the zero-padded border)."""
     sd = _imagenet_sd()
     unit = _levels(unit_scale_levels(sd))
-    model = build_model("lite_enet")
+    model = build_model("lite")
     assert load_imagenet_backbone(model, MEAN, STD) == len(unit.state_dict())
     x = torch.rand(1, 3, 256, 256)
     with torch.no_grad():
@@ -87,8 +87,8 @@ def test_loaded_stem_sees_instr_input_as_efficientnet_input():
 
 def test_wrong_preset_is_a_clear_error():
     _imagenet_sd()
-    with pytest.raises(CheckpointError, match="lite_enet"):
-        load_imagenet_backbone(build_model("lite"), MEAN, STD)
+    with pytest.raises(CheckpointError, match="lite preset"):
+        load_imagenet_backbone(build_model("lite_scratch"), MEAN, STD)
 
 
 def test_frozen_levels_stay_fixed_while_the_rest_trains(tmp_path):
@@ -113,7 +113,7 @@ def test_frozen_levels_stay_fixed_while_the_rest_trains(tmp_path):
 
 
 def test_correlation_injection_starts_as_the_identity_on_left_features():
-    model = build_model("lite_enet")
+    model = build_model("lite")
     l2_cat = torch.randn(2, 40 + 12, 6, 8)
     with torch.no_grad():
         assert torch.equal(model.corr_reduction(l2_cat), l2_cat[:, :40])
