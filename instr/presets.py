@@ -24,6 +24,26 @@ from .heads import FPNDecoder
 from .model import INSTR, CorrInjection, CorrReduction
 from .transformer import Transformer
 
+# What both lite presets share: input size, correlation, transformer and decoders.
+_LITE_HEAD: dict[str, Any] = {
+    "input_size": [192, 256],
+    "corr": [  # per level: reduced channels, c_c, d_max at the training camera (level pixels)
+        {"reduced": 16, "channels": 24, "d_max": 24.0},
+        {"reduced": 16, "channels": 12, "d_max": 12.0},
+    ],
+    "d_model": 128,
+    "nhead": 8,
+    "enc_layers": 3,
+    "dec_layers": 3,
+    "dim_feedforward": 512,
+    "dropout": 0.1,
+    "num_queries": 15,
+    "context_dim": 64,
+    "gn_groups": [8, 8, 8, 4, 2],
+    "first_kernel": 1,
+    "disparity_scale": 10.0,
+}
+
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": {
         "input_size": [480, 640],  # (H, W) the network runs at; fixed by the axial kernels
@@ -53,51 +73,21 @@ PRESETS: dict[str, dict[str, Any]] = {
         "corr_method": "grid",
     },
     "lite_scratch": {
-        "input_size": [192, 256],
         "block": "basic",
         "stem_width": 24,
         "stage_planes": [24, 48],
         "stage_blocks": [2, 2],
-        "corr": [
-            {"reduced": 16, "channels": 24, "d_max": 24.0},
-            {"reduced": 16, "channels": 12, "d_max": 12.0},
-        ],
         "reduction": 96,
         "deep": {"type": "basic", "planes": [128, 192], "blocks": [2, 2]},
-        "d_model": 128,
-        "nhead": 8,
-        "enc_layers": 3,
-        "dec_layers": 3,
-        "dim_feedforward": 512,
-        "dropout": 0.1,
-        "num_queries": 15,
-        "context_dim": 64,
-        "gn_groups": [8, 8, 8, 4, 2],
-        "first_kernel": 1,
-        "disparity_scale": 10.0,
+        **_LITE_HEAD,
     },
     # EfficientNet-Lite0 levels, so training can start from ImageNet features (instr train --init
     # imagenet); [left2, corr2] enter the pretrained stride-16 blocks through a 1x1 conv initialised
     # to the identity on left2 (CorrInjection), so they first see what they were trained on.
     "lite": {
-        "input_size": [192, 256],
         "backbone": "efficientnet_lite0",
-        "corr": [
-            {"reduced": 16, "channels": 24, "d_max": 24.0},
-            {"reduced": 16, "channels": 12, "d_max": 12.0},
-        ],
         "reduction": 40,
-        "d_model": 128,
-        "nhead": 8,
-        "enc_layers": 3,
-        "dec_layers": 3,
-        "dim_feedforward": 512,
-        "dropout": 0.1,
-        "num_queries": 15,
-        "context_dim": 64,
-        "gn_groups": [8, 8, 8, 4, 2],
-        "first_kernel": 1,
-        "disparity_scale": 10.0,
+        **_LITE_HEAD,
     },
 }
 
