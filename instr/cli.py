@@ -67,15 +67,20 @@ def cmd_render(args: argparse.Namespace) -> int:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from .train import TrainOptions, train
+    from .train import RECIPES, TrainOptions, train
 
+    recipe = RECIPES.get(args.preset, RECIPES["paper"])  # explicit options win over the preset's recipe
+    init = args.init or recipe["init"]
+    freeze = recipe["freeze"] if args.freeze is None else tuple(n for n in args.freeze.split(",") if n)
     opts = TrainOptions(out=Path(args.out), data=Path(args.data) if args.data else None, preset=args.preset,
-                        steps=args.steps, batch_size=args.batch_size, lr=args.lr, disp_weight=args.disp_weight,
+                        steps=args.steps, batch_size=args.batch_size, lr=args.lr,
+                        disp_weight=recipe["disp_weight"] if args.disp_weight is None else args.disp_weight,
                         workers=args.workers,
                         seed=args.seed, val_data=Path(args.val_data) if args.val_data else None,
                         val_every=args.val_every, save_every=args.save_every,
-                        init=args.init if args.init in (None, "imagenet") else Path(args.init),
-                        freeze=tuple(n for n in args.freeze.split(",") if n), backbone_lr_scale=args.backbone_lr_scale,
+                        init=None if init == "none" else init if init == "imagenet" else Path(init), freeze=freeze,
+                        backbone_lr_scale=recipe["backbone_lr_scale"] if args.backbone_lr_scale is None
+                        else args.backbone_lr_scale,
                         device=args.device, threads=args.threads)
     path = train(opts)
     print(f"checkpoint: {path}")
@@ -147,15 +152,15 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--steps", type=int, default=10000)
     tr.add_argument("--batch-size", type=int, default=8)
     tr.add_argument("--lr", type=float, default=3e-4)
-    tr.add_argument("--disp-weight", type=float, default=1.0, help="weight of the disparity Huber loss")
+    tr.add_argument("--disp-weight", type=float, help="weight of the disparity Huber loss (recipe: 0.1 lite, 1 paper)")
     tr.add_argument("--workers", type=int, default=1)
     tr.add_argument("--seed", type=int, default=0)
     tr.add_argument("--val-data")
     tr.add_argument("--val-every", type=int, default=1000)
     tr.add_argument("--save-every", type=int, default=200)
-    tr.add_argument("--init", help="initial weights (fine-tuning), or 'imagenet' (lite preset: EfficientNet-Lite0 levels)")
-    tr.add_argument("--freeze", default="", help="comma-separated modules to keep fixed, e.g. layer1,layer2")
-    tr.add_argument("--backbone-lr-scale", type=float, default=1.0, help="lr multiplier of layer1-4")
+    tr.add_argument("--init", help="a checkpoint to fine-tune, 'imagenet' or 'none' (recipe: imagenet for lite)")
+    tr.add_argument("--freeze", help="comma-separated modules kept fixed ('' for none; recipe: layer1,layer2 for lite)")
+    tr.add_argument("--backbone-lr-scale", type=float, help="lr multiplier of layer1-4 (recipe: 0.3 for lite)")
     tr.add_argument("--device", default="cpu")
     tr.add_argument("--threads", type=int, default=0)
     tr.set_defaults(func=cmd_train)

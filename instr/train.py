@@ -53,6 +53,15 @@ class TrainOptions:
     progress: bool = True
 
 
+# How each preset's shipped weights were trained; `instr train` fills in what the command line leaves
+# open, so `instr train --out runs/x` reproduces the recipe. "none" means from random weights.
+RECIPES: dict[str, dict] = {
+    "lite": {"init": "imagenet", "freeze": ("layer1", "layer2"), "backbone_lr_scale": 0.3, "disp_weight": 0.1},
+    "lite_scratch": {"init": "none", "freeze": (), "backbone_lr_scale": 1.0, "disp_weight": 0.1},
+    "paper": {"init": "none", "freeze": (), "backbone_lr_scale": 1.0, "disp_weight": 1.0},
+}
+
+
 def _dist_setup(device: str) -> tuple[int, int]:
     if "WORLD_SIZE" not in os.environ or int(os.environ["WORLD_SIZE"]) == 1:
         return 0, 1
