@@ -75,6 +75,12 @@ class EfficientLevel(nn.Module):
         self.to(memory_format=torch.channels_last)
 
     def forward(self, x: Tensor) -> Tensor:
+        # Always fp32, also under bf16 autocast: depthwise convs gain nothing from AMX, and their bf16
+        # rounding changed ~1% of instance pixels (99.0% -> 99.9% bf16/fp32 agreement, measured).
+        with torch.autocast(x.device.type, enabled=False):
+            return self._levels(x.float())
+
+    def _levels(self, x: Tensor) -> Tensor:
         if self.stem:
             x = nn.functional.relu6(self._bn0(self._conv_stem(x)))
         for block in self._blocks:
