@@ -79,13 +79,13 @@ def lr_at(step: int, opts: TrainOptions) -> float:
 
 
 @torch.no_grad()
-def validate(model: torch.nn.Module, root: Path, size: tuple[int, int], frames: int,
-             frozen: tuple[str, ...] = ()) -> dict[str, float]:
-    """STIOS-protocol mIoU / F1 (percent) on the first ``frames`` labelled frames of a folder."""
+def validate(model: torch.nn.Module, root: Path, size: tuple[int, int], frames: int) -> dict[str, float]:
+    """STIOS-protocol mIoU / F1 (percent) on the first ``frames`` labelled frames of a folder.
+    Every module's train/eval mode is restored afterwards (frozen levels stay in eval mode)."""
     ds = StiosDataset(root)
     refs = [f for f in ds.frames if f.gt is not None]
     idx = np.linspace(0, len(refs) - 1, min(frames, len(refs))).astype(int)
-    was_training = model.training
+    modes = [(m, m.training) for m in model.modules()]
     model.eval()
     ious, f1s = [], []
     for i in idx:
@@ -97,8 +97,8 @@ def validate(model: torch.nn.Module, root: Path, size: tuple[int, int], frames: 
         s = stios_scores((logits >= 0).numpy(), fr.gt)
         ious.append(s["iou"])
         f1s.append(s["f1"])
-    if was_training:
-        set_train_mode(model, frozen)
+    for m, mode in modes:
+        m.training = mode
     return {"miou": 100 * float(np.mean(ious)), "f1": 100 * float(np.mean(f1s)), "frames": len(idx)}
 
 
@@ -208,8 +208,7 @@ def train(opts: TrainOptions) -> Path:
         bar.set_postfix(loss=f"{rec['loss']:.3f}", mask=f"{rec['mask']:.3f}", disp=f"{rec['disp']:.3f}")
         bar.update()
         if rank == 0 and opts.val_data and (step % opts.val_every == 0 or step == opts.steps):
-            rec.update({f"val_{k}": v for k, v in validate(model, opts.val_data, size, opts.val_frames,
-                                                                   opts.freeze).items()})
+            rec.update({f"val_{k}": v for k, v in validate(model, opts.val_data, size, opts.val_frames).items()})
             tqdm.write(f"step {step}: val mIoU {rec['val_miou']:.1f} F1 {rec['val_f1']:.1f}")
         history.append(rec)
         if rank == 0 and (step % opts.save_every == 0 or step == opts.steps):

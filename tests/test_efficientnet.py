@@ -117,3 +117,16 @@ def test_correlation_injection_starts_as_the_identity_on_left_features():
     l2_cat = torch.randn(2, 40 + 12, 6, 8)
     with torch.no_grad():
         assert torch.equal(model.corr_reduction(l2_cat), l2_cat[:, :40])
+
+
+def test_validation_restores_every_module_mode(tmp_path):
+    from instr.train import set_train_mode, validate
+
+    render_dataset(tmp_path, Camera.preset("zed", 96, 64), "zed", 1, 2, seed=4, workers=1, progress=False)
+    model = build_model(TINY_ENET)
+    set_train_mode(model, ("layer1", "layer2"))
+    before = {name: m.training for name, m in model.named_modules()}
+    res = validate(model, tmp_path, (64, 96), 2)
+    assert res["frames"] == 2 and 0 <= res["miou"] <= 100
+    assert {name: m.training for name, m in model.named_modules()} == before
+    assert not model.layer1.training and model.transformer.training
