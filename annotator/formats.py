@@ -28,7 +28,8 @@ def ycb_labels() -> dict[int, str]:
 
 def frame_paths(surface_dir: Path, name: str) -> dict[str, Path]:
     return {"gt": surface_dir / "gt" / f"{name}.png", "state": surface_dir / STATE_DIR / f"{name}.npz",
-            "labels": surface_dir / "labels.json", "lock": surface_dir / STATE_DIR / f"{name}.lock"}
+            "labels": surface_dir / "labels" / f"{name}.json", "legacy_labels": surface_dir / "labels.json",
+            "lock": surface_dir / STATE_DIR / f"{name}.lock"}
 
 
 # ------------------------------------------------------------------------------ labels.json

@@ -6,71 +6,82 @@ so a kill at any moment leaves at least the previous committed state readable.
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
-import time
-import uuid
 from pathlib import Path
 
 import numpy as np
 
-from instr.stios import atomic_write_bytes
-
 from .document import Document, Edit
 from .formats import frame_paths, load_state, read_labels, read_stios, save_state, write_labels, write_stios
 
-LOCK_STALE_S = 30.0  # a lock not refreshed for this long belongs to a closed or killed tab
-
 
 class FrameLockedError(RuntimeError):
-    """Another tab holds this frame."""
+    """Another tab or process holds this frame."""
 
 
 class FrameLock:
-    """A lock file naming its owner and refreshed while held; stale locks are taken over."""
+    """An exclusive ``flock`` on the frame's lock file. The kernel drops it when the holding process
+    dies (SIGKILL included), so a dead process never blocks a frame; two tabs of one server conflict
+    too, since flock locks belong to an open file, not to a process. The file is never deleted
+    (deleting a locked path would let two holders lock two different files)."""
 
-    def __init__(self, path: Path, owner: str):
-        self.path, self.owner = path, owner
+    def __init__(self, path: Path, who: str = ""):
+        self.path, self.who = path, who or f"pid {os.getpid()}"
+        self._fd: int | None = None
 
-    def _read(self) -> dict | None:
-        try:
-            return json.loads(self.path.read_text())
-        except (OSError, ValueError):
-            return None
+    @property
+    def held(self) -> bool:
+        return self._fd is not None
 
     def acquire(self) -> None:
-        cur = self._read()
-        if cur and cur.get("owner") != self.owner and time.time() - cur.get("time", 0) < LOCK_STALE_S:
-            raise FrameLockedError(f"frame is open for editing in another tab ({cur.get('who', 'unknown')})")
-        self.refresh()
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            try:
+                holder = json.loads(os.pread(fd, 4096, 0) or b"{}").get("who", "unknown")
+            except ValueError:
+                holder = "unknown"
+            os.close(fd)
+            raise FrameLockedError(f"frame is open for editing in another tab ({holder})") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, json.dumps({"who": self.who}).encode(), 0)
+        self._fd = fd
 
     def check(self) -> None:
-        """Before writing: refuse if another tab has taken the frame over (our lock went stale)."""
-        cur = self._read()
-        if cur and cur.get("owner") != self.owner and time.time() - cur.get("time", 0) < LOCK_STALE_S:
-            raise FrameLockedError("another tab took this frame over; reopen it to continue")
-
-    def refresh(self) -> None:
-        atomic_write_bytes(self.path, json.dumps({"owner": self.owner, "time": time.time(),
-                                                  "who": f"pid {os.getpid()}"}).encode())
+        """Before writing: refuse unless this session still holds the frame."""
+        if self._fd is None:
+            raise FrameLockedError("this frame was closed here; reopen it to continue")
 
     def release(self) -> None:
-        cur = self._read()
-        if cur and cur.get("owner") == self.owner:
-            self.path.unlink(missing_ok=True)
+        if self._fd is not None:
+            fcntl.flock(self._fd, fcntl.LOCK_UN)
+            os.close(self._fd)
+            self._fd = None
 
 
 class FrameSession:
     """Resumes from the saved state, else existing gt, else an empty document."""
 
-    def __init__(self, surface_dir: Path, name: str, shape: tuple[int, int], owner: str | None = None,
-                 scheme: str = "ycb"):
+    def __init__(self, surface_dir: Path, name: str, shape: tuple[int, int], who: str = "", scheme: str = "ycb"):
         self.paths = frame_paths(Path(surface_dir), name)
         self.name = name
-        self.owner = owner or uuid.uuid4().hex
-        self.lock = FrameLock(self.paths["lock"], self.owner)
+        self.lock = FrameLock(self.paths["lock"], who)
         self.lock.acquire()
-        self.labels = read_labels(self.paths["labels"])
+        try:
+            self._load(shape, scheme)
+        except BaseException:
+            self.lock.release()
+            raise
+
+    def _load(self, shape: tuple[int, int], scheme: str) -> None:
+        # names are per frame (labels/NN.json); a surface-wide labels.json of older versions is read
+        # for frames that have no file of their own
+        self.labels = read_labels(self.paths["labels"]) if self.paths["labels"].is_file() else \
+            read_labels(self.paths["legacy_labels"])
         self.scheme = scheme
         if self.paths["state"].is_file():
             self.doc = load_state(self.paths["state"])
@@ -89,11 +100,10 @@ class FrameSession:
         save_state(self.paths["state"], self.doc)
         write_stios(self.paths["gt"], self.doc)
         labels = {i.id: i.label for i in self.doc.instances}
-        if labels != {k: v for k, v in self.labels.items() if k in labels} or self.scheme == "custom":
-            self.labels.update(labels)
-            write_labels(self.paths["labels"], self.labels, self.scheme)
+        if labels != self.labels or not self.paths["labels"].is_file():
+            write_labels(self.paths["labels"], labels, self.scheme)
+            self.labels = labels
         self.saved_revision = self.doc.revision
-        self.lock.refresh()
         return edit
 
     def close(self) -> None:

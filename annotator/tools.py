@@ -71,26 +71,58 @@ def snap_to_superpixels(region: np.ndarray, labels: np.ndarray, min_fraction: fl
     return keep[labels]
 
 
-def superpixel_at(labels: np.ndarray, col: int, row: int) -> np.ndarray:
-    return labels == labels[int(row), int(col)]
+def superpixel_at(labels: np.ndarray, col: float, row: float) -> np.ndarray:
+    return labels == labels[int(round(row)), int(round(col))]
 
 
-def stereo_fill(disparity: np.ndarray, seed: tuple[int, int], max_step: float = 0.6,
-                max_total: float = 8.0, limit: np.ndarray | None = None) -> np.ndarray:
-    """Grow a region from a (col, row) seed across neighbours whose disparity changes by at most
-    ``max_step`` px per pixel and stays within ``max_total`` px of the seed (an object surface is
-    smooth in disparity; its silhouette against the table is a jump). OpenCV flood fill, then the
-    seed's connected component of the pixels within range."""
+def stereo_fill(disparity: np.ndarray, seed: tuple[float, float], image: np.ndarray | None = None,
+                max_step: float = 0.6, max_total: float = 8.0, color_tol: float | None = None,
+                limit: np.ndarray | None = None) -> np.ndarray:
+    """The region around a (col, row) seed that is one smooth surface in disparity and, with an
+    image and ``color_tol``, close to the seed's colour.
+
+    A pixel belongs when its disparity is within ``max_total`` px of the seed's (or unknown: 0/NaN,
+    SGBM's holes), it is not across a jump of more than ``max_step`` px from a 4-neighbour (the pixel
+    of such a pair farther from the seed's disparity becomes a wall: an object's silhouette against
+    the table is a jump), its CIELAB distance to the seed's 5x5 mean colour is at most ``color_tol``,
+    and ``limit`` allows it. Returns the seed's 4-connected component of those pixels."""
     h, w = disparity.shape
-    c0, r0 = int(seed[0]), int(seed[1])
-    if not (0 <= r0 < h and 0 <= c0 < w) or not np.isfinite(disparity[r0, c0]):
+    c0, r0 = int(round(seed[0])), int(round(seed[1]))
+    if not (0 <= r0 < h and 0 <= c0 < w):
         return np.zeros((h, w), bool)
-    d = np.nan_to_num(disparity.astype(np.float32), nan=-1e6)
-    allowed = np.abs(d - d[r0, c0]) <= max_total
+    d = np.nan_to_num(disparity.astype(np.float32), nan=0.0)
+    valid = d > 0
+    d0 = None
+    for rad in (2, 6, 12, max(16, w // 50)):  # the seed's disparity: the nearest valid pixels (SGBM has holes)
+        patch = d[max(0, r0 - rad):r0 + rad + 1, max(0, c0 - rad):c0 + rad + 1]
+        if (patch > 0).sum() >= 3:
+            d0 = float(np.median(patch[patch > 0]))
+            break
+    if d0 is None:  # no disparity around the seed: the colour alone decides (the caller bounds the area)
+        if image is None or color_tol is None:
+            return np.zeros((h, w), bool)
+        d0 = 0.0
+        valid = np.zeros((h, w), bool)
+    allowed = ~valid | (np.abs(d - d0) <= max_total)
+    far = np.abs(d - d0)
+    for axis in (0, 1):  # walls at disparity jumps between valid neighbours
+        a = [slice(None)] * 2
+        b = [slice(None)] * 2
+        a[axis], b[axis] = slice(0, -1), slice(1, None)
+        a, b = tuple(a), tuple(b)
+        jump = valid[a] & valid[b] & (np.abs(d[a] - d[b]) > max_step)
+        wall_a, wall_b = np.zeros_like(allowed), np.zeros_like(allowed)
+        wall_a[a] = jump & (far[a] >= far[b])
+        wall_b[b] = jump & (far[b] > far[a])
+        allowed &= ~(wall_a | wall_b)
+    if image is not None and color_tol is not None:
+        lab = cv2.cvtColor(image, cv2.COLOR_RGB2LAB).astype(np.float32)
+        lab[..., 0] *= 100 / 255  # OpenCV's 8-bit L is 0..255; a and b are offset by 128 only
+        ref = lab[max(0, r0 - 2):r0 + 3, max(0, c0 - 2):c0 + 3].reshape(-1, 3).mean(0)
+        allowed &= np.linalg.norm(lab - ref, axis=2) <= color_tol
     if limit is not None:
         allowed &= limit.astype(bool)
-    d = np.where(allowed, d, np.float32(-1e6))  # out-of-range pixels become walls
-    mask = np.zeros((h + 2, w + 2), np.uint8)
-    cv2.floodFill(d, mask, (c0, r0), 0, loDiff=max_step, upDiff=max_step,
-                  flags=4 | cv2.FLOODFILL_MASK_ONLY | (1 << 8))
-    return mask[1:-1, 1:-1].astype(bool) & allowed
+    if not allowed[r0, c0]:
+        return np.zeros((h, w), bool)
+    _, labels = cv2.connectedComponents(allowed.astype(np.uint8), connectivity=4)
+    return labels == labels[r0, c0]

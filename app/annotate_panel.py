@@ -1,5 +1,10 @@
 """Annotate mode: label the left image with polygons, brush/eraser, GrabCut, superpixels, stereo fill
-and INSTR pre-labels. All mask logic lives in annotator/; this file only wires viser to it."""
+and INSTR pre-labels. All mask logic lives in annotator/; this file builds the panel and opens frames;
+pointer input is in ``annotate_input``, buttons in ``annotate_actions``.
+
+Scene tree: /annotate/image (the left image with labels, as on disk), /annotate/vertices,
+/annotate/polygon, /annotate/stroke (work in progress, no image push).
+"""
 
 from __future__ import annotations
 
@@ -9,17 +14,29 @@ from dataclasses import dataclass, field
 import numpy as np
 import viser
 
-from annotator import tools
 from annotator.document import AnnotationError
-from annotator.formats import read_stios, write_coco, ycb_labels
+from annotator.formats import read_stios, ycb_labels
 from annotator.session import FrameLockedError, FrameSession
 from instr.palette import PALETTE
 
+from . import annotate_actions, annotate_input
+from .image_plane import ImagePlane, aim_camera, fit_camera
 from .panels import notify_error
-from .scene_view import IMAGE_W, image_layout, pixel_from_ray, pixel_from_world, place_camera
 from .state import AppContext
 
-TOOLS = ["brush", "eraser", "polygon", "grabcut box", "grabcut clicks", "superpixel", "stereo fill", "select"]
+TOOL_HINTS = {
+    "brush": "drag over the image to paint the selected instance (width: Brush size)",
+    "eraser": "drag over the image to erase the selected instance's pixels",
+    "polygon": "click to place vertices, drag a vertex to move it, then press 'Commit polygon'",
+    "grabcut box": "drag a box around one object: GrabCut cuts the object out of the box",
+    "grabcut clicks": "click on the object (more clicks, more hints), then press 'GrabCut from clicks'",
+    "superpixel": "click a superpixel to add it to the selected instance",
+    "stereo fill": "click an object: its smooth-disparity, similar-colour surface is previewed in cyan; "
+                   "'Accept fill' adds it",
+    "select": "click a labelled object to select its instance",
+}
+TOOLS = list(TOOL_HINTS)
+PREVIEW_COLOR = np.array([0, 255, 255], np.float32)
 
 
 @dataclass
@@ -27,14 +44,17 @@ class AnnotateState:
     session: FrameSession | None = None
     left: np.ndarray | None = None
     right: np.ndarray | None = None
-    disparity: np.ndarray | None = None
+    plane: ImagePlane | None = None
+    disparity: np.ndarray | None = None  # SGBM, for the stereo fill (computed on first use)
     prelabels: list[np.ndarray] = field(default_factory=list)
     superpixels: np.ndarray | None = None
     polygon: list[tuple[float, float]] = field(default_factory=list)
     stroke: list[tuple[float, float]] = field(default_factory=list)
     drag_vertex: int | None = None
     clicks: list[tuple[float, float]] = field(default_factory=list)  # GrabCut foreground clicks
+    preview: np.ndarray | None = None  # a stereo fill waiting for Accept / Discard
     read_only: bool = False
+    readonly_doc: object | None = None
 
 
 class AnnotateUI:
@@ -47,31 +67,40 @@ class AnnotateUI:
         self.surface = gui.add_dropdown("Surface", self.ds.surfaces(self.sensor.value))
         self.frame = gui.add_dropdown("Frame", ["-"])
         self.tool = gui.add_dropdown("Tool", TOOLS, initial_value="brush")
+        self.hint = gui.add_markdown(f"*{TOOL_HINTS['brush']}*")
         self.size = gui.add_slider("Brush size (px)", 1, 60, 1, 8)
         self.opacity = gui.add_slider("Opacity", 0.1, 1.0, 0.05, 0.5)
+        self.overwrite = gui.add_checkbox("Paint over other instances", False,
+                                          hint="off: tools only take unlabelled pixels and the selected instance's own")
         with gui.add_folder("Instances"):
             self.current = gui.add_dropdown("Selected", ["-"])
             self.label_scheme = gui.add_dropdown("Labels", ["YCB (STIOS)", "custom"], initial_value="YCB (STIOS)")
             self.ycb = gui.add_dropdown("YCB object", [f"{i}: {n}" for i, n in ycb_labels().items()])
             self.custom = gui.add_text("Custom label", "object")
-            add = gui.add_button("Add instance")
-            rename = gui.add_button("Rename selected")
-            order = gui.add_button_group("Z-order", ["Bring forward", "Send back"])
-            delete = gui.add_button("Delete selected", color="red")
+            buttons = {"add": gui.add_button("Add instance"), "rename": gui.add_button("Rename selected"),
+                       "order": gui.add_button_group("Z-order", ["Bring forward", "Send back"]),
+                       "delete": gui.add_button("Delete selected", color="red")}
         with gui.add_folder("Polygon"):
-            close_poly = gui.add_button("Commit polygon")
-            poly_edit = gui.add_button_group("Vertices", ["Delete last", "Clear"])
+            buttons["close_poly"] = gui.add_button("Commit polygon")
+            buttons["poly_edit"] = gui.add_button_group("Vertices", ["Delete last", "Clear"])
         with gui.add_folder("Click-to-segment"):
-            run_grabcut = gui.add_button("GrabCut from clicks")
-            snap = gui.add_button("Snap selected to superpixels")
+            buttons["grabcut"] = gui.add_button("GrabCut from clicks")
+            buttons["snap"] = gui.add_button("Snap selected to superpixels")
+        with gui.add_folder("Stereo fill"):
+            self.fill_step = gui.add_slider("Max disparity step (px)", 0.1, 3.0, 0.1, 0.4)
+            self.fill_range = gui.add_slider("Max disparity range (px)", 1.0, 40.0, 0.5, 4.0)
+            self.fill_color = gui.add_slider("Colour tolerance (ΔE)", 5.0, 100.0, 1.0, 20.0)
+            self.fill_area = gui.add_slider("Max area (% of frame)", 1.0, 50.0, 1.0, 15.0)
+            buttons["fill"] = gui.add_button_group("Preview", ["Accept fill", "Discard"])
         with gui.add_folder("INSTR pre-label"):
             self.pre_sel = gui.add_dropdown("Predicted instance", ["-"])
-            pre_buttons = gui.add_button_group("Accept", ["Selected", "All"])
-        history = gui.add_button_group("History", ["Undo", "Redo"])
-        coco = gui.add_button("Export COCO JSON")
+            buttons["prelabel"] = gui.add_button_group("Accept", ["Selected", "All"])
+        buttons["history"] = gui.add_button_group("History", ["Undo", "Redo"])
+        buttons["coco"] = gui.add_button("Export COCO JSON")
         self.status = gui.add_markdown("")
-        self._wire(add, rename, order, delete, close_poly, poly_edit, pre_buttons, history, coco)
-        self._wire_segment(run_grabcut, snap)
+        annotate_actions.wire(self, buttons)
+        self.tool.on_update(lambda _: self._tool_changed())
+        client.scene.on_click()(annotate_input.on_click(self))
         self._fill_frames()
 
     # ---------------------------------------------------------------------------- frames
@@ -83,27 +112,34 @@ class AnnotateUI:
         else:
             self.open_frame()
 
+    def surfaces_changed(self) -> None:
+        self.surface.options = self.ds.surfaces(self.sensor.value)
+        self.surface.value = self.surface.options[0]
+        self._fill_frames()
+
     def open_frame(self) -> None:
         ref = self.ds.find(f"{self.sensor.value}/{self.surface.value}/{self.frame.value}")
         fr = self.ds.load(ref)
-        if self.s.session is not None:
-            self.s.session.close()
-        self.s = AnnotateState(left=fr.left, right=fr.right)
-        surface_dir = ref.left.parent.parent
+        self.close()
+        shape = fr.left.shape[:2]
+        self.s = AnnotateState(left=fr.left, right=fr.right, plane=ImagePlane((0.0, 0.0), 1.0, shape))
         try:
-            self.s.session = FrameSession(surface_dir, ref.name, fr.left.shape[:2],
+            self.s.session = FrameSession(ref.left.parent.parent, ref.name, shape, who=f"tab {self.client.client_id}",
                                           scheme="custom" if self.label_scheme.value == "custom" else "ycb")
         except FrameLockedError as exc:
             self.s.read_only = True
             self.client.add_notification("Read-only", str(exc), color="yellow", auto_close_seconds=10.0)
-            self.s.session = None
-            self._readonly_doc = read_stios(ref.gt) if ref.gt else None
-        h, w = fr.left.shape[:2]
-        cx, cy = image_layout(h / w)["left"]
-        place_camera(self.client, (cx, cy, 1.1), (cx, cy, 0.0))
+            self.s.readonly_doc = read_stios(ref.gt) if ref.gt else None
+        aim_camera(self.client, lambda: fit_camera(self.client, self.s.plane.bounds), 30.0)
         self._predict(fr)
         self.redraw()
-        self._fill_instances()
+        self.fill_instances()
+
+    def close(self) -> None:
+        """Release the frame (its lock); called on frame change, disconnect and shutdown."""
+        if self.s.session is not None:
+            self.s.session.close()
+            self.s.session = None
 
     def _predict(self, fr) -> None:
         try:
@@ -111,7 +147,6 @@ class AnnotateUI:
         except Exception as exc:
             notify_error(self.client, "INSTR pre-label unavailable", exc)
             return
-        self.s.disparity = b.disparity
         inst = b.instances(0.5, with_masks=True)
         self.s.prelabels = list(inst.masks)
         self.pre_sel.options = ["-"] + [f"{k + 1} (score {sc:.2f})" for k, sc in enumerate(inst.scores)]
@@ -129,7 +164,7 @@ class AnnotateUI:
             raise AnnotationError("add or select an instance first")
         return int(v.split(":")[0])
 
-    def _fill_instances(self, select: int | None = None) -> None:
+    def fill_instances(self, select: int | None = None) -> None:
         if self.s.session is None:
             self.current.options = ["-"]
             return
@@ -138,9 +173,25 @@ class AnnotateUI:
         if select is not None:
             self.current.value = next(o for o in opts if o.startswith(f"{select}:"))
 
+    def region_for(self, iid: int, region: np.ndarray) -> np.ndarray:
+        """A tool's region, less other instances' pixels unless the user paints over them."""
+        if self.overwrite.value:
+            return region
+        others = np.zeros(region.shape, bool)
+        for inst in self.doc.instances:
+            if inst.id != iid:
+                others |= inst.mask
+        return region & ~others
+
+    def paint(self, region: np.ndarray, tool: str, erase: bool = False) -> None:
+        iid = self.selected()
+        self.commit(self.doc.paint(iid, region if erase else self.region_for(iid, region), erase=erase, tool=tool), tool)
+
     def commit(self, edit, tool: str) -> None:
         """Save at once (atomic), refresh the overlay, log the edit."""
         if edit is None:
+            self.status.content = f"{tool}: nothing changed"
+            self.redraw()
             return
         self.s.session.commit(edit)
         if self.ctx.recorder is not None:
@@ -157,241 +208,53 @@ class AnnotateUI:
                 notify_error(self.client, "Annotation", exc)
         return run
 
+    def _tool_changed(self) -> None:
+        self.hint.content = f"*{TOOL_HINTS[self.tool.value]}*"
+        self.s.stroke = []
+        self.draw_pending()
+
     # ---------------------------------------------------------------------------- drawing
     def overlay(self) -> np.ndarray:
         img = self.s.left.astype(np.float32)
-        doc = self.s.session.doc if self.s.session else getattr(self, "_readonly_doc", None)
+        doc = self.s.session.doc if self.s.session else self.s.readonly_doc
         if doc is not None:
             flat = doc.flatten()
             fg = flat > 0
             a = self.opacity.value
             img[fg] = (1 - a) * img[fg] + a * PALETTE[flat[fg]]
+        if self.s.preview is not None:
+            p = self.s.preview
+            img[p] = 0.45 * img[p] + 0.55 * PREVIEW_COLOR
         return img.clip(0, 255).astype(np.uint8)
 
-    def _world(self, u: float, v: float) -> tuple[float, float, float]:
-        h, w = self.s.left.shape[:2]
-        cx, cy = image_layout(h / w)["left"]
-        return (cx - IMAGE_W / 2 + u / w * IMAGE_W, cy + IMAGE_W * h / w / 2 - v / h * IMAGE_W * h / w, 0.002)
-
     def redraw(self) -> None:
-        h, w = self.s.left.shape[:2]
-        cx, cy = image_layout(h / w)["left"]
         with self.client.atomic():
-            img = self.client.scene.add_image("/annotate/image", self.overlay(), IMAGE_W, IMAGE_W * h / w,
-                                              format="jpeg", jpeg_quality=85, position=(cx, cy, 0.0))
-            img.on_click(self._on_click)
-            img.on_drag("left")(self._on_drag)
+            img = self.s.plane.show(self.client.scene, "/annotate/image", self.overlay(), jpeg_quality=90)
+            img.on_drag("left")(annotate_input.on_drag(self))
             self.draw_pending()
 
     def draw_pending(self) -> None:
         """In-progress polygon vertices and brush strokes as light scene nodes (no image push)."""
+        scene, plane = self.client.scene, self.s.plane
         pts = self.s.polygon
         if pts:
-            world = np.array([self._world(u, v) for u, v in pts], np.float32)
-            self.client.scene.add_point_cloud("/annotate/vertices", world, (255, 255, 0), point_size=0.012)
+            world = np.array([plane.world_from_pixel(u, v, 0.002) for u, v in pts], np.float32)
+            scene.add_point_cloud("/annotate/vertices", world, (255, 255, 0), point_size=0.012)
             segs = np.stack([world, np.roll(world, -1, 0)], 1) if len(world) > 2 else np.stack([world[:-1], world[1:]], 1)
             if len(segs):
-                self.client.scene.add_line_segments("/annotate/polygon", segs, (255, 255, 0), line_width=2.0)
+                scene.add_line_segments("/annotate/polygon", segs, (255, 255, 0), thickness=2.0, thickness_units="screen")
         else:
-            self.client.scene.add_frame("/annotate/vertices", show_axes=False, visible=False)
-            self.client.scene.add_frame("/annotate/polygon", show_axes=False, visible=False)
+            scene.add_frame("/annotate/vertices", show_axes=False, visible=False)
+            scene.add_frame("/annotate/polygon", show_axes=False, visible=False)
         if len(self.s.stroke) > 1:
-            world = np.array([self._world(u, v) for u, v in self.s.stroke], np.float32)
-            color = (255, 80, 80) if self.tool.value == "eraser" else (80, 255, 80)
-            self.client.scene.add_line_segments("/annotate/stroke", np.stack([world[:-1], world[1:]], 1), color,
-                                                line_width=max(2.0, self.size.value / 2))
+            world = np.array([plane.world_from_pixel(u, v, 0.002) for u, v in self.s.stroke], np.float32)
+            if self.tool.value == "grabcut box":
+                (x0, y0, z), (x1, y1, _) = world[0], world[-1]
+                corners = np.array([(x0, y0, z), (x1, y0, z), (x1, y1, z), (x0, y1, z)], np.float32)
+                segs, color = np.stack([corners, np.roll(corners, -1, 0)], 1), (255, 255, 0)
+            else:
+                segs = np.stack([world[:-1], world[1:]], 1)
+                color = (255, 80, 80) if self.tool.value == "eraser" else (80, 255, 80)
+            scene.add_line_segments("/annotate/stroke", segs, color, thickness=max(2.0, self.size.value / 2), thickness_units="screen")
         else:
-            self.client.scene.add_frame("/annotate/stroke", show_axes=False, visible=False)
-
-    # ---------------------------------------------------------------------------- events
-    def _on_click(self, event) -> None:
-        px = pixel_from_ray(event.ray_origin, event.ray_direction, self.s.left.shape[:2])
-        if px is not None:
-            self.guarded(self.click_at)(px)
-
-    def click_at(self, px: tuple[float, float]) -> None:
-        """A click in image pixels (col, row), also the entry point for server-side tests."""
-        tool, (u, v) = self.tool.value, px
-        shape = self.s.left.shape[:2]
-        if tool == "polygon":
-            self.s.polygon.append((u, v))
-            self.draw_pending()
-        elif tool == "grabcut clicks":
-            self.s.clicks.append((u, v))
-            self.s.polygon = []
-            self.status.content = f"{len(self.s.clicks)} foreground clicks; press 'GrabCut from clicks'"
-        elif tool == "select":
-            iid = self.doc.instance_at(int(v), int(u))
-            if iid is not None:
-                self._fill_instances(select=iid)
-        elif tool == "superpixel":
-            if self.s.superpixels is None:
-                self.s.superpixels = tools.superpixels(self.s.left)
-            self.commit(self.doc.paint(self.selected(), tools.superpixel_at(self.s.superpixels, u, v),
-                                       tool="superpixel"), "superpixel")
-        elif tool == "stereo fill":
-            if self.s.disparity is None:
-                raise AnnotationError("no INSTR disparity for this frame")
-            region = tools.stereo_fill(self.s.disparity, (u, v), max_step=0.5 * shape[1] / 640)
-            self.commit(self.doc.paint(self.selected(), region, tool="stereo fill"), "stereo fill")
-        elif tool in ("brush", "eraser"):
-            self.stroke([(u, v)])
-
-    def _on_drag(self, event) -> None:
-        px = pixel_from_world(event.end_position, self.s.left.shape[:2])
-        self.guarded(self.drag_at)(event.phase, px, pixel_from_world(event.start_position, self.s.left.shape[:2]))
-
-    def drag_at(self, phase: str, px, start=None) -> None:
-        tool = self.tool.value
-        if tool == "polygon":
-            self._drag_vertex(phase, px, start)
-            return
-        if phase == "start":
-            self.s.stroke = [p for p in (start, px) if p is not None]
-        elif px is not None:
-            self.s.stroke.append(px)
-        if phase != "end":
-            self.draw_pending()
-            return
-        pts, self.s.stroke = self.s.stroke, []
-        if tool == "grabcut box" and len(pts) >= 2:
-            (u0, v0), (u1, v1) = pts[0], pts[-1]
-            region = tools.grabcut_region(self.s.left, (u0, v0, u1, v1))
-            self.commit(self.doc.paint(self.selected(), region, tool="grabcut"), "grabcut")
-        elif tool in ("brush", "eraser") and pts:
-            self.stroke(pts)
-        self.draw_pending()
-
-    def _drag_vertex(self, phase: str, px, start) -> None:
-        if phase == "start" and start is not None and self.s.polygon:
-            d = [np.hypot(u - start[0], v - start[1]) for u, v in self.s.polygon]
-            i = int(np.argmin(d))
-            self.s.drag_vertex = i if d[i] < 12 else None
-        if self.s.drag_vertex is not None and px is not None:
-            self.s.polygon[self.s.drag_vertex] = px
-            self.draw_pending()
-        if phase == "end":
-            self.s.drag_vertex = None
-
-    def stroke(self, pts: list[tuple[float, float]]) -> None:
-        erase = self.tool.value == "eraser"
-        region = tools.stroke_region(self.s.left.shape[:2], pts, self.size.value / 2)
-        self.commit(self.doc.paint(self.selected(), region, erase=erase, tool="eraser" if erase else "brush"),
-                    "eraser" if erase else "brush")
-
-    # ----------------------------------------------------------------------------- wiring
-    def _wire(self, add, rename, order, delete, close_poly, poly_edit, pre_buttons, history, coco) -> None:
-        self.sensor.on_update(lambda _: self._surfaces())
-        self.surface.on_update(lambda _: self._fill_frames())
-        self.frame.on_update(lambda _: self.guarded(self.open_frame)())
-        self.opacity.on_update(lambda _: self.redraw())
-
-        def label_for_new() -> tuple[str, int | None]:
-            if self.label_scheme.value == "custom":
-                return self.custom.value, None
-            i = int(self.ycb.value.split(":")[0])
-            return ycb_labels()[i], i
-
-        @add.on_click
-        def _(_) -> None:
-            def go():
-                label, iid = label_for_new()
-                inst = self.doc.add_instance(label, iid)
-                self.s.session.commit()
-                self._fill_instances(select=inst.id)
-            self.guarded(go)()
-
-        rename.on_click(lambda _: self.guarded(lambda: (self.doc.rename(self.selected(), label_for_new()[0]),
-                                                        self.s.session.commit(),
-                                                        self._fill_instances(select=self.selected())))())
-
-        @order.on_click
-        def _(event) -> None:
-            def go():
-                iid = self.selected()
-                self.doc.move(iid, 1 if event.target.value == "Bring forward" else -1)
-                self.s.session.commit()
-                self._fill_instances(select=iid)
-                self.redraw()
-            self.guarded(go)()
-
-        delete.on_click(lambda _: self.guarded(lambda: (self.doc.delete_instance(self.selected()),
-                                                        self.s.session.commit(), self._fill_instances(),
-                                                        self.redraw()))())
-
-        @close_poly.on_click
-        def _(_) -> None:
-            def go():
-                region = tools.polygon_region(self.s.left.shape[:2], self.s.polygon)
-                self.s.polygon = []
-                self.commit(self.doc.paint(self.selected(), region, tool="polygon"), "polygon")
-                self.draw_pending()
-            self.guarded(go)()
-
-        @poly_edit.on_click
-        def _(event) -> None:
-            if event.target.value == "Clear":
-                self.s.polygon = []
-            elif self.s.polygon:
-                self.s.polygon.pop()
-            self.draw_pending()
-
-        @pre_buttons.on_click
-        def _(event) -> None:
-            def go():
-                masks = self.s.prelabels if event.target.value == "All" else (
-                    [] if self.pre_sel.value == "-" else [self.s.prelabels[int(self.pre_sel.value.split()[0]) - 1]])
-                last = None
-                for m in masks:
-                    inst = self.doc.add_instance("instr prediction")
-                    last = self.doc.set_mask(inst.id, m, tool="prelabel")
-                self.commit(last, "prelabel")
-                self._fill_instances()
-            self.guarded(go)()
-
-        @history.on_click
-        def _(event) -> None:
-            def go():
-                e = self.doc.undo() if event.target.value == "Undo" else self.doc.redo()
-                if e is not None:
-                    self.s.session.commit(e)
-                    self._fill_instances()
-                    self.redraw()
-            self.guarded(go)()
-
-        @coco.on_click
-        def _(_) -> None:
-            def go():
-                path = self.s.session.paths["gt"].parent.parent / "coco" / f"{self.s.session.name}.json"
-                write_coco(path, self.doc, f"left_rgb/{self.s.session.name}.png")
-                self.status.content = f"wrote {path}"
-            self.guarded(go)()
-
-    def _wire_segment(self, run_grabcut, snap) -> None:
-        @run_grabcut.on_click
-        def _(_) -> None:
-            def go():
-                if not self.s.clicks:
-                    raise AnnotationError("click on the object with the 'grabcut clicks' tool first")
-                pts = np.array(self.s.clicks)
-                pad = 40
-                box = (pts[:, 0].min() - pad, pts[:, 1].min() - pad, pts[:, 0].max() + pad, pts[:, 1].max() + pad)
-                region = tools.grabcut_region(self.s.left, box, fg_points=[tuple(p) for p in pts])
-                self.s.clicks = []
-                self.commit(self.doc.paint(self.selected(), region, tool="grabcut"), "grabcut")
-            self.guarded(go)()
-
-        @snap.on_click
-        def _(_) -> None:
-            def go():
-                if self.s.superpixels is None:
-                    self.s.superpixels = tools.superpixels(self.s.left)
-                iid = self.selected()
-                snapped = tools.snap_to_superpixels(self.doc.get(iid).mask, self.s.superpixels)
-                self.commit(self.doc.set_mask(iid, snapped, tool="snap"), "snap")
-            self.guarded(go)()
-
-    def _surfaces(self) -> None:
-        self.surface.options = self.ds.surfaces(self.sensor.value)
-        self.surface.value = self.surface.options[0]
-        self._fill_frames()
+            scene.add_frame("/annotate/stroke", show_axes=False, visible=False)

@@ -30,13 +30,60 @@ def instance_overlay(left: np.ndarray, inst: Instances, opacity: float, hidden: 
     return out.clip(0, 255).astype(np.uint8)
 
 
+ERROR_COLORS = {"false positive": (255, 60, 60), "false negative": (60, 120, 255), "true positive": (60, 200, 60)}
+
+
 def error_overlay(left: np.ndarray, pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
-    """False-positive pixels (predicted object on background) red, false negatives blue."""
+    """False-positive pixels (predicted object on background) red, false negatives blue, true
+    positives tinted green over the darkened image (colours: ``ERROR_COLORS``)."""
     out = (left.astype(np.float32) * 0.5).astype(np.uint8)
-    out[(pred > 0) & (gt == 0)] = (255, 60, 60)
-    out[(gt > 0) & (pred == 0)] = (60, 120, 255)
-    out[(gt > 0) & (pred > 0)] = (out[(gt > 0) & (pred > 0)] * 0.6 + np.array([60, 200, 60]) * 0.4).astype(np.uint8)
+    out[(pred > 0) & (gt == 0)] = ERROR_COLORS["false positive"]
+    out[(gt > 0) & (pred == 0)] = ERROR_COLORS["false negative"]
+    tp = (gt > 0) & (pred > 0)
+    out[tp] = (out[tp] * 0.6 + np.array(ERROR_COLORS["true positive"]) * 0.4).astype(np.uint8)
     return out
+
+
+def _text(img: np.ndarray, text: str, org: tuple[int, int], scale: float = 0.9) -> None:
+    cv2.putText(img, text, org, cv2.FONT_HERSHEY_SIMPLEX, scale, (20, 20, 20), 2, cv2.LINE_AA)
+
+
+def error_legend(width: int = 600, height: int = 40) -> np.ndarray:
+    """Swatches and names of the error overlay's colours, on white."""
+    out = np.full((height, width, 3), 255, np.uint8)
+    x = 4
+    for name, color in ERROR_COLORS.items():
+        cv2.rectangle(out, (x, 8), (x + 28, height - 8), color, -1)
+        _text(out, name, (x + 36, height - 13), 0.7)
+        x += width // 3
+    return out
+
+
+def colorbar(vmin: float, vmax: float, unit: str, width: int = 560, height: int = 72, ticks: int = 5) -> np.ndarray:
+    """The map colour scale from ``vmin`` to ``vmax`` with tick values and the unit, on white."""
+    out = np.full((height, width, 3), 255, np.uint8)
+    ramp = np.linspace(vmin, vmax, width - 20, dtype=np.float32)[None].repeat(26, 0)
+    out[4:30, 10:width - 10] = colorize(ramp, vmin, vmax)
+    digits = 2 if abs(vmax - vmin) < 5 else (1 if abs(vmax - vmin) < 50 else 0)
+    for k in range(ticks):
+        x = 10 + int(round(k / (ticks - 1) * (width - 21)))
+        cv2.line(out, (x, 30), (x, 38), (20, 20, 20), 2)
+        label = f"{vmin + k / (ticks - 1) * (vmax - vmin):.{digits}f}" + (f" {unit}" if k == ticks - 1 else "")
+        (tw, _), _ = cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, 0.75, 2)
+        _text(out, label, (int(np.clip(x - tw // 2, 0, width - tw)), 64), 0.75)
+    return out
+
+
+def fit_into(image: np.ndarray, shape: tuple[int, int], width: int = 1024) -> np.ndarray:
+    """``image`` scaled to fit, centred on a dark canvas with the aspect of ``shape`` (h, w)."""
+    h = int(round(width * shape[0] / shape[1]))
+    canvas = np.full((h, width, 3), 30, np.uint8)
+    s = min(width / image.shape[1], h / image.shape[0])
+    nw, nh = max(1, int(image.shape[1] * s)), max(1, int(image.shape[0] * s))
+    small = cv2.resize(image, (nw, nh), interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR)
+    y0, x0 = (h - nh) // 2, (width - nw) // 2
+    canvas[y0:y0 + nh, x0:x0 + nw] = small
+    return canvas
 
 
 def attention_overlay(left: np.ndarray, attn: np.ndarray, opacity: float = 0.6) -> np.ndarray:
@@ -48,7 +95,7 @@ def attention_overlay(left: np.ndarray, attn: np.ndarray, opacity: float = 0.6) 
 
 
 def attention_gallery(left: np.ndarray, maps: np.ndarray, active: set[int], cols: int = 5,
-                      tile_w: int = 128) -> np.ndarray:
+                      tile_w: int = 192) -> np.ndarray:
     """All queries side by side (Q tiles), each labelled with its query id; queries that produced
     an instance get a frame in their instance colour, so one sees which query found which object."""
     q = maps.shape[0]
@@ -61,7 +108,7 @@ def attention_gallery(left: np.ndarray, maps: np.ndarray, active: set[int], cols
         tile = attention_overlay(small, maps[i], 0.7)
         if i in active:
             cv2.rectangle(tile, (0, 0), (tile_w - 1, tile_h - 1), tuple(int(c) for c in PALETTE[i + 1]), 3)
-        cv2.putText(tile, str(i), (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
+        cv2.putText(tile, str(i), (6, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.7, (255, 255, 255), 2, cv2.LINE_AA)
         r, c = divmod(i, cols)
         canvas[r * (tile_h + 4) + 2: r * (tile_h + 4) + 2 + tile_h, c * (tile_w + 4) + 2: c * (tile_w + 4) + 2 + tile_w] = tile
     return canvas

@@ -60,6 +60,22 @@ class PredictionBundle:
             self._cache[key] = stios_scores(up, gt)
         return self._cache[key]
 
+    def shown_scores(self, gt: np.ndarray, score_threshold: float, layer: int = -1) -> dict[str, float]:
+        """The protocol's figures for what is on screen: the instances kept by the score threshold
+        (exclusive masks at the input size; gt resized nearest if it differs), memoised."""
+        import cv2
+
+        inst = self.instances(score_threshold, layer)
+        key = ("shown", round(float(score_threshold), 4), layer % len(self.logits),
+               hashlib.blake2b(np.ascontiguousarray(gt)).hexdigest())
+        if key not in self._cache:
+            ids = inst.instances
+            if ids.shape != gt.shape:
+                ids = cv2.resize(ids, (gt.shape[1], gt.shape[0]), interpolation=cv2.INTER_NEAREST)
+            masks = ids[None] == np.arange(1, max(len(inst.scores), 1) + 1, dtype=ids.dtype)[:, None, None]
+            self._cache[key] = stios_scores(masks, gt)  # nothing shown: one empty mask
+        return self._cache[key]
+
     def attention_maps(self, layer: int, head: int | None) -> np.ndarray:
         """(Q, th, tw) head mean or one head."""
         a = self.attention[layer]
@@ -91,6 +107,10 @@ class ModelService:
                 attention=np.stack([a[0].numpy() for a in out.attention]),
                 disparity=p.disparity(), depth=p.depth(), latency_ms=p.latency_ms,
             )
+
+    def shutdown(self) -> None:
+        """No new work; a prediction that is running finishes on its own thread."""
+        self._pool.shutdown(wait=False, cancel_futures=True)
 
     def submit(self, left: np.ndarray, right: np.ndarray, camera: Camera) -> Future:
         return self._pool.submit(self.predict, left, right, camera)

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import signal
 import sys
-import time
+import threading
 from pathlib import Path
 
 import viser
@@ -53,11 +55,16 @@ def add_recording_controls(client: viser.ClientHandle, recorder: Recorder) -> No
 def build_server(ctx: AppContext, host: str = "127.0.0.1", port: int = 8080) -> tuple[viser.ViserServer, dict]:
     """A server whose every new tab gets its own ClientState and panels. Returns (server, tabs)."""
     server = viser.ViserServer(host=host, port=port, label="INSTR", verbose=False)
+    # +y up from the start: a new client that switches its up direction after connecting turns its
+    # camera with it, which would undo the 2-D view's framing
+    server.scene.set_up_direction("+y")
+    server.initial_camera.up = (0.0, 1.0, 0.0)
+    server.initial_camera.position = (0.0, -0.9, 5.0)
+    server.initial_camera.look_at = (0.0, -0.9, 0.0)
     tabs: dict[int, TabUI] = {}
 
     @server.on_client_connect
     def _(client: viser.ClientHandle) -> None:
-        client.scene.set_up_direction("+y")
         if ctx.annotate_root is not None:
             from .annotate_panel import AnnotateUI
 
@@ -70,7 +77,9 @@ def build_server(ctx: AppContext, host: str = "127.0.0.1", port: int = 8080) -> 
 
     @server.on_client_disconnect
     def _(client: viser.ClientHandle) -> None:
-        tabs.pop(client.client_id, None)
+        ui = tabs.pop(client.client_id, None)
+        if ui is not None and hasattr(ui, "close"):
+            ui.close()  # an annotator tab releases its frame lock
 
     return server, tabs
 
@@ -118,17 +127,30 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"rerun viewer stream: {ctx.recorder.url}", flush=True)
         except Exception as exc:  # recording is optional: report, go on
             print(f"instr-app: warning: recording disabled ({exc})", file=sys.stderr)
-    server, _ = build_server(ctx, args.host, args.port)
+    server, tabs = build_server(ctx, args.host, args.port)
     print(f"INSTR app on http://{args.host}:{server.get_port()}", flush=True)
-    try:
-        while True:
-            time.sleep(3600)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        if ctx.recorder is not None:
-            ctx.recorder.close()
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    stop.wait()
+    shutdown(server, tabs, ctx)
     return 0
+
+
+def shutdown(server: viser.ViserServer, tabs: dict, ctx: AppContext) -> None:
+    """Ctrl-C or SIGTERM: release every frame lock, close the recording with its footer, stop serving,
+    and leave quietly. Worker threads still running (viser's, the model's) are not waited for: their
+    late callbacks would only report that the server has gone."""
+    for ui in list(tabs.values()):
+        if hasattr(ui, "close"):
+            ui.close()
+    if ctx.recorder is not None:
+        ctx.recorder.close()
+    ctx.service.shutdown()
+    print("instr-app: stopped", flush=True)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)  # skip interpreter teardown while daemon threads may still hold callbacks
 
 
 if __name__ == "__main__":

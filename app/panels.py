@@ -2,10 +2,8 @@
 
 from __future__ import annotations
 
-import io
 import threading
 
-import numpy as np
 import viser
 
 from instr.camera import CAMERA_PRESETS, Camera, CameraError
@@ -72,8 +70,8 @@ class TabUI:
                                           initial_value=str(n_layers - 1))
             self.head = gui.add_dropdown("Head", ["mean", *[str(i) for i in range(8)]], initial_value="mean")
             self.query = gui.add_slider("Query", 0, q - 1, 1, 0)
-            self.gallery = gui.add_image(np.zeros((8, 8, 3), np.uint8), label="All queries (framed = found an object)",
-                                         format="jpeg")
+            gui.add_markdown("The 2-D view shows the chosen query over the left image (top right) and every "
+                             "query's map (bottom right; framed in its instance colour where it found an object).")
 
         with tabs.add_tab("3D", viser.Icon.CUBE):
             self.mode = gui.add_button_group("View", ["2D", "3D"])
@@ -126,7 +124,7 @@ class TabUI:
         def _(event) -> None:
             self.settings_mode = event.target.value
             fr = self.state.frame
-            show_mode(self.client, self.settings_mode, fr.left.shape[0] / fr.left.shape[1] if fr else 0.75)
+            show_mode(self.client, self.settings_mode, fr.left.shape[:2] if fr else (480, 640))
             self.redraw()
 
         def on_upload(which: str):
@@ -134,9 +132,7 @@ class TabUI:
                 f = event.target.value
                 try:
                     if which == "camera":
-                        import yaml
-
-                        self.state.upload_camera = Camera.from_dict(yaml.safe_load(io.BytesIO(f.content)))
+                        self.state.upload_camera = Camera.from_yaml_text(f.content, f.name)
                     else:
                         img = decode_image(f.content, f.name)
                         setattr(self.state, f"upload_{which}", img)
@@ -221,10 +217,11 @@ class TabUI:
 
     # ------------------------------------------------------------------------ inference
     def set_frame(self, frame: FrameInput) -> None:
-        self.state.frame, self.state.sgbm = frame, None
+        self.state.frame, self.state.sgbm, self.state.bundle = frame, None, None
         self.state.hidden = set()
         self._camera_to_fields(frame.camera)
-        show_mode(self.client, self.settings_mode, frame.left.shape[0] / frame.left.shape[1])
+        show_mode(self.client, self.settings_mode, frame.left.shape[:2])
+        self.redraw()  # the new images at once; the prediction's panels follow when it is done
         self.run()
 
     def run(self) -> None:
@@ -261,7 +258,7 @@ class TabUI:
     def redraw(self) -> None:
         if self.state.frame is not None:
             with self.lock:
-                refresh(self.client, self.state, self.settings())
+                self.state.shown = refresh(self.client, self.state, self.settings())
 
     def update_panels(self) -> None:
         b, fr = self.state.bundle, self.state.frame
@@ -273,7 +270,13 @@ class TabUI:
         lines = [f"**{fr.label}** · {len(inst.scores)} instances · {b.latency_ms:.0f} ms"]
         if fr.gt is not None:
             sc = b.frame_scores(fr.gt, s.layer)
-            lines.append(f"frame mIoU **{100 * sc['iou']:.1f}** · F1 **{100 * sc['f1']:.1f}**")
+            on = b.shown_scores(fr.gt, s.score_threshold, s.layer)
+            lines.append(f"STIOS protocol (every query, sigmoid >= 0.5): mIoU **{100 * sc['iou']:.1f}** · "
+                         f"F1 **{100 * sc['f1']:.1f}**")
+            lines.append(f"shown (score >= {s.score_threshold:.2f}, {len(inst.scores)} masks): mIoU "
+                         f"**{100 * on['iou']:.1f}** · F1 **{100 * on['f1']:.1f}**")
+        else:
+            lines.append("no ground truth for this frame: no mIoU / F1")
         self.metrics.content = "  \n".join(lines)
         for t in self.toggles:
             t.remove()
@@ -289,8 +292,6 @@ class TabUI:
 
                 cb.on_update(toggle)
                 self.toggles.append(cb)
-        maps = b.attention_maps(s.layer, s.head)
-        self.gallery.image = compose.attention_gallery(fr.left, maps, {int(x) for x in inst.query_ids})
 
     # --------------------------------------------------------------------------- camera
     def _camera_to_fields(self, cam: Camera) -> None:
@@ -336,16 +337,22 @@ class TabUI:
                 notify_error(self.client, "Evaluation failed", exc)
                 return
             self.ctx.eval_results[key] = res["per_frame"]
-            self.eval_info.content = f"{res['frames']} frames: mIoU **{res['miou']:.1f}**, F1 **{res['f1']:.1f}**"
             self._fill_worst()
 
         self.ctx.service._pool.submit(job).add_done_callback(done)
 
     def _fill_worst(self) -> None:
+        """The frame list and summary of this dataset/sensor's evaluation, or why there is none."""
         rows = self.ctx.eval_results.get(self._eval_key())
         if not rows:
             self.worst.options = ["-"]
+            has_gt = any(f.gt is not None for f in self._ds().frames if f.sensor == self.sensor.value)
+            self.eval_info.content = (f"not evaluated yet: {self._eval_key()}" if has_gt else
+                                      f"{self._eval_key()} has no ground truth: nothing to evaluate")
             return
+        n = len(rows)
+        self.eval_info.content = (f"{self._eval_key()}, {n} frames: mIoU **{100 * sum(r['iou'] for r in rows) / n:.1f}**"
+                                  f", F1 **{100 * sum(r['f1'] for r in rows) / n:.1f}**")
         rows = sorted(rows, key=lambda r: r["iou"])
         self.worst.options = ["-"] + [f"{r['frame']}  IoU {100 * r['iou']:.1f}" for r in rows]
 

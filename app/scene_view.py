@@ -1,13 +1,19 @@
 """Pushing a tab's state into its viser scene. Scene tree:
 
-    /images/left        left image with instance overlay (or errors vs gt)
-    /images/right       right image
-    /images/disparity   predicted disparity (or depth), colour-mapped
-    /images/attention   the selected query's attention over the left image
-    /images/reference   gt depth or SGBM disparity, when available
-    /cloud/points       back-projected predicted disparity
-    /cloud/reference    SGBM or gt cloud
-    /cloud/camera       the left camera frustum
+    /images/left          left image with instance overlay (or errors vs gt)
+    /images/right         right image
+    /images/attention     the selected query's attention over the left image
+    /images/disparity     predicted disparity (or depth), colour-mapped
+    /images/reference     gt depth or SGBM disparity, when available
+    /images/gallery       every query's attention, framed where it found an object
+    /images/titles/*      panel titles
+    /images/colorbars/*   colour bars with units under the map panels
+    /images/legend        FP/FN/TP legend while the error overlay is on
+    /cloud/points         back-projected predicted disparity
+    /cloud/reference      SGBM or gt cloud
+    /cloud/camera         the left camera frustum
+
+Every 2-D panel is an ``ImagePlane``: the one screen <-> image mapping (``app.image_plane``).
 """
 
 from __future__ import annotations
@@ -20,13 +26,19 @@ import viser
 from instr.palette import instance_colors
 
 from . import compose
+from .image_plane import ImagePlane, aim_camera, fit_camera
 from .state import ClientState
 
-IMAGE_W = 1.0  # world width of one image plane in the 2-D view
-GAP = 0.06
+PANEL_W = 1.0  # world width of one image panel in the 2-D view
+GAP = 0.06  # between columns
+TITLE_H = 0.08  # title band above each panel
+BAR_H = 0.075  # colour-bar band below the map panels
 JPEG_Q = 85
+FOV_2D, FOV_3D = 30.0, 60.0  # degrees; a narrow field keeps the 2-D grid nearly orthographic
 # camera frame (x right, y down, z forward) -> viewer world (x right, y up, z towards the viewer)
 CAM_TO_WORLD_WXYZ = (0.0, 1.0, 0.0, 0.0)
+
+GRID = (("left", "right", "attention"), ("disparity", "reference", "gallery"))
 
 
 @dataclass
@@ -47,31 +59,34 @@ class DisplaySettings:
     max_depth: float = 3.0
 
 
-def image_layout(aspect: float) -> dict[str, tuple[float, float]]:
-    """Centres of the four/five image planes in the 2-D view (left-right, then maps)."""
-    h = IMAGE_W * aspect
-    dx, dy = IMAGE_W / 2 + GAP / 2, h / 2 + GAP / 2
-    return {"left": (-dx, dy), "right": (dx, dy), "disparity": (-dx, -dy), "attention": (dx, -dy),
-            "reference": (3 * dx, -dy)}
+def panel_layout(shape: tuple[int, int]) -> dict[str, ImagePlane]:
+    """The 3 x 2 grid of 2-D panels for an (h, w) frame: left, right, attention on top; disparity,
+    reference and the query gallery below. Row 0 of every panel is at its top."""
+    aspect = shape[0] / shape[1]
+    row_h = TITLE_H + aspect * PANEL_W + BAR_H
+    out = {}
+    for r, names in enumerate(GRID):
+        cy = -r * row_h - TITLE_H - aspect * PANEL_W / 2
+        for c, name in enumerate(names):
+            out[name] = ImagePlane(((c - 1) * (PANEL_W + GAP), cy), PANEL_W, shape)
+    return out
 
 
-def pixel_from_world(point: tuple[float, float, float], shape: tuple[int, int]) -> tuple[float, float] | None:
-    """World point on the /images/left plane -> (col, row) in the left image, or None outside."""
-    h, w = shape
-    aspect = h / w
-    cx, cy = image_layout(aspect)["left"]
-    u = (point[0] - (cx - IMAGE_W / 2)) / IMAGE_W * w
-    v = ((cy + IMAGE_W * aspect / 2) - point[1]) / (IMAGE_W * aspect) * h
-    return (u, v) if 0 <= u < w and 0 <= v < h else None
+def layout_bounds(shape: tuple[int, int]) -> tuple[float, float, float, float]:
+    """(left, right, bottom, top) of the whole grid, titles and colour bars included."""
+    planes = panel_layout(shape)
+    left = min(p.bounds[0] for p in planes.values())
+    right = max(p.bounds[1] for p in planes.values())
+    bottom = min(p.bounds[2] for p in planes.values()) - BAR_H
+    return left, right, bottom, 0.0
 
 
-def pixel_from_ray(origin, direction, shape: tuple[int, int]) -> tuple[float, float] | None:
-    """Intersect a click ray with the z = 0 image plane and map it to left-image pixels."""
-    o, d = np.asarray(origin, float), np.asarray(direction, float)
-    if abs(d[2]) < 1e-9:
-        return None
-    t = -o[2] / d[2]
-    return pixel_from_world(tuple(o + t * d), shape)
+def panel_titles(s: DisplaySettings, ref_label: str | None, query: int) -> dict[str, str]:
+    unit = "m" if s.map_kind == "depth" else "px"
+    left = "left: FP / FN vs gt" if s.show_errors else "left + instance masks"
+    return {"left": left, "right": "right", "attention": f"attention: query {query} (layer {s.layer})",
+            "disparity": f"INSTR {s.map_kind} ({unit})", "reference": f"{ref_label} {s.map_kind} ({unit})"
+            if ref_label else "reference: none for this frame", "gallery": "all queries (framed = found an object)"}
 
 
 def _map_range(values: np.ndarray, s: DisplaySettings) -> tuple[float, float]:
@@ -84,48 +99,75 @@ def _map_range(values: np.ndarray, s: DisplaySettings) -> tuple[float, float]:
     return float(np.percentile(valid, 2)), float(np.percentile(valid, 98))
 
 
-def reference_map(state: ClientState, s: DisplaySettings) -> np.ndarray | None:
-    """gt depth/disparity when the frame has it, else SGBM disparity, in the chosen kind."""
+def reference_map(state: ClientState, s: DisplaySettings) -> tuple[np.ndarray | None, str | None]:
+    """gt depth/disparity when the frame has it, else SGBM disparity, in the chosen kind; and its name."""
     fr = state.frame
     if fr is None:
-        return None
+        return None, None
     if fr.depth is not None:
-        return fr.depth if s.map_kind == "depth" else fr.camera.depth_to_disparity(fr.depth)
+        return (fr.depth if s.map_kind == "depth" else fr.camera.depth_to_disparity(fr.depth)), "gt"
     if state.sgbm is not None:
-        return fr.camera.disparity_to_depth(state.sgbm) if s.map_kind == "depth" else state.sgbm
-    return None
+        return (fr.camera.disparity_to_depth(state.sgbm) if s.map_kind == "depth" else state.sgbm), "SGBM"
+    return None, None
 
 
-def show_images(client: viser.ClientHandle, state: ClientState, s: DisplaySettings) -> None:
+def _title(client: viser.ClientHandle, name: str, plane: ImagePlane, text: str) -> None:
+    left, _, _, top = plane.bounds
+    client.scene.add_label(f"/images/titles/{name}", text, position=(left, top + 0.012, 0.0), anchor="bottom-left",
+                           font_size_mode="scene", font_scene_height=0.045)
+
+
+def _strip(client: viser.ClientHandle, name: str, image: np.ndarray, left: float, top: float, width: float) -> None:
+    """A legend or colour bar image, ``width`` world units wide, its top-left corner at (left, top)."""
+    height = width * image.shape[0] / image.shape[1]
+    ImagePlane((left + width / 2, top - height / 2), width, image.shape[:2]).show(client.scene, name, image,
+                                                                                jpeg_quality=None)
+
+
+def show_images(client: viser.ClientHandle, state: ClientState, s: DisplaySettings) -> dict[str, np.ndarray]:
+    """Draw every 2-D panel; returns what each panel shows (as the browser receives it)."""
     fr, b = state.frame, state.bundle
     if fr is None:
-        return
-    h, w = fr.left.shape[:2]
-    pos = image_layout(h / w)
-    ih = IMAGE_W * h / w
-
-    def put(name: str, img: np.ndarray) -> None:
-        x, y = pos[name]
-        client.scene.add_image(f"/images/{name}", img, IMAGE_W, ih, format="jpeg", jpeg_quality=JPEG_Q,
-                               position=(x, y, 0.0))
-
+        return {}
+    planes = panel_layout(fr.left.shape[:2])
+    shown: dict[str, np.ndarray] = {"right": fr.right}
     left = fr.left
+    ref_label = None
     if b is not None:
         inst = b.instances(s.score_threshold, s.layer)
         left = (compose.error_overlay(fr.left, inst.instances, fr.gt) if s.show_errors and fr.gt is not None
                 else compose.instance_overlay(fr.left, inst, s.opacity, state.hidden))
         values = b.depth if s.map_kind == "depth" else b.disparity
         lo, hi = _map_range(values, s)
-        put("disparity", compose.depth_image(values, lo, hi))
+        shown["disparity"] = compose.depth_image(values, lo, hi)
         maps = b.attention_maps(s.layer, s.head)
-        put("attention", compose.attention_overlay(fr.left, maps[min(s.query, len(maps) - 1)]))
-        ref = reference_map(state, s)
+        shown["attention"] = compose.attention_overlay(fr.left, maps[min(s.query, len(maps) - 1)])
+        ref, ref_label = reference_map(state, s)
         if ref is not None:
-            put("reference", compose.depth_image(ref, lo, hi))
+            shown["reference"] = compose.depth_image(ref, lo, hi)
+        g = compose.attention_gallery(fr.left, maps, {int(x) for x in inst.query_ids})
+        shown["gallery"] = compose.fit_into(g, fr.left.shape[:2])
+        unit = "m" if s.map_kind == "depth" else "px"
+        bar = compose.colorbar(lo, hi, unit)
+        for name in ("disparity", "reference"):
+            pl = planes[name]
+            _strip(client, f"/images/colorbars/{name}", bar, pl.bounds[0], pl.bounds[2] - 0.012, pl.width)
+    shown["left"] = left
+    for name, plane in planes.items():
+        if name in shown:
+            plane.show(client.scene, f"/images/{name}", shown[name], jpeg_quality=JPEG_Q)
         else:
-            client.scene.add_frame("/images/reference", show_axes=False, visible=False)
-    put("left", left)
-    put("right", fr.right)
+            client.scene.add_frame(f"/images/{name}", show_axes=False, visible=False)
+    for name, text in panel_titles(s, ref_label, s.query).items():
+        _title(client, name, planes[name], text)
+    if s.show_errors and fr.gt is not None and b is not None:
+        legend, pl = compose.error_legend(), planes["left"]
+        width = pl.width * 0.55  # right-aligned in the left panel's title band
+        top = pl.bounds[3] + 0.012 + width * legend.shape[0] / legend.shape[1]
+        _strip(client, "/images/legend", legend, pl.bounds[1] - width, top, width)
+    else:
+        client.scene.add_frame("/images/legend", show_axes=False, visible=False)
+    return shown
 
 
 def show_cloud(client: viser.ClientHandle, state: ClientState, s: DisplaySettings) -> None:
@@ -164,40 +206,20 @@ def show_cloud(client: viser.ClientHandle, state: ClientState, s: DisplaySetting
                                     image=fr.left[::4, ::4], format="jpeg", wxyz=CAM_TO_WORLD_WXYZ)
 
 
-def place_camera(client: viser.ClientHandle, position, look_at) -> None:
-    """Point the viewer's camera; re-applied once when the browser first reports its camera, since a
-    freshly connected client can overwrite an earlier setting with its own initial view."""
-    def apply() -> None:
-        client.camera.up_direction = (0.0, 1.0, 0.0)
-        client.camera.position = position
-        client.camera.look_at = look_at
-
-    apply()
-    if not getattr(client, "_instr_camera_hooked", False):
-        client._instr_camera_hooked = True
-        pending = {"n": 1}
-
-        @client.camera.on_update
-        def _(_cam) -> None:
-            if pending["n"] > 0:
-                pending["n"] -= 1
-                apply()
-
-
-def show_mode(client: viser.ClientHandle, mode: str, aspect: float) -> None:
+def show_mode(client: viser.ClientHandle, mode: str, shape: tuple[int, int]) -> None:
     """Switch between the 2-D image grid and the 3-D point cloud, moving the viewer's camera."""
     client.scene.add_frame("/images", show_axes=False, visible=mode == "2D")
     client.scene.add_frame("/cloud", show_axes=False, visible=mode == "3D")
     if mode == "2D":
-        place_camera(client, (0.0, 0.0, 1.2 + aspect), (0.0, 0.0, 0.0))
+        aim_camera(client, lambda: fit_camera(client, layout_bounds(shape)), FOV_2D)
     else:
-        place_camera(client, (0.0, 0.15, 0.35), (0.0, 0.0, -0.8))
+        aim_camera(client, lambda: ((0.0, 0.15, 0.35), (0.0, 0.0, -0.8)), FOV_3D)
 
 
-def refresh(client: viser.ClientHandle, state: ClientState, s: DisplaySettings) -> None:
-    """Everything for the current prediction in one batched message."""
+def refresh(client: viser.ClientHandle, state: ClientState, s: DisplaySettings) -> dict[str, np.ndarray]:
+    """Everything for the current prediction in one batched message; returns the 2-D panels shown."""
     with client.atomic():
         if s.mode == "3D":
             show_cloud(client, state, s)  # the image planes are hidden: they are redrawn on the way back
-        else:
-            show_images(client, state, s)
+            return {}
+        return show_images(client, state, s)

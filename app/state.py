@@ -37,6 +37,7 @@ class ClientState:
     upload_left: np.ndarray | None = None
     upload_right: np.ndarray | None = None
     upload_camera: Camera | None = None
+    shown: dict[str, np.ndarray] = field(default_factory=dict)  # 2-D panel name -> image sent to the browser
 
 
 @dataclass

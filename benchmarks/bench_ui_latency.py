@@ -81,11 +81,13 @@ def main() -> None:
             try:
                 from annotator import tools
                 from app.annotate_panel import AnnotateState, AnnotateUI
+                from app.image_plane import ImagePlane
 
-                sess = FrameSession(tmp, "00", (h, w), owner="bench")
+                sess = FrameSession(tmp, "00", (h, w), who="bench")
                 inst = sess.doc.add_instance("x")
                 ann = AnnotateUI.__new__(AnnotateUI)
-                ann.client, ann.ctx, ann.s = ui.client, ctx, AnnotateState(session=sess, left=left, right=right)
+                ann.client, ann.ctx, ann.s = ui.client, ctx, AnnotateState(session=sess, left=left, right=right,
+                                                                      plane=ImagePlane((0.0, 0.0), 1.0, (h, w)))
                 ann.opacity, ann.tool, ann.size, ann.status = ui.opacity, ui.map_kind, ui.opacity, ui.metrics
                 k = [0]
 
@@ -97,6 +99,7 @@ def main() -> None:
                     ui.client.flush()
 
                 t = median_ms(edit)
+                sess.close()
                 print(f"{'annotator: brush edit -> saved + overlay':<44}{f'{w}x{h}':>11}{t:>11.1f}")
             finally:
                 shutil.rmtree(tmp, ignore_errors=True)

@@ -79,12 +79,30 @@ class Camera:
     @classmethod
     def from_yaml(cls, path: str | Path) -> Camera:
         try:
-            data = yaml.safe_load(Path(path).read_text())
+            text = Path(path).read_bytes()
         except FileNotFoundError:
             raise CameraError(f"camera file not found: {path}") from None
-        except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
-            raise CameraError(f"cannot read camera file {path}: {str(exc).splitlines()[0]}") from None
-        return cls.from_dict(data)
+        except OSError as exc:
+            raise CameraError(f"cannot read camera file {path}: {exc.strerror or exc}") from None
+        return cls.from_yaml_text(text, str(path))
+
+    @classmethod
+    def from_yaml_text(cls, text: bytes | str, name: str = "camera file") -> Camera:
+        """Parse camera YAML; a syntax error names the file, the line and what was expected."""
+        try:
+            data = yaml.safe_load(text.decode("utf-8") if isinstance(text, bytes) else text)
+        except UnicodeDecodeError:
+            raise CameraError(f"{name} is not a text file (expected YAML with {', '.join(_FIELDS)})") from None
+        except yaml.YAMLError as exc:
+            mark = getattr(exc, "problem_mark", None)
+            where = f"line {mark.line + 1}, column {mark.column + 1}" if mark is not None else "somewhere"
+            problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+            raise CameraError(f"{name}, {where}: {problem}; expected YAML lines like 'fx: 541.14' for "
+                              f"{', '.join(_FIELDS)}") from None
+        try:
+            return cls.from_dict(data)
+        except CameraError as exc:
+            raise CameraError(f"{name}: {exc}") from None
 
     def to_dict(self) -> dict[str, float]:
         return asdict(self)

@@ -181,11 +181,16 @@ def read_gt(path: Path, size: tuple[int, int] | None = None) -> np.ndarray:
     return img
 
 
+_UMASK = os.umask(0o022)  # read the process umask once (setting it is the only way), then restore it
+os.umask(_UMASK)
+
+
 def atomic_write_bytes(path: Path, data: bytes) -> None:
     """Temporary file in the same folder, flush + fsync, then rename: never a half-written file."""
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        os.fchmod(fd, 0o666 & ~_UMASK)  # mkstemp makes 0600; a saved file gets the usual mode (0644)
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()

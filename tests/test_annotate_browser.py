@@ -44,9 +44,17 @@ def page():
         b.close()
 
 
-def canvas_center(page):
+def image_center(page, ui=None):
+    """Where the middle of the image is on the page: projected with the browser's reported camera
+    when the tab is known, else the middle of the canvas part left of the control panel."""
+    from app.image_plane import CONTROL_PANEL_PX, screen_from_world
+
     box = page.locator("canvas").first.bounding_box()
-    return box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+    if ui is None:
+        return box["x"] + (box["width"] - CONTROL_PANEL_PX) / 2, box["y"] + box["height"] / 2
+    h, w = ui.s.left.shape[:2]
+    x, y = screen_from_world(ui.client, ui.s.plane.world_from_pixel((w - 1) / 2, (h - 1) / 2))
+    return box["x"] + x, box["y"] + y
 
 
 def test_polygon_brush_undo_in_browser(label_root, page, lite_checkpoint):
@@ -57,13 +65,13 @@ def test_polygon_brush_undo_in_browser(label_root, page, lite_checkpoint):
     try:
         page.goto(f"http://127.0.0.1:{port}")
         ui = wait_for(lambda: next(iter(tabs.values()), None), what="annotate tab")
-        wait_for(lambda: ui.s.session is not None and ui.s.disparity is not None, what="frame opened")
+        wait_for(lambda: ui.s.session is not None and ui.s.prelabels is not None, what="frame opened")
         page.get_by_role("button", name="Add instance").click()
         wait_for(lambda: ui.current.value != "-", what="instance added")
         iid = ui.selected()
         ui.tool.value = "polygon"
         time.sleep(1.0)
-        cx, cy = canvas_center(page)
+        cx, cy = image_center(page, ui)
         for n, (dx, dy) in enumerate(((-50, -40), (50, -40), (50, 40), (-50, 40))):
             for _attempt in range(5):  # the first click can land before the scene is interactive
                 page.mouse.click(cx + dx, cy + dy)
@@ -113,7 +121,7 @@ def test_sigkill_loses_no_committed_edit(label_root, page, lite_checkpoint):
         time.sleep(3.0)  # the frame opens (INSTR pre-label runs) before editing
         page.get_by_role("button", name="Add instance").click()
         wait_for(lambda: state.is_file(), timeout=30, what="instance saved")
-        cx, cy = canvas_center(page)
+        cx, cy = image_center(page)
 
         def painted() -> int:
             img = cv2.imread(str(gt_path), cv2.IMREAD_UNCHANGED) if gt_path.is_file() else None

@@ -109,21 +109,52 @@ def test_formats_round_trip(tmp_path):
 def test_session_saves_every_commit_resumes_and_locks(tmp_path):
     img = np.zeros((30, 40, 3), np.uint8)
     write_frame(tmp_path, "rc_visard", "desk", "00", img, img)
+    write_frame(tmp_path, "rc_visard", "desk", "01", img, img)
     surface = tmp_path / "rc_visard" / "desk"
-    s = FrameSession(surface, "00", (30, 40), owner="tab-a", scheme="custom")
+    s = FrameSession(surface, "00", (30, 40), who="tab-a", scheme="custom")
     inst = s.doc.add_instance("bowl", 4)
     s.commit(s.doc.paint(inst.id, rect((30, 40), 2, 8, 2, 8)))
-    with pytest.raises(FrameLockedError):
-        FrameSession(surface, "00", (30, 40), owner="tab-b")
-    # a new process (no close, as after SIGKILL): the same owner id resumes exactly
-    resumed = FrameSession(surface, "00", (30, 40), owner="tab-a")
-    assert resumed.doc.get(4).mask.sum() == 36
-    assert read_labels(surface / "labels.json") == {4: "bowl"}
+    with pytest.raises(FrameLockedError, match="tab-a"):  # a second tab, even in the same process
+        FrameSession(surface, "00", (30, 40), who="tab-b")
+    assert (surface / "gt" / "00.png").stat().st_mode & 0o777 == 0o644  # the usual mode, not mkstemp's 0600
+    # labels are per frame: instance 4 of frame 01 has its own name
+    other = FrameSession(surface, "01", (30, 40), who="tab-b", scheme="custom")
+    other.commit(other.doc.paint(other.doc.add_instance("mug", 4).id, rect((30, 40), 0, 5, 0, 5)))
+    other.close()
+    assert read_labels(surface / "labels" / "00.json") == {4: "bowl"}
+    assert read_labels(surface / "labels" / "01.json") == {4: "mug"}
+    s.close()
+    resumed = FrameSession(surface, "00", (30, 40), who="tab-c")
+    assert resumed.doc.get(4).mask.sum() == 36 and resumed.doc.get(4).label == "bowl"
     ds = StiosDataset(tmp_path)
     fr = ds.load(0)
     assert fr.gt is not None and (fr.gt == 4).sum() == 36  # the project's reader sees the labels
     resumed.close()
-    b = FrameSession(surface, "00", (30, 40), owner="tab-b")
-    with pytest.raises(FrameLockedError):  # tab-a's stale session must not overwrite tab-b's frame
+    with pytest.raises(FrameLockedError):  # a closed session must not write any more
         resumed.commit()
-    b.close()
+
+
+def test_lock_of_a_killed_process_never_blocks(tmp_path):
+    """kill -9 leaves no lock behind: the kernel drops a dead process's flock at once."""
+    import subprocess
+    import sys
+    import time
+
+    img = np.zeros((30, 40, 3), np.uint8)
+    write_frame(tmp_path, "rc_visard", "desk", "00", img, img)
+    surface = tmp_path / "rc_visard" / "desk"
+    code = ("import sys, time; from annotator.session import FrameSession; "
+            f"s = FrameSession({str(surface)!r}, '00', (30, 40), who='killed'); print('locked', flush=True); "
+            "time.sleep(60)")
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "locked"
+        with pytest.raises(FrameLockedError, match="killed"):
+            FrameSession(surface, "00", (30, 40))
+        proc.kill()
+        proc.wait(10)
+        t0 = time.time()
+        FrameSession(surface, "00", (30, 40)).close()  # no waiting for anything to go stale
+        assert time.time() - t0 < 1.0
+    finally:
+        proc.kill()

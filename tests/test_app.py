@@ -12,7 +12,8 @@ import pytest
 from app import compose
 from app.inference import ModelService, PredictionBundle
 from app.main import DEMO, build_server
-from app.scene_view import image_layout, pixel_from_ray
+from app.image_plane import PLANE_WXYZ, ImagePlane
+from app.scene_view import panel_layout
 from app.state import AppContext
 from instr.predictor import Predictor
 from instr.stios import StiosDataset
@@ -59,13 +60,26 @@ def browser():
         b.close()
 
 
-def test_click_ray_maps_to_left_image_pixels():
+def test_image_plane_maps_rows_down_and_round_trips():
     shape = (480, 640)
-    cx, cy = image_layout(0.75)["left"]
-    # a ray straight down the z axis through the plane's top-left quarter point
-    u, v = pixel_from_ray((cx - 0.25, cy + 0.1875, 2.0), (0, 0, -1), shape)
-    assert u == pytest.approx(160, abs=1e-6) and v == pytest.approx(120, abs=1e-6)
-    assert pixel_from_ray((50, 50, 1), (0, 0, -1), shape) is None
+    plane = panel_layout(shape)["left"]
+    left, right, bottom, top = plane.bounds
+    # a ray straight down the z axis through the top-left quarter point: row 120 is in the top half
+    u, v = plane.pixel_from_ray((left + 0.25, top - 0.1875, 2.0), (0, 0, -1))
+    assert u == pytest.approx(159.5, abs=1e-6) and v == pytest.approx(119.5, abs=1e-6)
+    assert plane.pixel_from_ray((50, 50, 1), (0, 0, -1)) is None
+    # an oblique ray from a camera off to the side, and a drag point on a camera-facing plane
+    for u, v in [(0, 0), (639, 479), (100.25, 400.5)]:
+        world = np.array(plane.world_from_pixel(u, v))
+        cam = np.array([0.7, -0.4, 1.5])
+        assert plane.pixel_from_ray(cam, world - cam) == pytest.approx((u, v), abs=1e-6)
+        on_view_plane = cam + 0.6 * (world - cam)
+        assert plane.pixel_from_view_point(cam, on_view_plane) == pytest.approx((u, v), abs=1e-6)
+    # the drawn plane is turned so that texture row 0 (local -y) is at world +y
+    w, x, y, z = PLANE_WXYZ
+    assert (w, x, y, z) == (0.0, 1.0, 0.0, 0.0)
+    big = ImagePlane((3.0, -2.0), 2.0, (1242, 2208))
+    assert big.pixel_from_world(big.world_from_pixel(2207, 1241)) == pytest.approx((2207, 1241))
 
 
 def test_frame_scores_follow_the_protocol_and_are_memoised():
@@ -92,7 +106,11 @@ def test_gallery_and_overlays_shapes(stereo_pair):
     left, _ = stereo_pair
     maps = np.random.default_rng(0).random((15, 6, 8)).astype(np.float32)
     g = compose.attention_gallery(left, maps, {0, 3})
-    assert g.shape[2] == 3 and g.shape[1] == 5 * (128 + 4) and g.shape[0] == 3 * (96 + 4)
+    assert g.shape[2] == 3 and g.shape[1] == 5 * (192 + 4) and g.shape[0] == 3 * (144 + 4)
+    fitted = compose.fit_into(g, (480, 640))  # the gallery fills a panel of the frame's aspect
+    assert fitted.shape == (768, 1024, 3)
+    bar = compose.colorbar(10.0, 50.0, "px")
+    assert bar.shape[2] == 3 and (bar[4:30, 10:-10].std(axis=(0, 2)) > 0).all()  # a real gradient
     err = compose.error_overlay(left, np.ones((480, 640), np.uint8), np.zeros((480, 640), np.uint8))
     assert (err == (255, 60, 60)).all()
 

@@ -1,0 +1,162 @@
+"""The one screen <-> image mapping of every 2-D view (app panels and annotator).
+
+An image is shown as it is on disk: row 0 at the top, column 0 at the left. viser draws an image
+on a plane whose texture has row 0 at the plane's local -y (the camera convention: x right, y down),
+while our 2-D views look down -z with +y up. Every image plane is therefore turned half a turn about
+x (``PLANE_WXYZ``): local -y becomes world +y, so row 0 is at the top.
+
+Pixel coordinates are continuous (col, row) with integer values at pixel centres (OpenCV's
+convention): pixel (c, r) spans c - 0.5 .. c + 0.5, so ``round`` gives the pixel a point falls in.
+A click arrives as a ray, a drag as a point on a camera-facing plane; both are intersected with the
+image plane, so the mapping holds for any image size, viewport size, zoom or pan.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import viser
+
+PLANE_WXYZ = (0.0, 1.0, 0.0, 0.0)  # half a turn about x: texture row 0 at world +y (the top)
+
+
+@dataclass(frozen=True)
+class ImagePlane:
+    """An (h, w) image drawn in the z = 0 plane, centred at ``center``, ``width`` world units wide."""
+
+    center: tuple[float, float]
+    width: float
+    shape: tuple[int, int]  # (h, w) pixels
+
+    @property
+    def height(self) -> float:
+        return self.width * self.shape[0] / self.shape[1]
+
+    @property
+    def bounds(self) -> tuple[float, float, float, float]:
+        """(left, right, bottom, top) in world units."""
+        cx, cy = self.center
+        return cx - self.width / 2, cx + self.width / 2, cy - self.height / 2, cy + self.height / 2
+
+    def world_from_pixel(self, u: float, v: float, z: float = 0.0) -> tuple[float, float, float]:
+        left, _, _, top = self.bounds
+        h, w = self.shape
+        return (left + (u + 0.5) / w * self.width, top - (v + 0.5) / h * self.height, z)
+
+    def pixel_from_world(self, point, clip: bool = False) -> tuple[float, float] | None:
+        """World point in the plane -> (col, row); None outside the image unless ``clip``."""
+        left, _, _, top = self.bounds
+        h, w = self.shape
+        u = (point[0] - left) / self.width * w - 0.5
+        v = (top - point[1]) / self.height * h - 0.5
+        if clip:
+            return float(np.clip(u, -0.5, w - 0.5001)), float(np.clip(v, -0.5, h - 0.5001))
+        return (float(u), float(v)) if -0.5 <= u < w - 0.5 and -0.5 <= v < h - 0.5 else None
+
+    def pixel_from_ray(self, origin, direction, clip: bool = False) -> tuple[float, float] | None:
+        """Intersect a ray (a click) with the z = 0 plane."""
+        o, d = np.asarray(origin, float), np.asarray(direction, float)
+        if abs(d[2]) < 1e-12:
+            return None
+        t = -o[2] / d[2]
+        if t < 0:
+            return None
+        return self.pixel_from_world(o + t * d, clip)
+
+    def pixel_from_view_point(self, camera_position, point, clip: bool = False) -> tuple[float, float] | None:
+        """A drag reports the pointer on a camera-facing plane through the grab point; the pointer's
+        ray runs from the camera through that point, which lands on the image wherever the camera is."""
+        o = np.asarray(camera_position, float)
+        return self.pixel_from_ray(o, np.asarray(point, float) - o, clip)
+
+    def show(self, scene: viser.SceneApi, name: str, image: np.ndarray, *, z: float = 0.0,
+             jpeg_quality: int | None = 85, visible: bool = True) -> viser.ImageHandle:
+        """Draw ``image`` (h, w, 3 uint8, as on disk) on this plane."""
+        fmt = "png" if jpeg_quality is None else "jpeg"
+        return scene.add_image(name, image, self.width, self.height, format=fmt, jpeg_quality=jpeg_quality,
+                               wxyz=PLANE_WXYZ, position=(*self.center, z), visible=visible)
+
+
+CONTROL_PANEL_PX = 340  # viser's floating control panel covers this much of the canvas on the right
+
+
+def _canvas(client: viser.ClientHandle) -> tuple[float, int, int]:
+    """(vertical fov, width, height) as the browser last reported them, or defaults before it has."""
+    cam = client.camera
+    if not _reported(client):
+        return (float(cam.fov) if cam.update_timestamp else np.deg2rad(75.0)), 1200, 800
+    return float(cam.fov), int(cam.image_width), int(cam.image_height)
+
+
+def _reported(client: viser.ClientHandle) -> bool:
+    """Whether the browser has told us its camera and canvas size yet."""
+    cam = client.camera
+    return cam.update_timestamp != 0.0 and cam.image_height > 0
+
+
+def fit_camera(client: viser.ClientHandle, bounds: tuple[float, float, float, float],
+               reserve_right_px: int = CONTROL_PANEL_PX, margin: float = 1.04,
+               ) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """Camera (position, look_at) looking straight down -z so that ``bounds`` (left, right, bottom, top)
+    fill the canvas left of ``reserve_right_px`` (the floating control panel)."""
+    fov, w_px, h_px = _canvas(client)
+    left, right, bottom, top = bounds
+    reserve = min(reserve_right_px, int(w_px * 0.45))
+    usable = max(w_px - reserve, 100)
+    tan = np.tan(fov / 2)
+    dist = margin * max((top - bottom) / 2 / tan, (right - left) / 2 / (tan * usable / h_px))
+    world_per_px = 2 * dist * tan / h_px
+    cx = (left + right) / 2 + reserve / 2 * world_per_px  # the content centred in the usable part
+    cy = (bottom + top) / 2
+    return (cx, cy, dist), (cx, cy, 0.0)
+
+
+def aim_camera(client: viser.ClientHandle, view: Callable[[], tuple[tuple, tuple]], fov_deg: float | None = None,
+               ) -> None:
+    """Point the viewer's camera at ``view()`` (position, look_at) with +y up. Applied now and again
+    when the browser first reports its camera: a freshly connected client overwrites an earlier
+    setting with its own initial view, and only then is its canvas size known."""
+    client._instr_view = (view, fov_deg)
+    fresh = not _reported(client)
+
+    def apply() -> None:
+        view_fn, fov = client._instr_view
+        with client.atomic():
+            client.camera.up_direction = (0.0, 1.0, 0.0)
+            if fov is not None:
+                client.camera.fov = float(np.deg2rad(fov))
+            position, look_at = view_fn()
+            client.camera.position = position
+            client.camera.look_at = look_at
+
+    apply()
+    if not getattr(client, "_instr_camera_hooked", False):
+        client._instr_camera_hooked = True
+        pending = {"n": 1 if fresh else 0}
+
+        @client.camera.on_update
+        def _(cam) -> None:
+            # the first report of a fresh client, and any report whose up direction is not +y (the
+            # client turned its camera with a change of up direction; orbiting never changes it)
+            tilted = not np.allclose(cam.up_direction, (0.0, 1.0, 0.0), atol=1e-3)
+            if pending["n"] > 0 or tilted:
+                pending["n"] = max(0, pending["n"] - 1)
+                apply()
+
+
+def screen_from_world(client: viser.ClientHandle, point) -> tuple[float, float]:
+    """Project a world point to canvas pixels (x right, y down) with the client's reported camera:
+    what the browser shows, for tests and screenshots."""
+    cam = client.camera
+    pos, look = np.asarray(cam.position, float), np.asarray(cam.look_at, float)
+    up = np.asarray(cam.up_direction, float)
+    fwd = (look - pos) / np.linalg.norm(look - pos)
+    right = np.cross(fwd, up)
+    right /= np.linalg.norm(right)
+    true_up = np.cross(right, fwd)
+    rel = np.asarray(point, float) - pos
+    z = rel @ fwd
+    f = cam.image_height / 2 / np.tan(cam.fov / 2)
+    return (cam.image_width / 2 + f * (rel @ right) / z, cam.image_height / 2 - f * (rel @ true_up) / z)
