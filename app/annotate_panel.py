@@ -242,7 +242,8 @@ class AnnotateUI:
             scene.add_point_cloud("/annotate/vertices", world, (255, 255, 0), point_size=0.012)
             segs = np.stack([world, np.roll(world, -1, 0)], 1) if len(world) > 2 else np.stack([world[:-1], world[1:]], 1)
             if len(segs):
-                scene.add_line_segments("/annotate/polygon", segs, (255, 255, 0), thickness=2.0, thickness_units="screen")
+                scene.add_line_segments("/annotate/polygon", segs, (255, 255, 0), thickness=2.0,
+                                        thickness_units="screen")
         else:
             scene.add_frame("/annotate/vertices", show_axes=False, visible=False)
             scene.add_frame("/annotate/polygon", show_axes=False, visible=False)
@@ -255,6 +256,7 @@ class AnnotateUI:
             else:
                 segs = np.stack([world[:-1], world[1:]], 1)
                 color = (255, 80, 80) if self.tool.value == "eraser" else (80, 255, 80)
-            scene.add_line_segments("/annotate/stroke", segs, color, thickness=max(2.0, self.size.value / 2), thickness_units="screen")
+            scene.add_line_segments("/annotate/stroke", segs, color, thickness=max(2.0, self.size.value / 2),
+                                    thickness_units="screen")
         else:
             scene.add_frame("/annotate/stroke", show_axes=False, visible=False)

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from app import compose
+from app.image_plane import PLANE_WXYZ, ImagePlane
 from app.inference import ModelService, PredictionBundle
 from app.main import DEMO, build_server
-from app.image_plane import PLANE_WXYZ, ImagePlane
 from app.scene_view import panel_layout
 from app.state import AppContext
 from instr.predictor import Predictor
