@@ -1,0 +1,129 @@
+"""The app's 2-D view as a user sees it: each panel in a screenshot against its source, upright and
+unmirrored, and clear of the control panel. Two viewport sizes x two image sizes."""
+
+from __future__ import annotations
+
+import time
+
+import cv2
+import numpy as np
+import pytest
+
+from app.image_plane import screen_from_world
+from app.inference import ModelService
+from app.main import build_server
+from app.scene_view import panel_layout
+from app.state import AppContext
+from instr.image_io import read_image
+from instr.predictor import Predictor
+from instr.stios import StiosDataset
+
+from .pixels import (
+    correlation,
+    dismiss_notifications,
+    find_marks,
+    fit_image_to_screen,
+    screenshot,
+    to_screen,
+    write_pattern_dataset,
+)
+from .test_app import ARGS, CHROMIUM, free_port, wait_for
+
+SHAPES = [(480, 640), (720, 1280)]
+VIEWPORTS = [(1200, 800), (1400, 860)]
+
+
+@pytest.fixture(scope="module")
+def pattern_app(tmp_path_factory, lite_checkpoint):
+    root = write_pattern_dataset(tmp_path_factory.mktemp("pattern"), SHAPES, gt=True)
+    ctx = AppContext(ModelService(Predictor.load(lite_checkpoint)), {"pattern": StiosDataset(root)})
+    port = free_port()
+    server, tabs = build_server(ctx, "127.0.0.1", port)
+    yield root, tabs, f"http://127.0.0.1:{port}"
+    server.stop()
+
+
+@pytest.fixture(scope="module")
+def browser():
+    if not CHROMIUM.exists():
+        pytest.skip("Debian chromium not installed")
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
+        yield b
+        b.close()
+
+
+def crop_rect(shot: np.ndarray, corners: list[tuple[float, float]], size: tuple[int, int]) -> np.ndarray:
+    """The screen quadrilateral (tl, tr, bl, br) warped to ``size`` (w, h)."""
+    w, h = size
+    src = np.array(corners[:3], np.float32)
+    dst = np.array([(0, 0), (w, 0), (0, h)], np.float32)
+    return cv2.warpAffine(shot, cv2.getAffineTransform(src, dst), (w, h), flags=cv2.INTER_AREA)
+
+
+def small(img: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    return cv2.GaussianBlur(cv2.resize(img, size, interpolation=cv2.INTER_AREA), (3, 3), 0)
+
+
+@pytest.mark.parametrize("viewport", VIEWPORTS, ids=lambda v: f"{v[0]}x{v[1]}")
+@pytest.mark.parametrize("shape", SHAPES, ids=lambda s: f"{s[1]}x{s[0]}")
+def test_every_panel_is_upright_and_in_view(pattern_app, browser, viewport, shape):
+    root, tabs, url = pattern_app
+    h, w = shape
+    before = set(tabs)
+    page = browser.new_page(viewport={"width": viewport[0], "height": viewport[1]})
+    try:
+        page.goto(url)
+        ui = wait_for(lambda: next((tabs[k] for k in tabs if k not in before), None), what="a new tab")
+        wait_for(lambda: ui.state.bundle is not None, what="the first prediction")
+        ui.threshold.value = 1.0  # no instance overlay: the left panel shows the file as it is
+        key = f"pattern/s{w}x{h}/00"
+        if ui.surface.value != f"s{w}x{h}":
+            ui.surface.value = f"s{w}x{h}"
+        wait_for(lambda: ui.state.frame.key == key and ui.state.bundle is not None
+                 and ui.state.bundle.left.shape[:2] == shape and "gallery" in ui.state.shown, what="this frame")
+        time.sleep(2.0)
+        dismiss_notifications(page)
+        time.sleep(1.0)
+        shot = screenshot(page)
+        box = page.locator("canvas").first.bounding_box()
+        panel_left = page.get_by_text("Dataset", exact=True).first.bounding_box()["x"] - 12
+        planes = panel_layout(shape)
+
+        def projected(name):
+            """Screen corners (tl, tr, bl, br) of a panel, from the browser's reported camera."""
+            left, right, bottom, top = planes[name].bounds
+            return [tuple(np.add(screen_from_world(ui.client, (x, y, 0.0)), (box["x"], box["y"])))
+                    for x, y in ((left, top), (right, top), (left, bottom), (right, bottom))]
+
+        # left and right panels: found from their corner marks alone, compared with the files
+        found = find_marks(shot, count=2)
+        assert all(len(v) == 2 for v in found.values()), f"corner marks of both views not visible: {found}"
+        files = {"left": read_image(root / "pattern" / f"s{w}x{h}" / "left_rgb" / "00.png"),
+                 "right": read_image(root / "pattern" / f"s{w}x{h}" / "right_rgb" / "00.png")}
+        for i, name in enumerate(("left", "right")):
+            marks = {k: v[i][:2] for k, v in found.items()}
+            assert marks["tl"][0] < marks["tr"][0] and marks["tl"][1] < marks["bl"][1], f"{name} is flipped"
+            A = fit_image_to_screen(marks, shape)
+            corners = [to_screen(A, u, v) for u, v in ((-0.5, -0.5), (w - 0.5, -0.5), (-0.5, h - 0.5), (w - 0.5, h - 0.5))]
+            # the app's own projection puts the panel where its pixels are (within 3 px)
+            assert np.abs(np.array(corners) - np.array(projected(name))).max() < 3.0
+            seen = small(crop_rect(shot, corners, (160, 120)), (80, 60))
+            src = small(files[name], (80, 60))
+            up, flipped = correlation(seen, src), correlation(seen, src[::-1])
+            assert up > 0.9 and up > flipped + 0.3, f"{name}: {up:.2f} upright vs {flipped:.2f} flipped"
+        # every other panel against what the app sent for it
+        for name in ("attention", "disparity", "reference", "gallery"):
+            corners = projected(name)
+            assert corners[1][0] < panel_left and corners[0][0] > box["x"], f"{name} is behind the control panel"
+            assert box["y"] <= corners[0][1] and corners[3][1] <= box["y"] + box["height"], f"{name} is cut off"
+            seen = small(crop_rect(shot, corners, (160, 120)), (80, 60))
+            want = small(ui.state.shown[name], (80, 60))
+            up, flipped = correlation(seen, want), correlation(seen, want[::-1])
+            assert up > 0.85, f"{name}: correlation {up:.2f} with what was sent"
+            if correlation(want, want[::-1]) < 0.7:  # an image that is not its own mirror
+                assert up > flipped + 0.05, f"{name}: {up:.2f} upright vs {flipped:.2f} flipped"
+    finally:
+        page.close()
