@@ -3,6 +3,7 @@ reported once and never fatal."""
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import queue
 import threading
@@ -29,6 +30,7 @@ class Recorder:
         self.enabled = True
         self.frame = 0
         self.edits = 0
+        self._last: dict[str, object] = {}  # what was logged last: frame content, camera, prediction
         self._q: queue.Queue = queue.Queue(maxsize=32)
         if serve:
             self.viewer, self.grpc, self.url = rerun_log.serve_viewer()
@@ -53,6 +55,7 @@ class Recorder:
         old = self.rec
         self.path = session_path(self.sessions) if self.sessions else self.path
         self.frame = self.edits = 0
+        self._last = {}
         self._put(lambda: rerun_log.close_recording(old))
         self.rec = rerun_log.new_recording(self.path, self.grpc)
         return self.path
@@ -66,29 +69,42 @@ class Recorder:
             self.error = "recorder queue full; frame skipped"
 
     def log_bundle(self, state) -> None:
-        """Log the tab's current prediction (camera, images, instances, depth, points, attention)."""
+        """Log what changed with the tab's new prediction: the stereo pair and gt only for a new frame,
+        the camera only when it changed, nothing at all when the same frame is predicted again with
+        the same camera (the outputs would be identical)."""
         b, fr = state.bundle, state.frame
         if b is None or fr is None:
             return
+        content = _digest(b.left, b.right, fr.gt)
+        if self._last.get("content") == content and self._last.get("camera") == b.camera:
+            return
+        new_frame = self._last.get("content") != content
+        new_camera = self._last.get("camera") != b.camera
+        self._last.update(content=content, camera=b.camera)
         self.frame += 1
         frame = self.frame
 
         def job() -> None:
             rec = self.rec
             rec.set_time("frame", sequence=frame)
-            rerun_log.log_camera(rec, b.camera)
-            rerun_log.log_stereo(rec, b.left, b.right)
+            if new_camera:
+                rerun_log.log_camera(rec, b.camera)
+            if new_frame:
+                rerun_log.log_stereo(rec, b.left, b.right)
             inst = b.instances(0.5)
             rerun_log.log_instances(rec, inst.instances)
             rerun_log.log_depth(rec, b.depth)
             grid = np.zeros(b.depth.shape, bool)
-            grid[::2, ::2] = True  # a quarter of the pixels, chosen before back-projecting
+            step = max(2, int(np.sqrt(b.depth.size / 20_000)))  # about 20k points (the depth image has them all)
+            grid[::step, ::step] = True
             pts, pix = b.camera.backproject(b.depth, grid)
             rerun_log.log_points(rec, pts, b.left[pix[:, 0], pix[:, 1]])
             for k in range(b.attention.shape[0]):
                 rerun_log.log_attention(rec, k, b.attention_maps(k, None))
             if fr.gt is not None:
-                rerun_log.log_gt(rec, fr.gt, inst.instances)
+                if new_frame:
+                    rerun_log.log_gt(rec, fr.gt)
+                rerun_log.log_errors(rec, fr.gt, inst.instances)
             rerun_log.log_metrics(rec, latency_ms=b.latency_ms)
 
         self._put(job)
@@ -104,6 +120,13 @@ class Recorder:
         rerun_log.close_recording(self.rec)
         if self.viewer is not None:
             rerun_log.stop_viewer(self.viewer)
+
+
+def _digest(*arrays: np.ndarray | None) -> str:
+    h = hashlib.blake2b(digest_size=16)
+    for a in arrays:
+        h.update(b"-" if a is None else np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()
 
 
 def session_path(folder: Path) -> Path:

@@ -5,7 +5,7 @@
     world/camera/instances       rr.SegmentationImage (+ static rr.AnnotationContext)
     world/camera/gt              rr.SegmentationImage of the ground truth
     world/camera/errors          rr.SegmentationImage: 1 = false positive, 2 = false negative
-    world/camera/depth           rr.DepthImage (meter = 1: values are metres)
+    world/camera/depth           rr.DepthImage (uint16 millimetres, meter = 1000)
     world/points                 rr.Points3D
     attention/layer_k            rr.Tensor (query, height, width)
     metrics/*                    rr.Scalars
@@ -102,17 +102,22 @@ def log_instances(rec: rr.RecordingStream, instances: np.ndarray) -> None:
     rec.log("world/camera/instances", rr.SegmentationImage(instances.astype(np.uint8)))
 
 
-def log_gt(rec: rr.RecordingStream, gt: np.ndarray, instances: np.ndarray | None = None) -> None:
+def log_gt(rec: rr.RecordingStream, gt: np.ndarray) -> None:
     rec.log("world/camera/gt", rr.SegmentationImage(gt.astype(np.uint8)))
-    if instances is not None:
-        errors = np.zeros(gt.shape, np.uint8)
-        errors[(instances > 0) & (gt == 0)] = 1
-        errors[(gt > 0) & (instances == 0)] = 2
-        rec.log("world/camera/errors", rr.SegmentationImage(errors))
+
+
+def log_errors(rec: rr.RecordingStream, gt: np.ndarray, instances: np.ndarray) -> None:
+    """1 = false positive (predicted on background), 2 = false negative."""
+    errors = np.zeros(gt.shape, np.uint8)
+    errors[(instances > 0) & (gt == 0)] = 1
+    errors[(gt > 0) & (instances == 0)] = 2
+    rec.log("world/camera/errors", rr.SegmentationImage(errors))
 
 
 def log_depth(rec: rr.RecordingStream, depth: np.ndarray) -> None:
-    rec.log("world/camera/depth", rr.DepthImage(depth.astype(np.float32), meter=1.0))
+    """Depth in millimetres (uint16, meter = 1000): half the bytes of float metres, 1 mm steps."""
+    mm = np.clip(np.nan_to_num(depth, nan=0.0, posinf=0.0) * 1000.0 + 0.5, 0, 65535).astype(np.uint16)
+    rec.log("world/camera/depth", rr.DepthImage(mm, meter=1000.0))
 
 
 def log_points(rec: rr.RecordingStream, points: np.ndarray, colors: np.ndarray) -> None:
@@ -149,7 +154,8 @@ def log_prediction(rec: rr.RecordingStream, predictor, prediction, frame: int = 
     for k in range(predictor.num_layers):
         log_attention(rec, k, predictor.attention(layer=k))
     if gt is not None:
-        log_gt(rec, gt, prediction.instances)
+        log_gt(rec, gt)
+        log_errors(rec, gt, prediction.instances)
     log_metrics(rec, latency_ms=prediction.latency_ms)
 
 

@@ -44,7 +44,7 @@ def test_predict_recording(tmp_path, stereo_pair, lite_checkpoint):
                  "/world/camera/depth", "/world/points", "/attention/layer_0", "/attention/layer_2", "/world"):
         assert path in ent, path
     meter = column(ent["/world/camera/depth"], "DepthImage:meter")
-    assert pa.array(meter).flatten().to_pylist() == [1.0]
+    assert pa.array(meter).flatten().to_pylist() == [1000.0]  # uint16 millimetres
     fmt = column(ent["/world/camera/instances"], "SegmentationImage:format").to_pylist()[0][0]
     assert fmt["width"] == 640 and fmt["height"] == 480
     tensor = column(ent["/attention/layer_0"], "Tensor:data").to_pylist()[0][0]
