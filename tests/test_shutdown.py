@@ -22,9 +22,8 @@ from .test_app import ARGS, CHROMIUM, free_port, wait_for
 def test_signal_with_tabs_open_exits_cleanly(tmp_path, lite_checkpoint, sig, mode):
     if not CHROMIUM.exists():
         pytest.skip("Debian chromium not installed")
-    from playwright.sync_api import sync_playwright
-
     import rerun as rr
+    from playwright.sync_api import sync_playwright
 
     root = tmp_path / "labels"
     shutil.copytree(DEMO / "rc_visard", root / "rc_visard")
