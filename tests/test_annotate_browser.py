@@ -153,3 +153,61 @@ def test_sigkill_loses_no_committed_edit(label_root, page, lite_checkpoint):
     finally:
         if proc.poll() is None:
             proc.kill()
+
+
+def test_annotator_usability_in_browser(tmp_path, page, lite_checkpoint):
+    """Hints per tool, no hover tint over the image, a free id when the YCB id is taken, pre-labels
+    accepted once, per-frame label names."""
+    from app.annotate_panel import TOOL_HINTS
+
+    from .pixels import dismiss_notifications, screenshot
+
+    root = tmp_path / "labelled"
+    shutil.copytree(DEMO / "rc_visard", root / "rc_visard")  # gt of frame 00 uses ids 1..6
+    ctx = AppContext(ModelService(Predictor.load(lite_checkpoint)), {"labels": StiosDataset(root)},
+                     annotate_root=root)
+    port = free_port()
+    server, tabs = build_server(ctx, "127.0.0.1", port)
+    try:
+        page.goto(f"http://127.0.0.1:{port}")
+        ui = wait_for(lambda: next(iter(tabs.values()), None), what="annotate tab")
+        wait_for(lambda: ui.s.session is not None, what="frame opened")
+        for tool in ("polygon", "stereo fill", "brush"):
+            ui.tool.value = tool
+            page.get_by_text(TOOL_HINTS[tool]).wait_for(timeout=10000)
+        # hovering the image changes no pixel of it (viser outlines clickable meshes in yellow)
+        time.sleep(1.5)
+        dismiss_notifications(page)
+        page.mouse.move(5, 5)
+        time.sleep(1.0)
+        away = screenshot(page).astype(np.int16)
+        cx, cy = image_center(page, ui)
+        page.mouse.move(cx, cy, steps=10)
+        time.sleep(0.3)
+        page.mouse.move(cx + 15, cy + 10, steps=5)
+        time.sleep(1.5)
+        over = screenshot(page).astype(np.int16)
+        changed = np.abs(over - away).max(axis=2) > 40
+        assert changed.mean() < 0.002, f"{100 * changed.mean():.2f}% of the page changed on hover"
+        # viser draws the yellow hover outline only for nodes with a click callback (OutlinesIfHovered);
+        # headless software GL does not render it, so check the cause too: clicks come scene-wide
+        image = ui.client.scene._handle_from_node_name["/annotate/image"]
+        assert not image._impl.click_cb and image._impl.drag_cb
+        # Add instance with YCB object 1 selected while the gt already uses ids 1..6
+        assert {i.id for i in ui.doc.instances} == {1, 2, 3, 4, 5, 6}
+        ui.ycb.value = ui.ycb.options[0]
+        page.get_by_role("button", name="Add instance").click()
+        wait_for(lambda: ui.current.value.startswith("7:"), what="a free id")
+        assert "YCB id 1 is already used" in ui.status.content and "id 7" in ui.status.content
+        # INSTR pre-labels: "All" twice adds them once
+        assert ui.s.prelabels, "the test weights predict no instance to accept"
+        page.get_by_role("button", name="All").click()
+        wait_for(lambda: "pre-labels:" in ui.status.content, what="pre-labels accepted")
+        n = len(ui.doc.instances)
+        page.get_by_role("button", name="All").click()
+        wait_for(lambda: "already accepted" in ui.status.content, what="second accept")
+        assert len(ui.doc.instances) == n and " 0 added" in ui.status.content
+    finally:
+        for t in tabs.values():
+            t.close()
+        server.stop()
