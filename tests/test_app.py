@@ -182,3 +182,49 @@ def test_eight_tabs_each_with_own_state(app_server, browser):
     new[0].opacity.value = 0.9
     assert new[1].opacity.value == 0.5 and len({id(t.state) for t in new}) == 8
     context.close()
+
+
+def test_panels_titles_legend_metrics_and_eval_follow_the_settings(app_server, browser):
+    server, tabs, url, ctx = app_server
+    page = browser.new_page(viewport={"width": 1400, "height": 860})
+    before = set(tabs)
+    page.goto(url)
+    ui = wait_for(lambda: next((tabs[k] for k in tabs if k not in before), None), what="a new tab")
+    wait_for(lambda: ui.state.bundle is not None and ui.state.frame.gt is not None, what="prediction")
+    ui.update_panels()
+    # panel titles with units
+    def title(name: str) -> str:
+        return ui.client.scene._handle_from_node_name[f"/images/titles/{name}"].text
+
+    assert set(panel_layout((480, 640))) == {"left", "right", "attention", "disparity", "reference", "gallery"}
+    assert title("disparity") == "INSTR disparity (px)" and title("reference") == "gt disparity (px)"
+    ui.map_kind.value = "depth"
+    wait_for(lambda: title("disparity") == "INSTR depth (m)", what="units follow the map kind")
+    assert "colorbars/disparity" in " ".join(ui.client.scene._handle_from_node_name)
+    # the FP/FN/TP overlay comes with its legend
+    ui.errors.value = True
+    wait_for(lambda: ui.client.scene._handle_from_node_name["/images/legend"].visible, what="legend shown")
+    assert title("left").startswith("left: FP / FN")
+    fr, b = ui.state.frame, ui.state.bundle
+    inst = b.instances(ui.threshold.value)
+    assert np.array_equal(ui.state.shown["left"], compose.error_overlay(fr.left, inst.instances, fr.gt))
+    # frame figures: the protocol's stays, the figure for what is shown follows the threshold
+    ui.threshold.value = 0.0
+    wait_for(lambda: "score >= 0.00" in ui.metrics.content, what="metrics at threshold 0")
+    protocol = ui.metrics.content.split("  \n")[1]
+    ui.threshold.value = 1.0
+    wait_for(lambda: "score >= 1.00, 0 masks" in ui.metrics.content, what="metrics at threshold 1")
+    assert ui.metrics.content.split("  \n")[1] == protocol and "mIoU **0.0**" in ui.metrics.content.split("  \n")[2]
+    # an evaluation result belongs to its dataset/sensor; a sensor without gt says so
+    ctx.eval_results["demo/rc_visard"] = [{"frame": "rc_visard/demo/00", "iou": 0.5, "f1": 0.6}]
+    ui._fill_worst()
+    assert "mIoU **50.0**" in ui.eval_info.content
+    ui.sensor.value = "middlebury"
+    wait_for(lambda: "has no ground truth" in ui.eval_info.content, what="stale eval cleared")
+    assert ui.worst.options == ("-",) or list(ui.worst.options) == ["-"]
+    # a broken camera YAML names the file, the line and what is expected
+    from instr.camera import Camera, CameraError
+
+    with pytest.raises(CameraError, match=r"cam\.yaml, line 2, column \d+: .*expected YAML lines like 'fx: 541\.14'"):
+        Camera.from_yaml_text(b"fx: [541.1, 2\ncy: 3\n", "cam.yaml")
+    page.close()

@@ -1,0 +1,94 @@
+"""Regenerate the README screenshots: the app's 2-D and 3-D views and the annotator on the bundled demo,
+in headless Chromium (needs the test extras: playwright and Debian's chromium).
+
+    python -m app.screenshots assets/screenshots
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from instr.predictor import Predictor
+from instr.stios import StiosDataset
+
+from .inference import ModelService
+from .main import DEMO, build_server
+from .state import AppContext
+
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                 "--disable-component-update", "--no-first-run", "--disable-sync"]
+
+
+def _wait(cond, timeout: float = 120.0) -> None:
+    t0 = time.time()
+    while not cond():
+        if time.time() - t0 > timeout:
+            raise TimeoutError("the app did not get ready")
+        time.sleep(0.1)
+
+
+def _settle(page) -> None:
+    """Let the scene render, close viser's notifications (the software-WebGL warning)."""
+    time.sleep(2.0)
+    for btn in page.locator(".mantine-Notification-closeButton").all():
+        try:
+            btn.click(timeout=1000)
+        except Exception:
+            pass
+    time.sleep(1.0)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("out", type=Path)
+    ap.add_argument("--weights", default="lite")
+    ap.add_argument("--size", default="1400x860")
+    args = ap.parse_args(argv)
+    from playwright.sync_api import sync_playwright
+
+    w, h = (int(v) for v in args.size.split("x"))
+    args.out.mkdir(parents=True, exist_ok=True)
+    service = ModelService(Predictor.load(args.weights))
+    with sync_playwright() as p, tempfile.TemporaryDirectory() as tmp:
+        browser = p.chromium.launch(executable_path="/usr/bin/chromium", args=CHROMIUM_ARGS)
+        # the app on the demo: 2-D grid, then the point cloud
+        server, tabs = build_server(AppContext(service, {"demo": StiosDataset(DEMO)}), "127.0.0.1", 0)
+        page = browser.new_page(viewport={"width": w, "height": h})
+        page.goto(f"http://127.0.0.1:{server.get_port()}")
+        _wait(lambda: tabs and next(iter(tabs.values())).state.bundle is not None)
+        ui = next(iter(tabs.values()))
+        _settle(page)
+        page.screenshot(path=str(args.out / "app_2d.png"))
+        page.get_by_text("3D", exact=True).first.click()
+        page.get_by_role("button", name="3D").click()
+        _wait(lambda: ui.settings_mode == "3D")
+        ui.cloud_colors.value = "instances"
+        _settle(page)
+        page.screenshot(path=str(args.out / "app_3d.png"))
+        page.close()
+        server.stop()
+        # the annotator on a copy of the demo scenes (labels of frame 00 shown)
+        root = Path(tmp) / "demo"
+        shutil.copytree(DEMO / "rc_visard", root / "rc_visard")
+        ctx = AppContext(service, {"demo": StiosDataset(root)}, annotate_root=root)
+        server, tabs = build_server(ctx, "127.0.0.1", 0)
+        page = browser.new_page(viewport={"width": w, "height": h})
+        page.goto(f"http://127.0.0.1:{server.get_port()}")
+        _wait(lambda: tabs and next(iter(tabs.values())).s.session is not None)
+        _settle(page)
+        page.screenshot(path=str(args.out / "annotator.png"))
+        for ui in tabs.values():
+            ui.close()
+        server.stop()
+        browser.close()
+    print(f"wrote {args.out}/app_2d.png, app_3d.png, annotator.png")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
