@@ -351,8 +351,14 @@ class TabUI:
                                       f"{self._eval_key()} has no ground truth: nothing to evaluate")
             return
         n = len(rows)
-        self.eval_info.content = (f"{self._eval_key()}, {n} frames: mIoU **{100 * sum(r['iou'] for r in rows) / n:.1f}**"
-                                  f", F1 **{100 * sum(r['f1'] for r in rows) / n:.1f}**")
+        lines = [f"{self._eval_key()}, {n} frames:",
+                 f"INSTR mIoU **{100 * sum(r['iou'] for r in rows) / n:.1f}**, F1 **{100 * sum(r['f1'] for r in rows) / n:.1f}**"]
+        base = [r for r in rows if "baseline_iou" in r]
+        if base:
+            bi = 100 * sum(r["baseline_iou"] for r in base) / len(base)
+            bf = 100 * sum(r["baseline_f1"] for r in base) / len(base)
+            lines.append(f"classical baseline (SGBM + table plane) mIoU **{bi:.1f}**, F1 **{bf:.1f}**")
+        self.eval_info.content = "  \n".join(lines)
         rows = sorted(rows, key=lambda r: r["iou"])
         self.worst.options = ["-"] + [f"{r['frame']}  IoU {100 * r['iou']:.1f}" for r in rows]
 

@@ -92,12 +92,12 @@ class Camera:
         try:
             data = yaml.safe_load(text.decode("utf-8") if isinstance(text, bytes) else text)
         except UnicodeDecodeError:
-            raise CameraError(f"{name} is not a text file (expected YAML with {', '.join(_FIELDS)})") from None
+            raise CameraError(f"cannot read camera file {name}: not text (expected YAML with {', '.join(_FIELDS)})") from None
         except yaml.YAMLError as exc:
             mark = getattr(exc, "problem_mark", None)
             where = f"line {mark.line + 1}, column {mark.column + 1}" if mark is not None else "somewhere"
             problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-            raise CameraError(f"{name}, {where}: {problem}; expected YAML lines like 'fx: 541.14' for "
+            raise CameraError(f"cannot read camera file {name}, {where}: {problem}; expected YAML lines like 'fx: 541.14' for "
                               f"{', '.join(_FIELDS)}") from None
         try:
             return cls.from_dict(data)

@@ -92,7 +92,10 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from .predictor import Predictor
 
     predictor = Predictor.load(args.weights, precision=args.precision)
-    res = evaluate(predictor, args.data, args.sensor, with_sgbm=not args.no_sgbm, limit=args.limit)
+    from .baseline import PlaneBaseline
+
+    res = evaluate(predictor, args.data, args.sensor, with_sgbm=not args.no_sgbm, limit=args.limit,
+                   baseline=None if args.no_baseline else PlaneBaseline())
     print(format_table(res))
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
@@ -177,6 +180,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--json")
     ev.add_argument("--limit", type=int)
     ev.add_argument("--no-sgbm", action="store_true")
+    ev.add_argument("--no-baseline", action="store_true", help="skip the classical baseline (SGBM + table plane)")
     ev.add_argument("--precision", default="fp32", choices=["fp32", "bf16", "auto"])
     ev.add_argument("--rerun", metavar="FILE.rrd")
     ev.set_defaults(func=cmd_eval)

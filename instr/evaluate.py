@@ -12,6 +12,7 @@ import numpy as np
 import torch.nn.functional as F
 from tqdm import tqdm
 
+from .baseline import PlaneBaseline, classical_instances, instance_masks
 from .metrics import disparity_errors, stios_scores, xie_scores
 from .predictor import Predictor
 from .sgbm import sgbm_disparity
@@ -22,7 +23,9 @@ PROTOCOL_SIZE = (480, 640)  # the published script compares 480x640 predictions 
 
 def evaluate(predictor: Predictor, root: str | Path, sensor: str, with_sgbm: bool = True,
              limit: int | None = None, progress: bool = True,
-             on_frame: Callable[[dict], None] | None = None) -> dict:
+             on_frame: Callable[[dict], None] | None = None, baseline: PlaneBaseline | None = PlaneBaseline()) -> dict:
+    """INSTR on every gt frame of ``root/sensor``, scored by the published protocol, beside the
+    classical baseline (``baseline=None`` skips it) on the same frames."""
     ds = StiosDataset(root, sensor)
     refs = [f for f in ds.frames if f.gt is not None][:limit]
     if not refs:
@@ -44,6 +47,8 @@ def evaluate(predictor: Predictor, root: str | Path, sensor: str, with_sgbm: boo
         rec.update(xie_scores(inst, fr.gt))
         rec["num_pred"] = int(inst.max())
         rec["num_gt"] = int(len(np.unique(fr.gt)) - (fr.gt == 0).any())
+        if baseline is not None:
+            rec.update(score_baseline(classical_instances(fr.left, fr.right, fr.camera, baseline), fr.gt))
         if fr.depth is not None:
             gt_disp = fr.camera.depth_to_disparity(fr.depth)
             objects = fr.gt > 0
@@ -58,6 +63,20 @@ def evaluate(predictor: Predictor, root: str | Path, sensor: str, with_sgbm: boo
     return summarize(per_frame, sensor)
 
 
+def score_baseline(instances: np.ndarray, gt: np.ndarray) -> dict[str, float]:
+    """The protocol's and Xie et al.'s figures for the baseline's instances, keys prefixed "baseline_"."""
+    g = gt
+    if gt.shape != PROTOCOL_SIZE:
+        g = cv2.resize(gt, PROTOCOL_SIZE[::-1], interpolation=cv2.INTER_NEAREST)
+        inst = cv2.resize(instances, PROTOCOL_SIZE[::-1], interpolation=cv2.INTER_NEAREST)
+    else:
+        inst = instances
+    rec = dict(stios_scores(instance_masks(inst), g))
+    rec.update(xie_scores(instances, gt))
+    rec["num_pred"] = int(instances.max())
+    return {f"baseline_{k}": v for k, v in rec.items()}
+
+
 def _mean(rows: list[dict], key: str) -> float:
     vals = [r[key] for r in rows if key in r and np.isfinite(r[key])]
     return float(np.mean(vals)) if vals else float("nan")
@@ -70,6 +89,16 @@ def summarize(per_frame: list[dict], sensor: str) -> dict:
     per_surface = {s: {"miou": 100 * _mean(rows, "iou"), "f1": 100 * _mean(rows, "f1"), "frames": len(rows)}
                    for s, rows in sorted(by_surface.items())}
     keys = ["overlap_p", "overlap_r", "overlap_f", "boundary_p", "boundary_r", "boundary_f", "obj_f75"]
+    base = None
+    if any("baseline_iou" in r for r in per_frame):
+        base = {"method": "SGBM + RANSAC table plane + above-plane connected components",
+                "miou": 100 * _mean(per_frame, "baseline_iou"), "f1": 100 * _mean(per_frame, "baseline_f1"),
+                "precision": 100 * _mean(per_frame, "baseline_precision"),
+                "recall": 100 * _mean(per_frame, "baseline_recall"),
+                "per_surface": {s: {"miou": 100 * _mean(rows, "baseline_iou"), "f1": 100 * _mean(rows, "baseline_f1"),
+                                    "frames": len(rows)} for s, rows in sorted(by_surface.items())},
+                "uois": {k: 100 * _mean(per_frame, f"baseline_{k}") for k in keys},
+                "num_pred": _mean(per_frame, "baseline_num_pred")}
     return {
         "sensor": sensor,
         "miou": 100 * _mean(per_frame, "iou"),  # mean over all images, not over surface means
@@ -80,16 +109,31 @@ def summarize(per_frame: list[dict], sensor: str) -> dict:
         "disparity": {"instr_epe": _mean(per_frame, "disp_epe"), "instr_bad3": 100 * _mean(per_frame, "disp_bad3"),
                       "sgbm_epe": _mean(per_frame, "sgbm_epe"), "sgbm_bad3": 100 * _mean(per_frame, "sgbm_bad3"),
                       "sgbm_coverage": 100 * _mean(per_frame, "sgbm_coverage")},
+        "precision": 100 * _mean(per_frame, "precision"),
+        "recall": 100 * _mean(per_frame, "recall"),
+        "num_pred": _mean(per_frame, "num_pred"),
+        "num_gt": _mean(per_frame, "num_gt"),
+        "baseline": base,
         "latency_ms": _mean(per_frame, "latency_ms"),
         "per_frame": per_frame,
     }
 
 
 def format_table(res: dict) -> str:
-    lines = [f"{'surface':<24}{'frames':>7}{'mIoU':>8}{'F1':>8}"]
+    base = res.get("baseline")
+    head = f"{'surface':<24}{'frames':>7}{'mIoU':>8}{'F1':>8}" + (f"{'base mIoU':>11}{'base F1':>9}" if base else "")
+    lines = [head]
     for s, v in res["per_surface"].items():
-        lines.append(f"{s:<24}{v['frames']:>7}{v['miou']:>8.1f}{v['f1']:>8.1f}")
-    lines.append(f"{'mean (' + res['sensor'] + ')':<24}{res['frames']:>7}{res['miou']:>8.1f}{res['f1']:>8.1f}")
+        row = f"{s:<24}{v['frames']:>7}{v['miou']:>8.1f}{v['f1']:>8.1f}"
+        if base:
+            b = base["per_surface"][s]
+            row += f"{b['miou']:>11.1f}{b['f1']:>9.1f}"
+        lines.append(row)
+    row = f"{'mean (' + res['sensor'] + ')':<24}{res['frames']:>7}{res['miou']:>8.1f}{res['f1']:>8.1f}"
+    lines.append(row + (f"{base['miou']:>11.1f}{base['f1']:>9.1f}" if base else ""))
+    if base:
+        lines.append(f"classical baseline ({base['method']}): UOIS overlap F {base['uois']['overlap_f']:.1f}, "
+                     f"boundary F {base['uois']['boundary_f']:.1f}")
     u, d = res["uois"], res["disparity"]
     lines.append(f"UOIS overlap P/R/F {u['overlap_p']:.1f}/{u['overlap_r']:.1f}/{u['overlap_f']:.1f}  "
                  f"boundary P/R/F {u['boundary_p']:.1f}/{u['boundary_r']:.1f}/{u['boundary_f']:.1f}  "

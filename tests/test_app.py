@@ -225,6 +225,6 @@ def test_panels_titles_legend_metrics_and_eval_follow_the_settings(app_server, b
     # a broken camera YAML names the file, the line and what is expected
     from instr.camera import Camera, CameraError
 
-    with pytest.raises(CameraError, match=r"cam\.yaml, line 2, column \d+: .*expected YAML lines like 'fx: 541\.14'"):
+    with pytest.raises(CameraError, match=r"camera file cam\.yaml, line 2, column \d+: .*expected YAML lines like 'fx: 541\.14'"):
         Camera.from_yaml_text(b"fx: [541.1, 2\ncy: 3\n", "cam.yaml")
     page.close()

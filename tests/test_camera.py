@@ -42,7 +42,7 @@ def test_yaml_round_trip_and_errors(tmp_path):
     (tmp_path / "nested.yaml").write_text("color: {fx: 1, cx: 2, cy: 3, baseline: 0.1, width: 4, height: 5}\n")
     assert Camera.from_yaml(tmp_path / "nested.yaml").fy == 1
     (tmp_path / "bad.yaml").write_text("fx: [1, 2\n")
-    with pytest.raises(CameraError, match="cannot read"):
+    with pytest.raises(CameraError, match=r"cannot read camera file .*bad\.yaml, line 2, column 1: expected ','"):
         Camera.from_yaml(tmp_path / "bad.yaml")
     (tmp_path / "missing.yaml").write_text("fx: 500\n")
     with pytest.raises(CameraError, match="missing"):

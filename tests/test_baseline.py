@@ -1,0 +1,83 @@
+"""The classical baseline (SGBM + RANSAC table plane + connected components) and `instr eval` scoring
+it beside INSTR on the same frames."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from instr.baseline import PlaneBaseline, classical_instances, instance_masks, table_plane
+from instr.camera import Camera
+from instr.metrics import stios_scores
+from instr.stios import write_camera, write_frame
+from instr.synth.generate import render_frame
+
+
+def test_table_plane_is_found_with_its_normal_towards_the_camera():
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(-0.3, 0.3, (5000, 2))
+    z = 0.8 + 0.3 * xy[:, 1]  # a tilted table in front of the camera
+    pts = np.c_[xy, z] + rng.normal(0, 0.001, (5000, 3))
+    box = np.c_[rng.uniform(-0.05, 0.05, (800, 2)), rng.uniform(0.6, 0.7, 800)]  # clutter off the plane
+    plane = table_plane(np.r_[pts, box], 0.004, 4000, 0)
+    n = np.array([0.0, 0.3, -1.0]) / np.hypot(0.3, 1.0)
+    assert plane is not None and abs(abs(plane[:3] @ n) - 1) < 1e-3
+    assert plane[3] > 0  # the origin (camera) is on the positive side: heights above the table are > 0
+    assert np.abs(pts @ plane[:3] + plane[3]).mean() < 0.002
+
+
+def test_baseline_finds_rendered_objects():
+    cam = Camera.preset("rc_visard", 640, 480)
+    scores = []
+    for seed in (2, 4):  # simple scenes: objects apart on a table
+        fr = render_frame(seed, cam)
+        inst = classical_instances(fr.left, fr.right, fr.camera)
+        assert inst.dtype == np.uint8 and inst.shape == fr.gt.shape and inst.max() >= 1
+        scores.append(stios_scores(instance_masks(inst), fr.gt)["iou"])
+    assert np.mean(scores) > 0.3, scores
+
+
+def test_instance_masks_of_an_empty_frame():
+    m = instance_masks(np.zeros((4, 5), np.uint8))
+    assert m.shape == (1, 4, 5) and not m.any()
+
+
+@pytest.fixture(scope="module")
+def small_set(tmp_path_factory):
+    root = tmp_path_factory.mktemp("evalset")
+    cam = Camera.preset("rc_visard", 640, 480)
+    for i, seed in enumerate((2, 3)):
+        fr = render_frame(seed, cam)
+        write_frame(root, "rc_visard", "surface_00", f"{i:02d}", fr.left, fr.right, fr.gt, fr.depth)
+    write_camera(root, "rc_visard", cam)
+    return root
+
+
+def test_eval_scores_the_baseline_beside_instr(small_set, lite_checkpoint):
+    from instr.evaluate import evaluate, format_table
+    from instr.predictor import Predictor
+
+    res = evaluate(Predictor.load(lite_checkpoint), small_set, "rc_visard", progress=False)
+    base = res["baseline"]
+    assert res["frames"] == 2 and set(base["per_surface"]) == set(res["per_surface"]) == {"surface_00"}
+    assert 0 <= base["miou"] <= 100 and 0 <= base["f1"] <= 100 and "overlap_f" in base["uois"]
+    assert all("baseline_iou" in r and "iou" in r for r in res["per_frame"])
+    assert base["miou"] == pytest.approx(100 * np.mean([r["baseline_iou"] for r in res["per_frame"]]))
+    assert "base mIoU" in format_table(res)
+    assert evaluate(Predictor.load(lite_checkpoint), small_set, "rc_visard", progress=False,
+                    baseline=None)["baseline"] is None
+
+
+def test_cli_eval_json_has_the_baseline(small_set, lite_checkpoint, tmp_path):
+    out = tmp_path / "eval.json"
+    res = subprocess.run([sys.executable, "-m", "instr.cli", "eval", "--data", small_set, "--sensor", "rc_visard",
+                          "--weights", lite_checkpoint, "--json", out], capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr
+    data = json.loads(out.read_text())
+    assert data["baseline"]["method"].startswith("SGBM") and "miou" in data["baseline"]
+    assert "classical baseline" in res.stdout
+    assert PlaneBaseline().to_dict()["min_height"] > 0
