@@ -2,7 +2,8 @@
 
 OpenCV SGBM disparity -> 3-D points -> RANSAC table plane (open3d) -> pixels above the plane ->
 cuts at depth edges -> connected components. Its parameters are tuned on validation frames only
-(``benchmarks/tune_baseline.py``); the defaults below are the tuned values.
+(``benchmarks/tune_baseline.py``, 48 rendered validation frames of seeds 900/901): the defaults are
+the best of that grid, 51.8 / 41.8 mIoU on rc_visard / ZED there.
 """
 
 from __future__ import annotations
@@ -21,11 +22,11 @@ class PlaneBaseline:
     """Parameters of the classical pipeline (lengths in metres, areas as fractions of the frame)."""
 
     plane_tolerance: float = 0.006  # RANSAC inlier distance to the table plane
-    min_height: float = 0.010  # a pixel above the plane by more than this is object
+    min_height: float = 0.025  # a pixel above the plane by more than this is object
     max_height: float = 0.40  # higher than this above the table: background (walls, people)
-    depth_edge: float = 0.03  # relative depth jump between neighbours that cuts two objects apart
-    min_area: float = 0.0015  # components smaller than this are dropped
-    close_px: int = 5  # closing at 640 width: fills SGBM holes inside an object
+    depth_edge: float = 0.01  # relative depth jump between neighbours that cuts two objects apart
+    min_area: float = 0.002  # components smaller than this are dropped
+    close_px: int = 1  # closing at 640 width (1: none); fills SGBM holes inside an object
     min_depth: float = 0.15  # nearest depth searched: sets SGBM's disparity range
     ransac_points: int = 30000
     seed: int = 0
