@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+from contextlib import contextmanager
 
 import cv2
 import numpy as np
@@ -57,14 +58,24 @@ def image_center(page, ui=None):
     return box["x"] + x, box["y"] + y
 
 
-def test_polygon_brush_undo_in_browser(label_root, page, lite_checkpoint):
-    ctx = AppContext(ModelService(Predictor.load(lite_checkpoint)), {"labels": StiosDataset(label_root)},
-                     annotate_root=label_root)
+@contextmanager
+def annotator(root, checkpoint, page):
+    """An annotate-mode server on ``root`` with ``page`` connected; yields (tab UI, tabs). Every
+    tab's frame lock is released and the server stopped afterwards."""
+    ctx = AppContext(ModelService(Predictor.load(checkpoint)), {"labels": StiosDataset(root)}, annotate_root=root)
     port = free_port()
     server, tabs = build_server(ctx, "127.0.0.1", port)
     try:
         page.goto(f"http://127.0.0.1:{port}")
-        ui = wait_for(lambda: next(iter(tabs.values()), None), what="annotate tab")
+        yield wait_for(lambda: next(iter(tabs.values()), None), what="annotate tab"), tabs
+    finally:
+        for t in list(tabs.values()):
+            t.close()
+        server.stop()
+
+
+def test_polygon_brush_undo_in_browser(label_root, page, lite_checkpoint):
+    with annotator(label_root, lite_checkpoint, page) as (ui, _):
         wait_for(lambda: ui.s.session is not None and ui.s.prelabels is not None, what="frame opened")
         page.get_by_role("button", name="Add instance").click()
         wait_for(lambda: ui.current.value != "-", what="instance added")
@@ -103,8 +114,6 @@ def test_polygon_brush_undo_in_browser(label_root, page, lite_checkpoint):
         page.get_by_role("button", name="Undo").click()
         wait_for(lambda: np.array_equal(cv2.imread(str(gt_path), cv2.IMREAD_UNCHANGED), after_polygon),
                  what="undo restored the polygon-only labels on disk")
-    finally:
-        server.stop()
 
 
 def test_sigkill_loses_no_committed_edit(label_root, page, lite_checkpoint):
@@ -164,13 +173,7 @@ def test_annotator_usability_in_browser(tmp_path, page, lite_checkpoint):
 
     root = tmp_path / "labelled"
     shutil.copytree(DEMO / "rc_visard", root / "rc_visard")  # gt of frame 00 uses ids 1..6
-    ctx = AppContext(ModelService(Predictor.load(lite_checkpoint)), {"labels": StiosDataset(root)},
-                     annotate_root=root)
-    port = free_port()
-    server, tabs = build_server(ctx, "127.0.0.1", port)
-    try:
-        page.goto(f"http://127.0.0.1:{port}")
-        ui = wait_for(lambda: next(iter(tabs.values()), None), what="annotate tab")
+    with annotator(root, lite_checkpoint, page) as (ui, _):
         wait_for(lambda: ui.s.session is not None, what="frame opened")
         for tool in ("polygon", "stereo fill", "brush"):
             ui.tool.value = tool
@@ -207,7 +210,3 @@ def test_annotator_usability_in_browser(tmp_path, page, lite_checkpoint):
         page.get_by_role("button", name="All").click()
         wait_for(lambda: "already accepted" in ui.status.content, what="second accept")
         assert len(ui.doc.instances) == n and " 0 added" in ui.status.content
-    finally:
-        for t in tabs.values():
-            t.close()
-        server.stop()

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import socket
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,9 +17,7 @@ from app.state import AppContext
 from instr.predictor import Predictor
 from instr.stios import StiosDataset
 
-CHROMIUM = Path("/usr/bin/chromium")
-ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-        "--disable-component-update", "--no-first-run", "--disable-sync"]
+from .conftest import ARGS, CHROMIUM  # noqa: F401  (re-exported for the other browser tests)
 
 
 def free_port() -> int:
@@ -46,18 +43,6 @@ def app_server(lite_checkpoint):
     server, tabs = build_server(ctx, "127.0.0.1", port)
     yield server, tabs, f"http://127.0.0.1:{port}", ctx
     server.stop()
-
-
-@pytest.fixture(scope="module")
-def browser():
-    if not CHROMIUM.exists():
-        pytest.skip("Debian chromium not installed")
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
-        yield b
-        b.close()
 
 
 def test_image_plane_maps_rows_down_and_round_trips():

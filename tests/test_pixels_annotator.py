@@ -10,12 +10,6 @@ import cv2
 import numpy as np
 import pytest
 
-from app.inference import ModelService
-from app.main import build_server
-from app.state import AppContext
-from instr.predictor import Predictor
-from instr.stios import StiosDataset
-
 from .pixels import (
     dismiss_notifications,
     features,
@@ -26,7 +20,8 @@ from .pixels import (
     to_screen,
     write_pattern_dataset,
 )
-from .test_app import ARGS, CHROMIUM, free_port, wait_for
+from .test_annotate_browser import annotator
+from .test_app import wait_for
 
 SHAPES = [(480, 640), (1242, 2208)]
 VIEWPORTS = [(1200, 800), (1600, 900)]
@@ -35,18 +30,6 @@ VIEWPORTS = [(1200, 800), (1600, 900)]
 @pytest.fixture(scope="module")
 def pattern_root(tmp_path_factory):
     return write_pattern_dataset(tmp_path_factory.mktemp("pattern"), SHAPES, gt=False)
-
-
-@pytest.fixture(scope="module")
-def browser():
-    if not CHROMIUM.exists():
-        pytest.skip("Debian chromium not installed")
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
-        yield b
-        b.close()
 
 
 def read_gt(path):
@@ -71,14 +54,8 @@ def test_every_tool_lands_under_the_pointer(pattern_root, browser, lite_checkpoi
     h, w = shape
     root = tmp_path / "labels"
     shutil.copytree(pattern_root, root)
-    ds = StiosDataset(root)
-    ctx = AppContext(ModelService(Predictor.load(lite_checkpoint)), {"labels": ds}, annotate_root=root)
-    port = free_port()
-    server, tabs = build_server(ctx, "127.0.0.1", port)
     page = browser.new_page(viewport={"width": viewport[0], "height": viewport[1]})
-    try:
-        page.goto(f"http://127.0.0.1:{port}")
-        ui = wait_for(lambda: next(iter(tabs.values()), None), what="annotate tab")
+    with annotator(root, lite_checkpoint, page) as (ui, _):
         wait_for(lambda: ui.s.session is not None, what="frame opened")
         surface = f"s{w}x{h}"
         if ui.surface.value != surface:
@@ -191,8 +168,4 @@ def test_every_tool_lands_under_the_pointer(pattern_root, browser, lite_checkpoi
         cx, cy, _ = feats["disk_c"].geom
         page.mouse.click(*to_screen(A, cx, cy))
         wait_for(lambda: ui.current.value.startswith(f"{want}:"), timeout=10, what="select by click")
-    finally:
-        page.close()
-        for t in tabs.values():
-            t.close()
-        server.stop()
+    page.close()

@@ -27,7 +27,7 @@ from .pixels import (
     to_screen,
     write_pattern_dataset,
 )
-from .test_app import ARGS, CHROMIUM, free_port, wait_for
+from .test_app import free_port, wait_for
 
 SHAPES = [(480, 640), (720, 1280)]
 VIEWPORTS = [(1200, 800), (1400, 860)]
@@ -41,18 +41,6 @@ def pattern_app(tmp_path_factory, lite_checkpoint):
     server, tabs = build_server(ctx, "127.0.0.1", port)
     yield root, tabs, f"http://127.0.0.1:{port}"
     server.stop()
-
-
-@pytest.fixture(scope="module")
-def browser():
-    if not CHROMIUM.exists():
-        pytest.skip("Debian chromium not installed")
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
-        yield b
-        b.close()
 
 
 def crop_rect(shot: np.ndarray, corners: list[tuple[float, float]], size: tuple[int, int]) -> np.ndarray:
