@@ -169,3 +169,48 @@ def test_every_tool_lands_under_the_pointer(pattern_root, browser, lite_checkpoi
         page.mouse.click(*to_screen(A, cx, cy))
         wait_for(lambda: ui.current.value.startswith(f"{want}:"), timeout=10, what="select by click")
     page.close()
+
+
+def test_zoomed_out_and_panned_view_still_maps_to_the_pixel(pattern_root, browser, lite_checkpoint, tmp_path):
+    """After the user zooms out (mouse wheel) and pans (right drag), a stroke still lands under the pointer."""
+    import shutil
+
+    shape = (480, 640)
+    root = tmp_path / "labels"
+    shutil.copytree(pattern_root, root)
+    page = browser.new_page(viewport={"width": 1200, "height": 800})
+    with annotator(root, lite_checkpoint, page) as (ui, _):
+        wait_for(lambda: ui.s.session is not None, what="frame opened")
+        if ui.surface.value != "s640x480":
+            ui.surface.value = "s640x480"
+        wait_for(lambda: ui.s.session is not None and ui.s.left.shape[:2] == shape, what="the 640x480 frame")
+        time.sleep(2.0)
+        dismiss_notifications(page)
+        before = np.array(ui.client.camera.position)
+        page.mouse.move(400, 400)
+        for _ in range(4):
+            page.mouse.wheel(0, 300)
+            time.sleep(0.3)
+        page.mouse.move(400, 400)
+        page.mouse.down(button="right")
+        page.mouse.move(330, 360, steps=8)
+        page.mouse.up(button="right")
+        time.sleep(1.5)
+        assert np.linalg.norm(np.array(ui.client.camera.position) - before) > 0.05, "the view did not move"
+        found = find_marks(screenshot(page))
+        assert all(len(v) == 1 for v in found.values()), f"corner marks not all visible: {found}"
+        A = fit_image_to_screen({k: v[0][:2] for k, v in found.items()}, shape)
+        page.get_by_role("button", name="Add instance").click()
+        wait_for(lambda: ui.current.value != "-", what="instance added")
+        iid = ui.selected()
+        ui.tool.value, ui.size.value = "brush", 6
+        row, c0, c1 = 0.55 * shape[0], 0.1 * shape[1], 0.3 * shape[1]
+        drag(page, [to_screen(A, c0 + k * (c1 - c0) / 10, row) for k in range(11)])
+        gt_path = root / "pattern" / "s640x480" / "gt" / "00.png"
+        wait_for(lambda: (read_gt(gt_path) == iid).sum() > 0, what="brush saved")
+        got = read_gt(gt_path) == iid
+        tol = max(3.0, 2.0 / np.hypot(*A[:, 0]))
+        assert got[int(round(row)), int(c0 + tol):int(c1 - tol)].all()
+        rows = np.nonzero(got.any(1))[0]
+        assert rows.min() >= row - 3 - tol and rows.max() <= row + 3 + tol
+    page.close()

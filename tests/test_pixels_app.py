@@ -29,7 +29,7 @@ from .pixels import (
 )
 from .test_app import free_port, wait_for
 
-SHAPES = [(480, 640), (720, 1280)]
+SHAPES = [(480, 640), (720, 1280), (500, 741)]  # 741x500: the middlebury demo's odd size
 VIEWPORTS = [(1200, 800), (1400, 860)]
 
 
