@@ -27,6 +27,13 @@ from instr.predictor import Predictor  # noqa: E402
 from instr.synth.generate import random_camera, render_frame  # noqa: E402
 
 
+class Normalize(torch.nn.Module):
+    """Unit-length feature vectors: the correlation becomes a cosine similarity in [-1, 1]."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return F.normalize(x, dim=1)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--weights", default="lite")
@@ -36,6 +43,11 @@ def main() -> None:
     ap.add_argument("--freeze", default="layer1,layer2", help="modules kept fixed ('' for none)")
     ap.add_argument("--every", type=int, default=25)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--readout", default="regress", choices=["regress", "soft_argmin"],
+                    help="soft_argmin: the expected displacement under a softmax over the stride-4 correlation "
+                         "channels (GC-Net), plus the head's output as a residual (an experiment, not a preset)")
+    ap.add_argument("--temperature", type=float, default=1.0, help="initial softmax scale of the soft-argmin")
+    ap.add_argument("--cosine", action="store_true", help="L2-normalise the features before correlating")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
@@ -52,10 +64,35 @@ def main() -> None:
     valid = target > 0
     const = float(target[valid].median())
     const_epe = float((target[valid] - const).abs().mean())
+    corr = {}
+    soft = None
+    if args.readout == "soft_argmin":
+        c1 = model.corr_layer1
+        # channel k is k * d_max_train / (c - 1) level px at the training camera whatever the camera
+        # (the range follows f*b), i.e. x stride 4 x 640 / W_in in the target's unit
+        disp_k = torch.linspace(0, c1.d_max_train, c1.channels) * 4 * 640 / size[1]
+        log_temp = torch.nn.Parameter(torch.tensor(float(np.log(args.temperature))))
+        if args.cosine:
+            c1.down = torch.nn.Sequential(c1.down, Normalize())
+        orig = c1.forward_with
+
+        def forward_with(left, right, d_max):
+            out = orig(left, right, d_max)
+            corr["c1"] = out
+            return out
+
+        c1.forward_with = forward_with
+
+        def soft(residual):
+            p = torch.softmax(corr["c1"] * log_temp.exp(), 1)
+            return (p * disp_k[None, :, None, None]).sum(1, keepdim=True) + residual
+
+        model.disp_decoder.out_lay.weight.data.zero_()  # the residual starts at 0
+        model.disp_decoder.out_lay.bias.data.zero_()
     frozen = [m for m in args.freeze.split(",") if m]
     for name in frozen:
         getattr(model, name).requires_grad_(False)
-    params = [p for p in model.parameters() if p.requires_grad]
+    params = [p for p in model.parameters() if p.requires_grad] + ([log_temp] if soft else [])
     optim = torch.optim.AdamW(params, lr=args.lr, weight_decay=0.0)
     model.train()
     for name in frozen:
@@ -66,7 +103,8 @@ def main() -> None:
     t0 = time.time()
     for step in range(args.steps + 1):
         out = model(batch["left"], batch["right"], decode="last", ratio=batch["ratio"], full_res=False)
-        pred = F.interpolate(out.disparity, size=target.shape[-2:], mode="bilinear", align_corners=False)
+        disp = soft(out.disparity) if soft else out.disparity
+        pred = F.interpolate(disp, size=target.shape[-2:], mode="bilinear", align_corners=False)
         loss = F.smooth_l1_loss(pred[valid], target[valid], beta=1.0)
         if step % args.every == 0 or step == args.steps:
             with torch.no_grad():
