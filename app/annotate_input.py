@@ -79,8 +79,9 @@ def preview_fill(ui, seed: tuple[float, float]) -> None:
         ui.redraw()
         raise AnnotationError(f"the fill would cover {100 * frac:.0f}% of the frame (max {ui.fill_area.value:.0f}%): "
                               "lower the disparity range or colour tolerance, or use another tool")
-    if not region.any():
-        raise AnnotationError("nothing to fill here (no disparity, or the pixel belongs to another instance)")
+    if region.sum() < max(20, 2e-4 * region.size):
+        raise AnnotationError(f"the fill found only {int(region.sum())} px here (another instance, no disparity, or "
+                              "a multi-coloured surface): raise the colour tolerance or use another tool")
     s.preview = region
     note = "" if tighten == 1.0 else f" (cues tightened x{tighten} to stay under the max area)"
     ui.status.content = (f"stereo fill preview: {int(region.sum())} px ({100 * frac:.1f}%){note}; "
