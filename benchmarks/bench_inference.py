@@ -2,7 +2,10 @@
 
     python benchmarks/bench_inference.py [--runs 5] [--paper-weights PATH] [--lite-weights PATH]
 
-Each configuration runs in its own subprocess so its peak RSS is its own. A large fp32 (and bf16)
+Each configuration runs in its own worker process (peak RSS from its own VmHWM); the workers are
+interleaved, one call each per round, so every ratio comes from the same minutes of the machine. A
+call is what a user runs: set_stereo_pair + predict (post-processing included) for our presets, the
+released forward + its argmax for "published", one SGBM for the baseline. A large fp32 (and bf16)
 matmul is timed in the same run so figures can be compared across machines. The paper preset
 uses the parity weights (../shared/reference/parity/make_weights.py) when present, else random.
 """
@@ -70,52 +73,66 @@ def make_predictor(cfg: dict, paper_weights: str | None, lite_weights: str | Non
     return Predictor(model, config, precision=precision)
 
 
-def child(name: str, runs: int, paper_weights: str | None, lite_weights: str | None) -> dict:
+def vm_hwm_mb() -> float:
+    """Peak resident memory of this process (VmHWM): ru_maxrss would carry the parent's peak through
+    fork + exec."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def make_call(name: str, paper_weights: str | None, lite_weights: str | None):
+    """(call, precision): one call is what a user runs for one stereo pair, post-processing included."""
     import torch
 
     cfg = CONFIGS[name]
     left, right = scene()
-    times = []
     if cfg["mode"] == "sgbm":
         from instr.sgbm import sgbm_disparity
 
-        for _ in range(runs + 2):
-            t0 = time.perf_counter()
-            sgbm_disparity(left, right)
-            times.append(time.perf_counter() - t0)
-    elif cfg["mode"] == "published":
+        return (lambda: sgbm_disparity(left, right)), "-"
+    from instr.camera import Camera
+
+    cam = Camera.preset("rc_visard", 640, 480)
+    if cfg["mode"] == "published":
         from published_equivalent import published_forward
 
-        from instr.camera import Camera
         from instr.predictor import preprocess
 
         p = make_predictor(cfg, paper_weights, lite_weights, "fp32")
-        cam = Camera.preset("rc_visard", 640, 480)
         p.model.adapt_to_intrinsics(cam.focal_640, cam.baseline)
-        for _ in range(runs + 1):
-            t0 = time.perf_counter()
-            out = published_forward(p.model, preprocess(left, (480, 640)), preprocess(right, (480, 640)))
-            probs = torch.sigmoid(out["predictions_0"][0])
-            probs[probs < 0.5] = 0
-            probs.argmax(0)
-            times.append(time.perf_counter() - t0)
-    else:
-        from instr.camera import Camera
-        from instr.precision import resolve_precision
 
-        precision = resolve_precision(cfg["precision"])
-        p = make_predictor(cfg, paper_weights, lite_weights, precision)
-        cam = Camera.preset("rc_visard", 640, 480)
-        for _ in range(runs + 2):
-            t0 = time.perf_counter()
-            p.set_stereo_pair(left, right, cam)
-            p.predict()
-            times.append(time.perf_counter() - t0)
-        cfg = {**cfg, "precision": precision}
-    times = times[2:] if len(times) > runs else times[1:]
-    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    return {"name": name, "median_ms": 1000 * float(np.median(times)), "min_ms": 1000 * float(np.min(times)),
-            "peak_rss_mb": rss, "runs": len(times), "precision": cfg.get("precision", "-")}
+        def call():
+            with torch.inference_mode():
+                out = published_forward(p.model, preprocess(left, (480, 640)), preprocess(right, (480, 640)))
+                probs = torch.sigmoid(out["predictions_0"][0])
+                probs[probs < 0.5] = 0
+                probs.argmax(0)
+        return call, "fp32"
+    from instr.precision import resolve_precision
+
+    precision = resolve_precision(cfg["precision"])
+    p = make_predictor(cfg, paper_weights, lite_weights, precision)
+
+    def call():
+        p.set_stereo_pair(left, right, cam)
+        p.predict()
+    return call, precision
+
+
+def child(name: str, paper_weights: str | None, lite_weights: str | None) -> None:
+    """A worker: loads its configuration once, then times one call per "run" line on stdin, so the
+    parent can interleave the configurations (every ratio from the same minutes of the machine)."""
+    call, precision = make_call(name, paper_weights, lite_weights)
+    call()  # warm-up (allocations, oneDNN kernels)
+    print(json.dumps({"ready": name, "precision": precision}), flush=True)
+    for line in sys.stdin:
+        if line.strip() != "run":
+            break
+        t0 = time.perf_counter()
+        call()
+        print(json.dumps({"ms": 1000 * (time.perf_counter() - t0), "peak_rss_mb": vm_hwm_mb()}), flush=True)
 
 
 def agreement(preset: str, paper_weights: str | None, lite_weights: str | None, seeds=(11, 12, 13)) -> float:
@@ -167,19 +184,35 @@ def main() -> None:
     ap.add_argument("--json")
     args = ap.parse_args()
     if args.child:
-        print(json.dumps(child(args.child, args.runs, args.paper_weights, args.lite_weights)))
+        child(args.child, args.paper_weights, args.lite_weights)
         return
     if args.agreement:
         print(json.dumps({"agreement": agreement(args.agreement, args.paper_weights, args.lite_weights)}))
         return
     extra = [f"--paper-weights={args.paper_weights}"] if args.paper_weights else []
     extra += [f"--lite-weights={args.lite_weights}"] if args.lite_weights else []
-    rows = []
     mm = {"fp32": matmul_gflops("fp32"), "bf16": matmul_gflops("bf16")}
-    for name in args.only or CONFIGS:
-        out = subprocess.run([sys.executable, __file__, "--child", name, "--runs", str(args.runs), *extra],
-                             capture_output=True, text=True, check=True)
-        rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
+    names = args.only or list(CONFIGS)
+    workers = {}
+    for name in names:  # one process per configuration, started and warmed up one at a time
+        w = subprocess.Popen([sys.executable, __file__, "--child", name, *extra], stdin=subprocess.PIPE,
+                             stdout=subprocess.PIPE, text=True)
+        workers[name] = (w, json.loads(w.stdout.readline())["precision"])
+    times: dict[str, list[float]] = {n: [] for n in names}
+    rss: dict[str, float] = {}
+    for _ in range(args.runs):  # interleaved: round k times every configuration once
+        for name in names:
+            w = workers[name][0]
+            w.stdin.write("run\n")
+            w.stdin.flush()
+            rec = json.loads(w.stdout.readline())
+            times[name].append(rec["ms"])
+            rss[name] = rec["peak_rss_mb"]
+    for w, _ in workers.values():
+        w.stdin.close()
+        w.wait()
+    rows = [{"name": n, "median_ms": float(np.median(times[n])), "min_ms": float(np.min(times[n])),
+             "peak_rss_mb": rss[n], "runs": len(times[n]), "precision": workers[n][1]} for n in names]
     mm_after = {"fp32": matmul_gflops("fp32"), "bf16": matmul_gflops("bf16")}
     agree = {}
     for preset in ("paper", "lite"):
