@@ -81,10 +81,10 @@ def layout_bounds(shape: tuple[int, int]) -> tuple[float, float, float, float]:
     return left, right, bottom, 0.0
 
 
-def panel_titles(s: DisplaySettings, ref_label: str | None, query: int) -> dict[str, str]:
+def panel_titles(s: DisplaySettings, ref_label: str | None) -> dict[str, str]:
     unit = "m" if s.map_kind == "depth" else "px"
     left = "left: FP / FN vs gt" if s.show_errors else "left + instance masks"
-    return {"left": left, "right": "right", "attention": f"attention: query {query} (layer {s.layer})",
+    return {"left": left, "right": "right", "attention": f"attention: query {s.query} (layer {s.layer})",
             "disparity": f"INSTR {s.map_kind} ({unit})", "reference": f"{ref_label} {s.map_kind} ({unit})"
             if ref_label else "reference: none for this frame", "gallery": "all queries (framed = found an object)"}
 
@@ -151,14 +151,17 @@ def show_images(client: viser.ClientHandle, state: ClientState, s: DisplaySettin
         bar = compose.colorbar(lo, hi, unit)
         for name in ("disparity", "reference"):
             pl = planes[name]
-            _strip(client, f"/images/colorbars/{name}", bar, pl.bounds[0], pl.bounds[2] - 0.012, pl.width)
+            if name in shown:
+                _strip(client, f"/images/colorbars/{name}", bar, pl.bounds[0], pl.bounds[2] - 0.012, pl.width)
+            else:
+                client.scene.add_frame(f"/images/colorbars/{name}", show_axes=False, visible=False)
     shown["left"] = left
     for name, plane in planes.items():
         if name in shown:
             plane.show(client.scene, f"/images/{name}", shown[name], jpeg_quality=JPEG_Q)
         else:
             client.scene.add_frame(f"/images/{name}", show_axes=False, visible=False)
-    for name, text in panel_titles(s, ref_label, s.query).items():
+    for name, text in panel_titles(s, ref_label).items():
         _title(client, name, planes[name], text)
     if s.show_errors and fr.gt is not None and b is not None:
         legend, pl = compose.error_legend(), planes["left"]
