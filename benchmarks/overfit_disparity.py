@@ -51,7 +51,7 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
-    model = Predictor.load(args.weights).model.float()
+    model = Predictor.load(args.weights, fuse=False).model.float()  # trainable: BatchNorm kept
     size = (192, 256)
     samples = []
     for k in range(args.frames):

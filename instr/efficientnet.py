@@ -53,6 +53,13 @@ class MBConv(nn.Module):
         self._bn2 = nn.BatchNorm2d(cout, eps=BN_EPS)
         self.residual = stride == 1 and cin == cout
 
+    def fuse_batchnorm(self) -> None:
+        """Inference only: fold each eval-mode BatchNorm into the conv before it (BN becomes Identity)."""
+        pairs = [("_depthwise_conv", "_bn1"), ("_project_conv", "_bn2")]
+        if self.has_expand:
+            pairs.append(("_expand_conv", "_bn0"))
+        _fuse(self, pairs)
+
     def forward(self, x: Tensor) -> Tensor:
         y = nn.functional.relu6(self._bn0(self._expand_conv(x))) if self.has_expand else x
         y = nn.functional.relu6(self._bn1(self._depthwise_conv(y)))
@@ -74,6 +81,15 @@ class EfficientLevel(nn.Module):
         # (measured on the lite predictor); load_state_dict keeps the layout.
         self.to(memory_format=torch.channels_last)
 
+    def fuse_batchnorm(self) -> None:
+        """Inference only: fold every eval-mode BatchNorm into its conv (~10% of the lite predictor's
+        time on CPU went to BN). Changes the state_dict (no BN keys): never for training or saving."""
+        if self.stem:
+            _fuse(self, [("_conv_stem", "_bn0")])
+        for block in self._blocks:
+            block.fuse_batchnorm()
+        self.to(memory_format=torch.channels_last)
+
     def forward(self, x: Tensor) -> Tensor:
         # Always fp32, also under bf16 autocast: depthwise convs gain nothing from AMX, and their bf16
         # rounding changed ~1% of instance pixels (99.0% -> 99.9% bf16/fp32 agreement, measured).
@@ -86,6 +102,23 @@ class EfficientLevel(nn.Module):
         for block in self._blocks:
             x = block(x)
         return x
+
+
+def _fuse(module: nn.Module, pairs: list[tuple[str, str]]) -> None:
+    from torch.nn.utils.fusion import fuse_conv_bn_eval
+
+    for conv, bn in pairs:
+        if isinstance(getattr(module, bn), nn.BatchNorm2d):
+            setattr(module, conv, fuse_conv_bn_eval(getattr(module, conv).eval(), getattr(module, bn).eval()))
+            setattr(module, bn, nn.Identity())
+
+
+def fuse_for_inference(model: nn.Module) -> nn.Module:
+    """Fold BatchNorm into the convs of every EfficientNet level of ``model`` (in place; eval only)."""
+    for m in model.modules():
+        if isinstance(m, EfficientLevel):
+            m.fuse_batchnorm()
+    return model
 
 
 def make_levels() -> list[EfficientLevel]:

@@ -18,6 +18,7 @@ from PIL import Image
 
 from .camera import Camera
 from .correlation import TRAIN_BASELINE, TRAIN_FOCAL
+from .efficientnet import fuse_for_inference
 from .image_io import ImageError, to_rgb_uint8
 from .model import INSTR, INSTROutput
 from .palette import instance_colors
@@ -58,8 +59,12 @@ class Predictor:
     """INSTR inference on one stereo pair at a time. Thread-safe: one lock per model."""
 
     def __init__(self, model: INSTR, config: dict[str, Any], device: str = "cpu", precision: str = "fp32",
-                 name: str = "") -> None:
+                 name: str = "", fuse: bool = True) -> None:
+        """fuse: fold BatchNorm into the EfficientNet levels' convs (the same function up to float
+        rounding, faster; the model is then for inference only)."""
         self.model = model.eval().to(device)
+        if fuse:
+            fuse_for_inference(self.model)
         self.config = config
         self.device = device
         self.precision = resolve_precision(precision, device)
@@ -77,10 +82,11 @@ class Predictor:
             self.model = self.model.to(memory_format=torch.channels_last)
 
     @classmethod
-    def load(cls, weights: str | Path = "lite", device: str = "cpu", precision: str = "fp32") -> Predictor:
+    def load(cls, weights: str | Path = "lite", device: str = "cpu", precision: str = "fp32",
+             fuse: bool = True) -> Predictor:
         """Shipped weights by name ("lite"), our checkpoint, or the released .pth (raw or Lightning)."""
         model, config, _ = load_model(weights)
-        return cls(model, config, device=device, precision=precision, name=str(weights))
+        return cls(model, config, device=device, precision=precision, name=str(weights), fuse=fuse)
 
     # ----------------------------------------------------------------------------------- input
     def set_stereo_pair(self, left: np.ndarray, right: np.ndarray, camera: Camera | None = None,

@@ -3,6 +3,7 @@ normalisation fold is exact, and frozen levels really stay fixed during training
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 
@@ -130,3 +131,21 @@ def test_validation_restores_every_module_mode(tmp_path):
     assert res["frames"] == 2 and 0 <= res["miou"] <= 100
     assert {name: m.training for name, m in model.named_modules()} == before
     assert not model.layer1.training and model.transformer.training
+
+
+def test_inference_predictor_folds_batchnorm_exactly(lite_checkpoint, stereo_pair):
+    """The predictor folds BatchNorm into the EfficientNet convs: same outputs up to float rounding."""
+    from instr.camera import Camera
+    from instr.predictor import Predictor
+
+    left, right = stereo_pair
+    cam = Camera.preset("rc_visard", 640, 480)
+    fused, plain = Predictor.load(lite_checkpoint), Predictor.load(lite_checkpoint, fuse=False)
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in fused.model.layer1.modules())
+    assert any(isinstance(m, torch.nn.BatchNorm2d) for m in plain.model.layer1.modules())
+    outs = []
+    for p in (fused, plain):
+        p.set_stereo_pair(left, right, cam)
+        outs.append((p._require().logits.clone(), p.disparity()))
+    assert (outs[0][0] - outs[1][0]).abs().max() < 1e-3
+    assert np.abs(outs[0][1] - outs[1][1]).max() < 1e-3
