@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from instr.camera import Camera
-from instr.metrics import stios_scores
+from instr.metrics import gt_masks, stios_scores
 from instr.postprocess import Instances, instances_from_logits
 from instr.predictor import Predictor
 
@@ -72,8 +72,7 @@ class PredictionBundle:
             ids = inst.instances
             if ids.shape != gt.shape:
                 ids = cv2.resize(ids, (gt.shape[1], gt.shape[0]), interpolation=cv2.INTER_NEAREST)
-            masks = ids[None] == np.arange(1, max(len(inst.scores), 1) + 1, dtype=ids.dtype)[:, None, None]
-            self._cache[key] = stios_scores(masks, gt)  # nothing shown: one empty mask
+            self._cache[key] = stios_scores(gt_masks(ids), gt)
         return self._cache[key]
 
     def attention_maps(self, layer: int, head: int | None) -> np.ndarray:

@@ -108,8 +108,3 @@ def classical_instances(left: np.ndarray, right: np.ndarray, camera: Camera, par
         out[fill] = grown[fill]
     return out
 
-
-def instance_masks(instances: np.ndarray) -> np.ndarray:
-    """(K, H, W) bool masks of ids 1..K (one empty mask when there is none), for ``stios_scores``."""
-    k = max(int(instances.max()), 1)
-    return instances[None] == np.arange(1, k + 1, dtype=instances.dtype)[:, None, None]

@@ -12,8 +12,8 @@ import numpy as np
 import torch.nn.functional as F
 from tqdm import tqdm
 
-from .baseline import PlaneBaseline, classical_instances, instance_masks
-from .metrics import disparity_errors, stios_scores, xie_scores
+from .baseline import PlaneBaseline, classical_instances
+from .metrics import disparity_errors, gt_masks, stios_scores, xie_scores
 from .predictor import Predictor
 from .sgbm import sgbm_disparity
 from .stios import StiosDataset, StiosError
@@ -71,7 +71,7 @@ def score_baseline(instances: np.ndarray, gt: np.ndarray) -> dict[str, float]:
         inst = cv2.resize(instances, PROTOCOL_SIZE[::-1], interpolation=cv2.INTER_NEAREST)
     else:
         inst = instances
-    rec = dict(stios_scores(instance_masks(inst), g))
+    rec = dict(stios_scores(gt_masks(inst), g))
     rec.update(xie_scores(instances, gt))
     rec["num_pred"] = int(instances.max())
     return {f"baseline_{k}": v for k, v in rec.items()}

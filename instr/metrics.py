@@ -24,8 +24,8 @@ def stios_scores(pred: np.ndarray, gt: np.ndarray) -> dict[str, float]:
     Hungarian matching on dice, TP/FP/FN pooled over matched pairs, queries matched to nothing
     count all their pixels as FP. Returns iou, f1, precision, recall (fractions, not percent).
     """
-    pred = pred.reshape(pred.shape[0], -1).astype(np.float64)
-    tm = gt_masks(gt).reshape(-1, pred.shape[1]).astype(np.float64)
+    pred = pred.reshape(pred.shape[0], gt.size).astype(np.float64)  # Q may be 0: nothing predicted
+    tm = gt_masks(gt).reshape(-1, gt.size).astype(np.float64)
     tp = fp = fn = 0.0
     matched = np.zeros(pred.shape[0], bool)
     if len(tm):

@@ -10,9 +10,9 @@ import sys
 import numpy as np
 import pytest
 
-from instr.baseline import PlaneBaseline, classical_instances, instance_masks, table_plane
+from instr.baseline import PlaneBaseline, classical_instances, table_plane
 from instr.camera import Camera
-from instr.metrics import stios_scores
+from instr.metrics import gt_masks, stios_scores
 from instr.stios import write_camera, write_frame
 from instr.synth.generate import render_frame
 
@@ -37,13 +37,17 @@ def test_baseline_finds_rendered_objects():
         fr = render_frame(seed, cam)
         inst = classical_instances(fr.left, fr.right, fr.camera)
         assert inst.dtype == np.uint8 and inst.shape == fr.gt.shape and inst.max() >= 1
-        scores.append(stios_scores(instance_masks(inst), fr.gt)["iou"])
+        scores.append(stios_scores(gt_masks(inst), fr.gt)["iou"])
     assert np.mean(scores) > 0.3, scores
 
 
-def test_instance_masks_of_an_empty_frame():
-    m = instance_masks(np.zeros((4, 5), np.uint8))
-    assert m.shape == (1, 4, 5) and not m.any()
+def test_protocol_scores_a_frame_with_nothing_predicted():
+    """No instance at all (an empty baseline frame, threshold 1 in the app) scores like one empty mask."""
+    gt = np.zeros((4, 5), np.uint8)
+    gt[1:3, 1:3] = 1
+    none = stios_scores(gt_masks(np.zeros((4, 5), np.uint8)), gt)
+    assert none == stios_scores(np.zeros((1, 4, 5), bool), gt) and none["iou"] == 0.0
+    assert stios_scores(np.zeros((0, 4, 5), bool), np.zeros((4, 5), np.uint8))["iou"] == 0.0
 
 
 @pytest.fixture(scope="module")
