@@ -14,6 +14,8 @@ from instr.metrics import gt_masks, stios_scores
 from instr.postprocess import Instances, instances_from_logits
 from instr.predictor import Predictor
 
+from . import compose
+
 MAX_SIDE = 4096  # larger uploads are refused with a notification
 
 
@@ -73,6 +75,15 @@ class PredictionBundle:
             if ids.shape != gt.shape:
                 ids = cv2.resize(ids, (gt.shape[1], gt.shape[0]), interpolation=cv2.INTER_NEAREST)
             self._cache[key] = stios_scores(gt_masks(ids), gt)
+        return self._cache[key]
+
+    def gallery(self, layer: int, head: int | None, active: frozenset[int]) -> np.ndarray:
+        """Every query's attention over the left image (``compose.attention_gallery``) fitted to the
+        frame's aspect, memoised: redraws for opacity, maps or the query slider reuse it (~20 ms)."""
+        key = ("gallery", layer % len(self.logits), head, active)
+        if key not in self._cache:
+            g = compose.attention_gallery(self.left, self.attention_maps(layer, head), set(active))
+            self._cache[key] = compose.fit_into(g, self.left.shape[:2])
         return self._cache[key]
 
     def attention_maps(self, layer: int, head: int | None) -> np.ndarray:

@@ -145,16 +145,14 @@ def show_images(client: viser.ClientHandle, state: ClientState, s: DisplaySettin
         ref, ref_label = reference_map(state, s)
         if ref is not None:
             shown["reference"] = compose.depth_image(ref, lo, hi)
-        g = compose.attention_gallery(fr.left, maps, {int(x) for x in inst.query_ids})
-        shown["gallery"] = compose.fit_into(g, fr.left.shape[:2])
-        unit = "m" if s.map_kind == "depth" else "px"
-        bar = compose.colorbar(lo, hi, unit)
-        for name in ("disparity", "reference"):
-            pl = planes[name]
-            if name in shown:
-                _strip(client, f"/images/colorbars/{name}", bar, pl.bounds[0], pl.bounds[2] - 0.012, pl.width)
-            else:
-                client.scene.add_frame(f"/images/colorbars/{name}", show_axes=False, visible=False)
+        shown["gallery"] = b.gallery(s.layer, s.head, frozenset(int(x) for x in inst.query_ids))
+        bar = compose.colorbar(lo, hi, "m" if s.map_kind == "depth" else "px")
+    for name in ("disparity", "reference"):  # a colour bar under each map shown (none while predicting)
+        pl = planes[name]
+        if name in shown:
+            _strip(client, f"/images/colorbars/{name}", bar, pl.bounds[0], pl.bounds[2] - 0.012, pl.width)
+        else:
+            client.scene.add_frame(f"/images/colorbars/{name}", show_axes=False, visible=False)
     shown["left"] = left
     for name, plane in planes.items():
         if name in shown:
