@@ -68,8 +68,11 @@ class ImagePlane:
     def pixel_from_view_point(self, camera_position, point, clip: bool = False) -> tuple[float, float] | None:
         """A drag reports the pointer on a camera-facing plane through the grab point; the pointer's
         ray runs from the camera through that point, which lands on the image wherever the camera is."""
+        p = np.asarray(point, float)
+        if abs(p[2]) < 1e-6:  # a straight-on view: the drag plane is the image plane, no camera needed
+            return self.pixel_from_world(p, clip)
         o = np.asarray(camera_position, float)
-        return self.pixel_from_ray(o, np.asarray(point, float) - o, clip)
+        return self.pixel_from_ray(o, p - o, clip)
 
     def show(self, scene: viser.SceneApi, name: str, image: np.ndarray, *, z: float = 0.0,
              jpeg_quality: int | None = 85, visible: bool = True) -> viser.ImageHandle:
