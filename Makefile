@@ -2,7 +2,7 @@
 VENV ?= .venv
 PY := $(VENV)/bin/python
 
-.PHONY: app test setup lint bench
+.PHONY: app test setup lint bench train
 
 setup:
 	VENV=$(VENV) bash .ci/setup.sh
@@ -17,3 +17,17 @@ test:
 
 bench:
 	$(PY) benchmarks/bench_inference.py
+
+# Model training in the background (model card, "Training"): resumes the run in $(CACHE)/runs/lite
+# when it has a checkpoint, else starts from the shipped weights; renders the validation set once.
+CACHE ?= $(HOME)/.cache/instr
+STEPS ?= 12000
+train: setup
+	$(VENV)/bin/pip install -q -e .[train]
+	mkdir -p $(CACHE)/runs/lite
+	test -d $(CACHE)/val/zed || ( $(VENV)/bin/instr render --out $(CACHE)/val --sensor rc_visard --surfaces 2 \
+		--frames-per-surface 12 --seed 900 --split val && $(VENV)/bin/instr render --out $(CACHE)/val --sensor zed \
+		--surfaces 2 --frames-per-surface 12 --seed 901 --split val )
+	nohup nice $(VENV)/bin/instr train --preset lite --out $(CACHE)/runs/lite --init assets/instr_lite.pt \
+		--steps $(STEPS) --seed 31 --threads 1 --workers 1 --val-data $(CACHE)/val --val-every 500 \
+		>> $(CACHE)/runs/lite/train.log 2>&1 & echo "training in the background: tail -f $(CACHE)/runs/lite/train.log"

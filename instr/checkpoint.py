@@ -148,6 +148,18 @@ def load_strict(model: nn.Module, state_dict: dict[str, torch.Tensor], source: s
     model.load_state_dict(state_dict, strict=True)
 
 
+def transfer_weights(model: nn.Module, state_dict: dict[str, torch.Tensor],
+                     skip: tuple[str, ...] = ()) -> list[str]:
+    """Fine-tuning across an architecture change: copy every tensor whose key and shape the model
+    shares (keys starting with a ``skip`` prefix excepted); returns the model keys left at their
+    initialisation. Never used to load weights for inference, which is always strict."""
+    own = model.state_dict()
+    take = {k: v for k, v in state_dict.items()
+            if k in own and tuple(v.shape) == tuple(own[k].shape) and not k.startswith(skip)}
+    model.load_state_dict(take, strict=False)
+    return [k for k in own if k not in take]
+
+
 def save_checkpoint(path: str | Path, model: nn.Module, config: dict, meta: dict | None = None,
                     extra: dict | None = None) -> None:
     """Write our self-describing checkpoint atomically (temp file, then rename)."""

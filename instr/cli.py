@@ -77,13 +77,20 @@ def cmd_train(args: argparse.Namespace) -> int:
                         disp_weight=recipe["disp_weight"] if args.disp_weight is None else args.disp_weight,
                         workers=args.workers,
                         seed=args.seed, val_data=Path(args.val_data) if args.val_data else None,
-                        val_every=args.val_every, save_every=args.save_every,
+                        val_every=args.val_every, save_every=args.save_every, save_minutes=args.save_minutes,
                         init=None if init == "none" else init if init == "imagenet" else Path(init), freeze=freeze,
                         backbone_lr_scale=recipe["backbone_lr_scale"] if args.backbone_lr_scale is None
                         else args.backbone_lr_scale,
                         device=args.device, threads=args.threads)
     path = train(opts)
     print(f"checkpoint: {path}")
+    return 0
+
+
+def cmd_plot_log(args: argparse.Namespace) -> int:
+    from .training_log import plot_log
+
+    print(f"wrote {plot_log(args.csv, args.png, args.title)}")
     return 0
 
 
@@ -160,13 +167,20 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--seed", type=int, default=0)
     tr.add_argument("--val-data")
     tr.add_argument("--val-every", type=int, default=1000)
-    tr.add_argument("--save-every", type=int, default=200)
+    tr.add_argument("--save-every", type=int, default=200, help="checkpoint every N steps")
+    tr.add_argument("--save-minutes", type=float, default=15.0, help="... and at least every M minutes")
     tr.add_argument("--init", help="a checkpoint to fine-tune, 'imagenet' or 'none' (recipe: imagenet for lite)")
     tr.add_argument("--freeze", help="comma-separated modules kept fixed ('' for none; recipe: layer1,layer2 for lite)")
     tr.add_argument("--backbone-lr-scale", type=float, help="lr multiplier of layer1-4 (recipe: 0.3 for lite)")
     tr.add_argument("--device", default="cpu")
     tr.add_argument("--threads", type=int, default=0)
     tr.set_defaults(func=cmd_train)
+
+    pl = sub.add_parser("plot-log", help="plot a training log (CSV) to a PNG")
+    pl.add_argument("csv")
+    pl.add_argument("png")
+    pl.add_argument("--title", default="")
+    pl.set_defaults(func=cmd_plot_log)
 
     ex = sub.add_parser("export-weights", help="strip a training checkpoint to shippable weights")
     ex.add_argument("checkpoint")

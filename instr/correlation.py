@@ -100,12 +100,23 @@ class SubpixelCorrelation(nn.Module):
         reduced: channels after ``down`` (planes / 8 in the paper).
         channels: c_c, number of displacement channels (kept fixed under adaptation).
         d_max_train: disparity range at the training camera, in pixels of this level.
+        normalize: correlate unit-length feature vectors (a cosine in [-1, 1]): a stable scale for
+            a soft-argmin read-out (lite presets); the paper correlates raw features.
+        match_kernel: 1 (paper) for the 1x1 reduction; 3 for two 3x3 convs, so a frozen backbone
+            level's features can still be turned into matching features (lite presets).
     Forward: left, right (B, in_channels, H, W) -> (B, channels, H, W).
     """
 
-    def __init__(self, in_channels: int, reduced: int, channels: int, d_max_train: float, method: str = "shift"):
+    def __init__(self, in_channels: int, reduced: int, channels: int, d_max_train: float, method: str = "shift",
+                 normalize: bool = False, match_kernel: int = 1):
         super().__init__()
-        self.down = nn.Conv2d(in_channels, reduced, kernel_size=1, bias=False)
+        if match_kernel == 1:
+            self.down: nn.Module = nn.Conv2d(in_channels, reduced, kernel_size=1, bias=False)
+        else:
+            pad = match_kernel // 2
+            self.down = nn.Sequential(nn.Conv2d(in_channels, 2 * reduced, match_kernel, padding=pad), nn.ReLU(),
+                                      nn.Conv2d(2 * reduced, reduced, match_kernel, padding=pad))
+        self.normalize = normalize
         self.channels = channels
         self.d_max_train = float(d_max_train)
         self.d_max = float(d_max_train)
@@ -118,6 +129,8 @@ class SubpixelCorrelation(nn.Module):
     def forward_with(self, left: Tensor, right: Tensor, d_max: float | Tensor) -> Tensor:
         """Correlate with an explicit range, e.g. a (B,) tensor of per-sample d_max during training."""
         fl, fr = self.down(left), self.down(right)
+        if self.normalize:
+            fl, fr = F.normalize(fl, dim=1), F.normalize(fr, dim=1)
         if self.method == "grid":
             return grid_correlation(fl, fr, float(d_max), self.channels)
         return subpixel_correlation(fl, fr, d_max, self.channels)
@@ -126,4 +139,4 @@ class SubpixelCorrelation(nn.Module):
         return self.forward_with(left, right, self.d_max)
 
     def extra_repr(self) -> str:
-        return f"channels={self.channels}, d_max={self.d_max:.4f}, method={self.method}"
+        return f"channels={self.channels}, d_max={self.d_max:.4f}, method={self.method}, normalize={self.normalize}"

@@ -3,7 +3,9 @@
 Per decoder layer: Hungarian matching on dice, dice loss for queries matched to objects, the
 exponential-log dice (gamma = 0.2) for queries matched to nothing; plus Huber loss on disparity.
 Fixed: batch size 1, a single empty match, no empty match (the published code crashes or NaNs),
-and invalid-depth pixels are left out of the disparity loss.
+and invalid-depth pixels are left out of the disparity loss. Models with a correlation read-out
+(instr/disparity.py) also have their intermediate estimates supervised (``estimate_weights``):
+the soft-argmin of each correlation level is the matching signal the features learn from.
 """
 
 from __future__ import annotations
@@ -42,13 +44,29 @@ class LossTerms:
     per_layer: list[float]
 
 
+# Relative weights of the intermediate disparity estimates (the final one has weight 1).
+ESTIMATE_WEIGHTS = {"corr1": 0.5, "corr2": 0.25, "coarse": 0.5}
+
+
+def disparity_loss(pred: Tensor, gt: Tensor) -> Tensor:
+    """Huber (beta 1 px) over pixels with valid depth; pred is resized to gt's size first."""
+    if pred.shape[-2:] != gt.shape[-2:]:
+        pred = F.interpolate(pred, size=gt.shape[-2:], mode="bilinear", align_corners=False)
+    valid = gt > 0
+    if not valid.any():
+        return pred.sum() * 0
+    return F.smooth_l1_loss(pred.float()[valid], gt[valid], beta=1.0)
+
+
 class SetCriterion(torch.nn.Module):
-    """forward(logits (B, L, Q, H, W), segmap (B, H, W), disp_pred (B, 1, H, W), disp_gt (B, 1, H, W))."""
+    """forward(logits (B, L, Q, H, W), segmap (B, H, W), disp_pred (B, 1, H, W), disp_gt (B, 1, H, W),
+    estimates {name: (B, 1, h, w)} optional)."""
 
     def __init__(self, gamma: float = 0.2, pos_weight: float = 1.0, neg_weight: float = 1.0,
-                 disp_weight: float = 1.0):
+                 disp_weight: float = 1.0, estimate_weights: dict[str, float] | None = None):
         super().__init__()
         self.gamma, self.pos_weight, self.neg_weight, self.disp_weight = gamma, pos_weight, neg_weight, disp_weight
+        self.estimate_weights = estimate_weights if estimate_weights is not None else ESTIMATE_WEIGHTS
 
     def layer_loss(self, probs: Tensor, targets: list[Tensor]) -> Tensor:
         """probs (B, Q, P); targets per image (T_b, P). Means over all pairs of the whole batch."""
@@ -69,7 +87,8 @@ class SetCriterion(torch.nn.Module):
             loss = loss + self.neg_weight * empty_dice_loss(neg, self.gamma).mean()
         return loss
 
-    def forward(self, logits: Tensor, segmap: Tensor, disp_pred: Tensor, disp_gt: Tensor) -> LossTerms:
+    def forward(self, logits: Tensor, segmap: Tensor, disp_pred: Tensor, disp_gt: Tensor,
+                estimates: dict[str, Tensor] | None = None) -> LossTerms:
         b, n_layers = logits.shape[:2]
         size = logits.shape[-2:]
         targets = []
@@ -78,15 +97,11 @@ class SetCriterion(torch.nn.Module):
             if t.shape[-2:] != size:  # loss at the decoder's stride: area-averaged (soft) targets
                 t = F.adaptive_avg_pool2d(t[None], size)[0] if len(t) else t.new_zeros(0, *size)
             targets.append(t.flatten(1))
-        if disp_pred.shape[-2:] != disp_gt.shape[-2:]:
-            disp_pred = F.interpolate(disp_pred, size=disp_gt.shape[-2:], mode="bilinear", align_corners=False)
         probs = torch.sigmoid(logits.float()).flatten(3)  # (B, L, Q, P)
         per_layer = [self.layer_loss(probs[:, i], targets) for i in range(n_layers)]
         mask = torch.stack(per_layer).sum()
-        valid = disp_gt > 0
-        if valid.any():
-            disp = F.smooth_l1_loss(disp_pred.float()[valid], disp_gt[valid], beta=1.0)
-        else:
-            disp = disp_pred.sum() * 0
+        disp = disparity_loss(disp_pred, disp_gt)
+        for name, est in (estimates or {}).items():
+            disp = disp + self.estimate_weights.get(name, 0.0) * disparity_loss(est, disp_gt)
         total = mask + self.disp_weight * disp
         return LossTerms(total, mask, disp, [float(x.detach()) for x in per_layer])

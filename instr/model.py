@@ -17,6 +17,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from .correlation import SubpixelCorrelation
+from .disparity import RefinedDisparity
 from .heads import FPNDecoder
 from .position_encoding import PositionEmbeddingSine
 from .transformer import Transformer, expand_attention
@@ -60,12 +61,15 @@ class INSTROutput:
     layers: indices (0 = first decoder layer) of the L decoded layers, in ``logits`` order.
     disparity: (B, 1, H, W) in pixels of the training camera at 640-px-equivalent width.
     attention: one (B, heads, Q, h, w) softmax map per decoder layer, first to last.
+    disparity_estimates: intermediate disparities (B, 1, h, w) by name, same unit (models with a
+        correlation read-out; the training loss supervises them too).
     """
 
     logits: Tensor
     layers: list[int]
     disparity: Tensor
     attention: list[Tensor] = field(default_factory=list)
+    disparity_estimates: dict[str, Tensor] = field(default_factory=dict)
 
 
 class INSTR(nn.Module):
@@ -75,7 +79,7 @@ class INSTR(nn.Module):
                  corr_layer2: SubpixelCorrelation, corr_reduction: nn.Module, layer3: nn.Module,
                  layer4: nn.Module, backbone_reduction: nn.Module, transformer: Transformer,
                  num_queries: int, query_decoder: FPNDecoder, disp_decoder: FPNDecoder,
-                 disparity_scale: float = 1.0):
+                 disparity_scale: float = 1.0, disparity: RefinedDisparity | None = None):
         super().__init__()
         # Registration order = the released checkpoint's key order.
         self.layer1, self.layer2 = layer1, layer2
@@ -89,6 +93,9 @@ class INSTR(nn.Module):
         self.pos_embed = PositionEmbeddingSine(transformer.d_model // 2)
         # Multiplies the disparity head's output: lets a lite model regress O(1) numbers.
         self.disparity_scale = disparity_scale
+        # None (paper): the FPN head's output is the disparity. Else the head adds a residual to a
+        # read-out of the correlation, refined to the input size (instr/disparity.py).
+        self.disparity = disparity
 
     @property
     def num_queries(self) -> int:
@@ -114,8 +121,10 @@ class INSTR(nn.Module):
         l2l, l2r = l2[:b], l2[b:]
         d1 = self.corr_layer1.d_max if ratio is None else ratio * self.corr_layer1.d_max_train
         d2 = self.corr_layer2.d_max if ratio is None else ratio * self.corr_layer2.d_max_train
-        l1_cat = torch.cat([l1l, self.corr_layer1.forward_with(l1l, l1r, d1)], 1)
-        l2_cat = torch.cat([l2l, self.corr_layer2.forward_with(l2l, l2r, d2)], 1)
+        corr1 = self.corr_layer1.forward_with(l1l, l1r, d1)
+        corr2 = self.corr_layer2.forward_with(l2l, l2r, d2)
+        l1_cat = torch.cat([l1l, corr1], 1)
+        l2_cat = torch.cat([l2l, corr2], 1)
         x3 = self.layer3(self.corr_reduction(l2_cat))
         src = self.backbone_reduction(self.layer4(x3))
         th, tw = src.shape[-2:]
@@ -138,9 +147,11 @@ class INSTR(nn.Module):
         logits = masks.view(b, len(layers), q, *masks.shape[-2:])
 
         mem = out.memory.permute(1, 2, 0).reshape(b, -1, th, tw)
-        disp = self.disp_decoder(mem, skips)
-        if full_res:
+        disp = self.disp_decoder(mem, skips) * self.disparity_scale
+        estimates: dict[str, Tensor] = {}
+        if self.disparity is not None:  # always at the input resolution: the refinement is the upsampling
+            disp, estimates = self.disparity([corr1, corr2], disp, left)
+        elif full_res:
             disp = F.interpolate(disp, size=(h, w), mode="bilinear", align_corners=False)
-        disp = disp * self.disparity_scale
         attention = [a.view(b, a.shape[1], q, th, tw) for a in out.attn]
-        return INSTROutput(logits, layers, disp, attention)
+        return INSTROutput(logits, layers, disp, attention, estimates)

@@ -19,6 +19,7 @@ from torch import nn
 from .axial import make_axial_stage
 from .backbone import BLOCKS, make_stage, make_stem_stage
 from .correlation import SubpixelCorrelation
+from .disparity import CostVolumeReadout, DisparityRefinement, RefinedDisparity
 from .efficientnet import LEVEL_CHANNELS, make_levels
 from .heads import FPNDecoder
 from .model import INSTR, CorrInjection, CorrReduction
@@ -84,10 +85,16 @@ PRESETS: dict[str, dict[str, Any]] = {
     # EfficientNet-Lite0 levels, so training can start from ImageNet features (instr train --init
     # imagenet); [left2, corr2] enter the pretrained stride-16 blocks through a 1x1 conv initialised
     # to the identity on left2 (CorrInjection), so they first see what they were trained on.
+    # Disparity: cosine correlation of learned 3x3 matching features, soft-argmin read-outs of both
+    # levels plus the head's residual, refined with the left image at /2 and /1 (instr/disparity.py).
+    # Checkpoints saved before these keys existed keep their own config and load as they were.
     "lite": {
         "backbone": "efficientnet_lite0",
         "reduction": 40,
         **_LITE_HEAD,
+        "corr_normalize": True,
+        "match_kernel": 3,
+        "disp_refine": [16, 8],
     },
 }
 
@@ -136,8 +143,9 @@ def build_model(preset: str | dict[str, Any] = "paper", corr_method: str | None 
         layer2 = make_stage(block, c1, p2, cfg["stage_blocks"][1], stride=2)
         layer3, layer4, c3, c4 = _deep_levels(cfg)
     k1, k2 = cfg["corr"]
-    corr1 = SubpixelCorrelation(c1, k1["reduced"], k1["channels"], k1["d_max"], corr_method)
-    corr2 = SubpixelCorrelation(c2, k2["reduced"], k2["channels"], k2["d_max"], corr_method)
+    match = {"normalize": cfg.get("corr_normalize", False), "match_kernel": cfg.get("match_kernel", 1)}
+    corr1 = SubpixelCorrelation(c1, k1["reduced"], k1["channels"], k1["d_max"], corr_method, **match)
+    corr2 = SubpixelCorrelation(c2, k2["reduced"], k2["channels"], k2["d_max"], corr_method, **match)
     l1_dim, l2_dim = c1 + k1["channels"], c2 + k2["channels"]
     red = cfg["reduction"]
     d = cfg["d_model"]
@@ -145,12 +153,20 @@ def build_model(preset: str | dict[str, Any] = "paper", corr_method: str | None 
                               cfg["dim_feedforward"], cfg["dropout"])
     fpn_dims = [c3, l2_dim, l1_dim]
     gn = tuple(cfg["gn_groups"])
+    disp_decoder = FPNDecoder(d, fpn_dims, cfg["context_dim"], gn, cfg.get("first_kernel", 3))
+    disparity = None
+    if cfg.get("disp_refine"):
+        readouts = [CostVolumeReadout(k["channels"], k["d_max"], s) for k, s in ((k1, 4), (k2, 8))]
+        stages = [DisparityRefinement(wd) for wd in cfg["disp_refine"]]
+        disparity = RefinedDisparity(readouts, stages)
+        # the head adds a residual to the read-out: start it at zero
+        nn.init.zeros_(disp_decoder.out_lay.weight)
+        nn.init.zeros_(disp_decoder.out_lay.bias)
     return INSTR(
         layer1=layer1, layer2=layer2, corr_layer1=corr1, corr_layer2=corr2,
         corr_reduction=(CorrInjection if pretrained_levels else CorrReduction)(l2_dim, red), layer3=layer3, layer4=layer4,
         backbone_reduction=nn.Conv2d(c4, d, 1), transformer=transformer,
         num_queries=cfg["num_queries"],
         query_decoder=FPNDecoder(d, fpn_dims, cfg["context_dim"], gn, cfg.get("first_kernel", 3)),
-        disp_decoder=FPNDecoder(d, fpn_dims, cfg["context_dim"], gn, cfg.get("first_kernel", 3)),
-        disparity_scale=cfg["disparity_scale"],
+        disp_decoder=disp_decoder, disparity_scale=cfg["disparity_scale"], disparity=disparity,
     )

@@ -18,14 +18,15 @@ import torch.distributed as dist
 from torch.utils.data import DataLoader, DistributedSampler
 from tqdm import tqdm
 
-from .checkpoint import extract, load_strict, safe_torch_load, save_checkpoint
+from .checkpoint import describe_mismatch, extract, load_strict, safe_torch_load, save_checkpoint, transfer_weights
 from .criterion import SetCriterion
-from .data import RenderedStream, StiosTrainSet
+from .data import FB_TRAIN, RenderedStream, StiosTrainSet
 from .efficientnet import load_imagenet_backbone
 from .metrics import stios_scores
 from .predictor import MEAN, STD, preprocess
 from .presets import build_model, get_config
 from .stios import StiosDataset
+from .training_log import append_log, truncate_log
 
 
 @dataclass
@@ -45,6 +46,7 @@ class TrainOptions:
     val_every: int = 1000
     val_frames: int = 48
     save_every: int = 200
+    save_minutes: float = 15.0  # also save when this long has passed since the last save
     init: Path | str | None = None  # start from these weights (fine-tuning), or "imagenet" (lite preset)
     freeze: tuple[str, ...] = ()  # top-level modules kept fixed, BN included (e.g. layer1, layer2)
     backbone_lr_scale: float = 1.0  # lr multiplier of the trainable layer1-4 parameters
@@ -80,14 +82,16 @@ def lr_at(step: int, opts: TrainOptions) -> float:
 
 @torch.no_grad()
 def validate(model: torch.nn.Module, root: Path, size: tuple[int, int], frames: int) -> dict[str, float]:
-    """STIOS-protocol mIoU / F1 (percent) on the first ``frames`` labelled frames of a folder.
-    Every module's train/eval mode is restored afterwards (frozen levels stay in eval mode)."""
+    """STIOS-protocol mIoU / F1 (percent) on ``frames`` labelled frames of a folder spread over it,
+    and the disparity EPE (training-camera px at 640 width, the network's unit) on valid-depth pixels
+    at gt resolution. Every module's train/eval mode is restored afterwards (frozen levels stay in
+    eval mode)."""
     ds = StiosDataset(root)
     refs = [f for f in ds.frames if f.gt is not None]
     idx = np.linspace(0, len(refs) - 1, min(frames, len(refs))).astype(int)
     modes = [(m, m.training) for m in model.modules()]
     model.eval()
-    ious, f1s = [], []
+    ious, f1s, epes = [], [], []
     for i in idx:
         fr = ds.load(refs[i])
         model.adapt_to_intrinsics(fr.camera.focal_640, fr.camera.baseline)
@@ -97,9 +101,33 @@ def validate(model: torch.nn.Module, root: Path, size: tuple[int, int], frames: 
         s = stios_scores((logits >= 0).numpy(), fr.gt)
         ious.append(s["iou"])
         f1s.append(s["f1"])
+        if fr.depth is not None and (fr.depth > 0).any():
+            disp = torch.nn.functional.interpolate(out.disparity, size=fr.depth.shape, mode="bilinear",
+                                                   align_corners=False)[0, 0].numpy()
+            valid = fr.depth > 0
+            epes.append(float(np.abs(disp[valid] - FB_TRAIN / np.minimum(fr.depth[valid], 10.0)).mean()))
     for m, mode in modes:
         m.training = mode
-    return {"miou": 100 * float(np.mean(ious)), "f1": 100 * float(np.mean(f1s)), "frames": len(idx)}
+    res = {"miou": 100 * float(np.mean(ious)), "f1": 100 * float(np.mean(f1s)), "frames": len(idx)}
+    if epes:
+        res["epe"] = float(np.mean(epes))
+    return res
+
+
+def init_weights(model: torch.nn.Module, path: Path | str) -> list[str]:
+    """Start from a checkpoint: strictly when it fits, else (an older architecture, e.g. the lite
+    model before its disparity read-out) every tensor that fits, the rest freshly initialised.
+    Returns the keys left fresh. A head that regressed disparity on its own is not carried into
+    a model where it adds a residual to the correlation read-out: that starts at zero."""
+    sd = extract(safe_torch_load(path))[0]
+    if describe_mismatch(model, sd) is None:
+        load_strict(model, sd, str(path))
+        return []
+    readout_new = getattr(model, "disparity", None) is not None and not any(k.startswith("disparity.") for k in sd)
+    fresh = transfer_weights(model, sd, skip=("disp_decoder.out_lay.",) if readout_new else ())
+    tqdm.write(f"init from {path}: {len(fresh)} tensors not in it, freshly initialised "
+               f"({', '.join(sorted({k.rsplit('.', 2)[0] for k in fresh})[:8])} ...)")
+    return fresh
 
 
 BACKBONE = ("layer1", "layer2", "layer3", "layer4")
@@ -138,6 +166,8 @@ def _check_optimizer(optim: torch.optim.Optimizer) -> None:
 
 
 def train(opts: TrainOptions) -> Path:
+    if opts.val_data:
+        StiosDataset(opts.val_data)  # a wrong folder fails now, not at the first validation
     rank, world = _dist_setup(opts.device)
     if opts.threads:
         torch.set_num_threads(opts.threads)
@@ -148,7 +178,7 @@ def train(opts: TrainOptions) -> Path:
     size = tuple(config["input_size"])
     model = build_model(config).to(opts.device)
     optim = make_optimizer(model, opts)
-    step, history = 0, []
+    step, history, wall0 = 0, [], 0.0
     if last.is_file():  # resume after an interruption
         ckpt = safe_torch_load(last)
         load_strict(model, extract(ckpt)[0], str(last))
@@ -159,10 +189,12 @@ def train(opts: TrainOptions) -> Path:
             optim = make_optimizer(model, opts)
             tqdm.write(f"optimizer state not resumed ({exc}); starting fresh moments")
         step, history = int(ckpt["step"]), list(ckpt.get("meta", {}).get("history", []))
+        wall0 = float(ckpt.get("meta", {}).get("wall_s", 0.0))
+        truncate_log(out / "log.csv", step)
     elif opts.init == "imagenet":
         load_imagenet_backbone(model, MEAN, STD)
     elif opts.init:
-        load_strict(model, extract(safe_torch_load(opts.init))[0], str(opts.init))
+        init_weights(model, opts.init)
     # The last decoder layer's FFN and the final norm feed no output (as published): unused parameters.
     ddp = torch.nn.parallel.DistributedDataParallel(model, find_unused_parameters=True) if world > 1 else model
     criterion = SetCriterion(disp_weight=opts.disp_weight)
@@ -188,6 +220,8 @@ def train(opts: TrainOptions) -> Path:
 
     bar = tqdm(total=opts.steps, initial=step, desc="train", disable=not opts.progress or rank != 0, unit="step")
     t0, seen = time.time(), 0
+    saved_at = t0
+    unlogged: list[dict] = []
     set_train_mode(model, opts.freeze)
     for batch in batches():
         if step >= opts.steps:
@@ -196,7 +230,7 @@ def train(opts: TrainOptions) -> Path:
             g["lr"] = lr_at(step, opts) * g.get("lr_scale", 1.0)
         dev = {k: v.to(opts.device) for k, v in batch.items()}
         res = ddp(dev["left"], dev["right"], decode="all", ratio=dev["ratio"], full_res=False)
-        terms = criterion(res.logits, dev["segmap"], res.disparity, dev["disparity"])
+        terms = criterion(res.logits, dev["segmap"], res.disparity, dev["disparity"], res.disparity_estimates)
         optim.zero_grad(set_to_none=True)
         terms.total.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
@@ -204,17 +238,24 @@ def train(opts: TrainOptions) -> Path:
         step += 1
         seen += dev["left"].shape[0] * world
         rec = {"step": step, "loss": terms.total.item(), "mask": terms.mask.item(), "disp": terms.disparity.item(),
-               "pairs_per_s": seen / (time.time() - t0)}
+               "lr": optim.param_groups[0]["lr"], "pairs_per_s": seen / (time.time() - t0),
+               "wall_s": wall0 + time.time() - t0}
         bar.set_postfix(loss=f"{rec['loss']:.3f}", mask=f"{rec['mask']:.3f}", disp=f"{rec['disp']:.3f}")
         bar.update()
         if rank == 0 and opts.val_data and (step % opts.val_every == 0 or step == opts.steps):
             rec.update({f"val_{k}": v for k, v in validate(model, opts.val_data, size, opts.val_frames).items()})
-            tqdm.write(f"step {step}: val mIoU {rec['val_miou']:.1f} F1 {rec['val_f1']:.1f}")
+            tqdm.write(f"step {step}: val mIoU {rec['val_miou']:.1f} F1 {rec['val_f1']:.1f} "
+                       f"EPE {rec.get('val_epe', float('nan')):.2f}")
         history.append(rec)
-        if rank == 0 and (step % opts.save_every == 0 or step == opts.steps):
+        unlogged.append(rec)
+        due = step % opts.save_every == 0 or time.time() - saved_at > 60 * opts.save_minutes
+        if rank == 0 and (due or step == opts.steps):
+            saved_at = time.time()
             meta = {"history": history[-2000:], "steps": step, "batch_size": opts.batch_size * world,
-                    "world_size": world}
+                    "world_size": world, "wall_s": rec["wall_s"]}
             save_checkpoint(last, model, config, meta, {"optimizer": optim.state_dict(), "step": step})
+            append_log(out / "log.csv", unlogged)  # after the checkpoint: a resume truncates to it
+            unlogged = []
     bar.close()
     if world > 1:
         dist.barrier()

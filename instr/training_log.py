@@ -1,0 +1,97 @@
+"""The training log: one CSV row per step (loss terms, throughput, validation when it ran), and its plot.
+
+The CSV lives beside the run's checkpoint and is appended at every checkpoint save, after the
+checkpoint is written; on resume, rows past the checkpoint's step (written by a run that died
+between the two) are dropped, so the log always matches what the checkpoint has seen.
+"""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+COLUMNS = ["step", "loss", "mask", "disp", "lr", "pairs_per_s", "wall_s", "val_miou", "val_f1", "val_epe"]
+
+
+def read_log(path: str | Path) -> list[dict[str, float]]:
+    """Rows as floats; empty cells (no validation at that step) are left out of the row."""
+    path = Path(path)
+    if not path.is_file():
+        return []
+    with path.open(newline="") as f:
+        return [{k: float(v) for k, v in row.items() if v not in ("", None)} for row in csv.DictReader(f)]
+
+
+def _write(path: Path, rows: list[dict[str, float]], mode: str) -> None:
+    with path.open(mode, newline="") as f:
+        w = csv.DictWriter(f, COLUMNS, extrasaction="ignore")
+        if mode == "w":
+            w.writeheader()
+        w.writerows(rows)
+
+
+def truncate_log(path: str | Path, step: int) -> None:
+    """Drop rows after ``step`` (called on resume from a checkpoint at that step)."""
+    path = Path(path)
+    rows = read_log(path)
+    if rows and rows[-1]["step"] > step:
+        _write(path, [r for r in rows if r["step"] <= step], "w")
+
+
+def append_log(path: str | Path, rows: list[dict[str, float]]) -> None:
+    """Append rows, writing the header first when the file is new."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    _write(path, rows, "a" if path.is_file() and path.stat().st_size else "w")
+
+
+def _smooth(values: list[float], k: int) -> list[float]:
+    out, acc = [], 0.0
+    for i, v in enumerate(values):  # trailing mean over k rows
+        acc += v
+        if i >= k:
+            acc -= values[i - k]
+        out.append(acc / min(i + 1, k))
+    return out
+
+
+def plot_log(csv_path: str | Path, png_path: str | Path, title: str = "") -> Path:
+    """Loss terms (trailing mean over 50 steps) and validation mIoU / F1 / disparity EPE against step."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = read_log(csv_path)
+    if not rows:
+        raise ValueError(f"{csv_path}: no rows to plot")
+    steps = [r["step"] for r in rows]
+    fig, (ax_loss, ax_val) = plt.subplots(1, 2, figsize=(11, 4))
+    for key, label in (("mask", "mask (dice, 3 layers)"), ("disp", "disparity (Huber px, all estimates)")):
+        ax_loss.plot(steps, _smooth([r.get(key, float("nan")) for r in rows], 50), label=label)
+    ax_loss.set_yscale("log")
+    ax_loss.set_xlabel("step")
+    ax_loss.set_title("training loss (mean of 50 steps)")
+    ax_loss.legend()
+    val = [r for r in rows if "val_miou" in r]
+    if val:
+        vs = [r["step"] for r in val]
+        ax_val.plot(vs, [r["val_miou"] for r in val], "o-", label="val mIoU %")
+        ax_val.plot(vs, [r["val_f1"] for r in val], "s-", label="val F1 %")
+        if any("val_epe" in r for r in val):
+            ax_epe = ax_val.twinx()
+            ax_epe.plot(vs, [r.get("val_epe", float("nan")) for r in val], "^--", color="tab:red",
+                        label="val disparity EPE px")
+            ax_epe.set_ylabel("EPE px (640-px width)", color="tab:red")
+            ax_epe.legend(loc="upper right")
+        ax_val.legend(loc="upper left")
+    ax_val.set_xlabel("step")
+    ax_val.set_title("validation (in-training, 48 frames)")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    png_path = Path(png_path)
+    png_path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(png_path, dpi=90)
+    plt.close(fig)
+    return png_path
