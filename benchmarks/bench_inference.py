@@ -28,8 +28,11 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 CONFIGS = {
     "published (paper fp32)": {"preset": "paper", "mode": "published"},
+    # the default paper fp32 path: parity-tested against the published outputs (tests/test_parity.py)
     "paper fp32 (exact)": {"preset": "paper", "mode": "predictor", "precision": "fp32"},
-    "paper fp32 (shift corr)": {"preset": "paper", "mode": "predictor", "precision": "fp32", "corr": "shift"},
+    # BatchNorm folded (instr/fusion.py): the same function up to rounding, which the chaotic
+    # parity weights amplify past the parity tolerance, so it is not the default
+    "paper fp32 (BN folded)": {"preset": "paper", "mode": "predictor", "precision": "fp32", "fuse": True},
     "paper bf16": {"preset": "paper", "mode": "predictor", "precision": "bf16", "corr": "shift"},
     "lite fp32": {"preset": "lite", "mode": "predictor", "precision": "fp32"},
     "lite bf16": {"preset": "lite", "mode": "predictor", "precision": "bf16"},
@@ -70,7 +73,7 @@ def make_predictor(cfg: dict, paper_weights: str | None, lite_weights: str | Non
         path = lite_weights or ROOT / "assets" / "instr_lite.pt"
         if Path(path).is_file():
             model, config, _ = load_model(path)
-    return Predictor(model, config, precision=precision)
+    return Predictor(model, config, precision=precision, fuse=cfg.get("fuse"))
 
 
 def vm_hwm_mb() -> float:
@@ -136,20 +139,24 @@ def child(name: str, paper_weights: str | None, lite_weights: str | None) -> Non
 
 
 def agreement(preset: str, paper_weights: str | None, lite_weights: str | None, seeds=(11, 12, 13)) -> float:
-    """Fraction of pixels whose instance id (after matching ids) agrees between fp32 and bf16."""
+    """lite: fraction of pixels whose instance id (after matching ids) agrees between fp32 and bf16.
+    paper: Pearson correlation of the last layer's mask logits, fp32 (exact) against bf16: its
+    random parity weights are chaotic, so instance agreement on them would say nothing."""
     from scipy.optimize import linear_sum_assignment
 
     from instr.camera import Camera
 
-    cfg = {"preset": preset, "corr": "shift"}
-    p32 = make_predictor(cfg, paper_weights, lite_weights, "fp32")
-    p16 = make_predictor(cfg, paper_weights, lite_weights, "bf16")
+    p32 = make_predictor({"preset": preset}, paper_weights, lite_weights, "fp32")
+    p16 = make_predictor({"preset": preset, "corr": "shift"}, paper_weights, lite_weights, "bf16")
     agree = []
     for s in seeds:
         left, right = scene(s)
         cam = Camera.preset("rc_visard", 640, 480)
         p32.set_stereo_pair(left, right, cam)
         p16.set_stereo_pair(left, right, cam)
+        if preset == "paper":
+            agree.append(float(np.corrcoef(p32.logits().ravel(), p16.logits().ravel())[0, 1]))
+            continue
         a, b = p32.predict().instances, p16.predict().instances
         na, nb = int(a.max()) + 1, int(b.max()) + 1
         conf = np.zeros((na, nb))
@@ -229,8 +236,8 @@ def main() -> None:
         print(f"{r['name']:<30}{r['median_ms']:>11.1f}{r['min_ms']:>9.1f}{r['peak_rss_mb']:>13.0f}{vs:>14}{vsg:>9}")
     print(f"matmul 2048^3 GFLOP/s: fp32 {mm['fp32']:.0f} -> {mm_after['fp32']:.0f}, "
           f"bf16 {mm['bf16']:.0f} -> {mm_after['bf16']:.0f} (before -> after the table)")
-    print(f"bf16 vs fp32 instance agreement on rendered scenes: paper {100 * agree['paper']:.2f}%, "
-          f"lite {100 * agree['lite']:.2f}%")
+    print(f"bf16 vs fp32 on rendered scenes: paper logits correlation {agree['paper']:.4f}, "
+          f"lite instance agreement {100 * agree['lite']:.2f}%")
     if args.json:
         Path(args.json).write_text(json.dumps({"rows": rows, "matmul": [mm, mm_after], "agreement": agree}, indent=1))
 

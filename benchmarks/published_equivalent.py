@@ -4,16 +4,41 @@ It does what the released code does (spec sections 1 and 7), none of our savings
 - each view runs the backbone separately,
 - correlation repeats BOTH feature maps c_c times (repeat_interleave) before grid_sample,
 - all 6 decoder layers x 15 queries (90 maps) go through the mask FPN,
-- all 6 mask outputs are upsampled to 480x640 and cloned again (``predictions_map_i``).
+- all 6 mask outputs are upsampled to 480x640 and cloned again (``predictions_map_i``),
+- and, inside our modules (``published_arithmetic``): the axial softmax runs into denormal floats
+  (no clamp), and the mask FPN repeats each skip for every query map (DETR's ``expand``).
 """
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
+
 import torch
 import torch.nn.functional as F
 
+from instr import axial
+from instr.heads import FPNDecoder
 from instr.model import INSTR
 from instr.transformer import expand_attention
+
+
+def _repeat_merge(skip: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    reps = x.shape[0] // skip.shape[0]
+    return skip.repeat_interleave(reps, dim=0) + F.interpolate(x, size=skip.shape[-2:], mode="nearest")
+
+
+@contextlib.contextmanager
+def published_arithmetic() -> Iterator[None]:
+    """Our modules compute as the released code does while this is active (same values up to
+    denormal-sized weights; the published speed)."""
+    saved = axial.softmax_without_denormals, FPNDecoder._merge
+    axial.softmax_without_denormals = lambda sim, dim: F.softmax(sim, dim=dim)
+    FPNDecoder._merge = staticmethod(_repeat_merge)
+    try:
+        yield
+    finally:
+        axial.softmax_without_denormals, FPNDecoder._merge = saved[0], staticmethod(saved[1])
 
 
 def published_correlation(corr, left, right):
@@ -31,6 +56,11 @@ def published_correlation(corr, left, right):
 
 @torch.no_grad()
 def published_forward(model: INSTR, left: torch.Tensor, right: torch.Tensor) -> dict[str, torch.Tensor]:
+    with published_arithmetic():
+        return _published_forward(model, left, right)
+
+
+def _published_forward(model: INSTR, left: torch.Tensor, right: torch.Tensor) -> dict[str, torch.Tensor]:
     b, _, h, w = left.shape
     l1l, l1r = model.layer1(left), model.layer1(right)
     l2l, l2r = model.layer2(l1l), model.layer2(l1r)

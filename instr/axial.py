@@ -10,6 +10,23 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+# Logits this far below a row's maximum are clamped there before the softmax. Their weights would be
+# below e^-80 ~ 2e-35, i.e. denormal floats, which x86 handles in microcode: a sharp attention row
+# made the softmax 4x and the following matmuls up to 40x slower (both measured at 60x80). The
+# clamp changes no weight by more than 2e-35.
+SOFTMAX_FLOOR = 80.0
+
+
+def softmax_without_denormals(sim: Tensor, dim: int) -> Tensor:
+    """softmax(sim, dim) with every logit raised to at least max - SOFTMAX_FLOOR along ``dim``."""
+    return F.softmax(torch.maximum(sim, sim.amax(dim, keepdim=True) - SOFTMAX_FLOOR), dim=dim)
+
+
+def _bn_affine(bn: nn.Module) -> tuple[Tensor, Tensor]:
+    """Eval-mode BatchNorm as y = a x + b per channel."""
+    a = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+    return a, bn.bias - bn.running_mean * a
+
 
 class AxialAttention(nn.Module):
     """Position-sensitive self-attention along one axis.
@@ -37,6 +54,37 @@ class AxialAttention(nn.Module):
         # Persistent: the released checkpoint stores it (i - j + L - 1, row-major).
         self.register_buffer("flatten_index", (i - j + length - 1).flatten())
         nn.init.normal_(self.qkv_transform.weight, 0.0, (1.0 / planes) ** 0.5)
+        self.fused = False
+
+    @torch.no_grad()
+    def fuse_batchnorm(self) -> None:
+        """Inference only: fold the three BatchNorms into the weights (same function up to rounding).
+
+        bn_qkv goes into the qkv conv. bn_similarity scales each of qk / qr / kr per group and adds a
+        per-group constant, which the softmax over j ignores: the scales move onto k, q and k. bn_output
+        scales sv and sve per output channel and adds a constant: sv's scale goes into the conv's v
+        rows, sve's is applied to sve, the constants become one bias. The cat + BN + sum of the
+        published arithmetic (two tensors of 2-3x the output size) disappear.
+        """
+        if self.fused:
+            return
+        from torch.nn.utils.fusion import fuse_conv_bn_eval
+
+        g, gp = self.groups, self.gp
+        conv = fuse_conv_bn_eval(self.qkv_transform.eval(), self.bn_qkv.eval())
+        a_out, b_out = _bn_affine(self.bn_output)
+        rows = conv.weight.view(g, 2 * gp, -1)
+        bias = conv.bias.view(g, 2 * gp)
+        sv_scale = a_out[0::2].view(g, gp)
+        rows[:, gp:] *= sv_scale[..., None]
+        bias[:, gp:] *= sv_scale
+        self.qkv_transform, self.bn_qkv = conv, nn.Identity()
+        a_sim, _ = _bn_affine(self.bn_similarity)
+        self.register_buffer("sim_scale", a_sim.view(3, g, 1, 1).clone(), persistent=False)
+        self.register_buffer("sve_scale", a_out[1::2].view(g, gp, 1).clone(), persistent=False)
+        self.register_buffer("out_bias", (b_out[0::2] + b_out[1::2]).view(-1, 1).clone(), persistent=False)
+        self.bn_similarity, self.bn_output = nn.Identity(), nn.Identity()
+        self.fused = True
 
     def forward(self, x: Tensor) -> Tensor:
         n, c, h, w = x.shape
@@ -52,17 +100,26 @@ class AxialAttention(nn.Module):
         emb = self.relative.index_select(1, self.flatten_index).view(2 * gp, length, length)
         q_emb, k_emb, v_emb = torch.split(emb, [gp // 2, gp // 2, gp], dim=0)
 
-        qk = torch.matmul(q.transpose(2, 3), k)  # (M, G, L, L): sum_c q[c,i] k[c,j]
-        qr = torch.einsum("bgci,cij->bgij", q, q_emb)
-        kr = torch.einsum("bgci,cij->bgij", k, k_emb).transpose(2, 3)
-        sim = torch.cat([qk, qr, kr], dim=1)  # channel order: all qk groups, then qr, then kr
-        sim = self.bn_similarity(sim).view(-1, 3, g, length, length).sum(dim=1)
-        sim = F.softmax(sim, dim=3)  # the published code has no 1/sqrt(d) scaling
-        sv = torch.matmul(v, sim.transpose(2, 3))  # (M, G, gp, L)
-        sve = torch.einsum("bgij,cij->bgci", sim, v_emb)
-        # Concatenate on the LAST axis and reinterpret: bn_output channel 2m = sv_m, 2m+1 = sve_m.
-        out = torch.cat([sv, sve], dim=-1).reshape(nb * other, 2 * self.planes, length)
-        out = self.bn_output(out).view(nb, other, self.planes, 2, length).sum(dim=-2)
+        if self.fused:
+            s = self.sim_scale
+            sim = torch.matmul(q.transpose(2, 3), k * s[0])
+            sim = sim + torch.einsum("bgci,cij->bgij", q * s[1], q_emb)
+            sim = sim + torch.einsum("bgci,cij->bgij", k * s[2], k_emb).transpose(2, 3)
+            sim = softmax_without_denormals(sim, 3)
+            out = torch.matmul(v, sim.transpose(2, 3)) + torch.einsum("bgij,cij->bgci", sim, v_emb) * self.sve_scale
+            out = out.view(nb, other, self.planes, length) + self.out_bias
+        else:
+            qk = torch.matmul(q.transpose(2, 3), k)  # (M, G, L, L): sum_c q[c,i] k[c,j]
+            qr = torch.einsum("bgci,cij->bgij", q, q_emb)
+            kr = torch.einsum("bgci,cij->bgij", k, k_emb).transpose(2, 3)
+            sim = torch.cat([qk, qr, kr], dim=1)  # channel order: all qk groups, then qr, then kr
+            sim = self.bn_similarity(sim).view(-1, 3, g, length, length).sum(dim=1)
+            sim = softmax_without_denormals(sim, 3)  # the published code has no 1/sqrt(d) scaling
+            sv = torch.matmul(v, sim.transpose(2, 3))  # (M, G, gp, L)
+            sve = torch.einsum("bgij,cij->bgci", sim, v_emb)
+            # Concatenate on the LAST axis and reinterpret: bn_output channel 2m = sv_m, 2m+1 = sve_m.
+            out = torch.cat([sv, sve], dim=-1).reshape(nb * other, 2 * self.planes, length)
+            out = self.bn_output(out).view(nb, other, self.planes, 2, length).sum(dim=-2)
         out = out.permute(0, 2, 1, 3) if self.width else out.permute(0, 2, 3, 1)
         if self.stride > 1:
             out = F.avg_pool2d(out, self.stride, self.stride)
@@ -94,7 +151,8 @@ class AxialBlock(nn.Module):
         out = self.relu(self.bn1(self.conv_down(x)))
         out = self.relu(self.width_block(self.height_block(out)))
         out = self.bn2(self.conv_up(out))
-        return self.relu(out + identity)
+        out += identity  # in place: one buffer less
+        return self.relu(out)
 
 
 def make_axial_stage(inplanes: int, planes: int, blocks: int, size: tuple[int, int], stride: int) -> nn.Sequential:

@@ -38,7 +38,8 @@ class Bottleneck(nn.Module):
         out = self.relu(self.bn1(self.conv1(x)))
         out = self.relu(self.bn2(self.conv2(out)))
         out = self.bn3(self.conv3(out))
-        return self.relu(out + identity)
+        out += identity  # in place, as torchvision: one (B, 4P, H, W) buffer less
+        return self.relu(out)
 
 
 class BasicBlock(nn.Module):

@@ -85,10 +85,15 @@ def grid_correlation(left: Tensor, right: Tensor, d_max: float, channels: int) -
     gy = (ys / half_h - 1)[None].expand_as(gx)
     grid = torch.stack([gx, gy], dim=-1)  # (c_c, H, W, 2)
     out = left.new_empty(b, channels, h, w)
+    # A few displacements at a time: the same per-element arithmetic without a (c_c, C, H, W) product
+    # in memory (157 MB for the paper's first level).
+    step = max(1, 2**22 // max(1, c * h * w))
     for i in range(b):
-        sampled = F.grid_sample(right[i : i + 1].expand(channels, -1, -1, -1), grid, mode="bilinear",
-                                padding_mode="zeros", align_corners=True)
-        out[i] = (left[i : i + 1] * sampled).sum(1)
+        for k in range(0, channels, step):
+            g = grid[k : k + step]
+            sampled = F.grid_sample(right[i : i + 1].expand(len(g), -1, -1, -1), g, mode="bilinear",
+                                    padding_mode="zeros", align_corners=True)
+            out[i, k : k + step] = (left[i : i + 1] * sampled).sum(1)
     return out
 
 

@@ -105,20 +105,9 @@ class EfficientLevel(nn.Module):
 
 
 def _fuse(module: nn.Module, pairs: list[tuple[str, str]]) -> None:
-    from torch.nn.utils.fusion import fuse_conv_bn_eval
+    from .fusion import fold_pairs
 
-    for conv, bn in pairs:
-        if isinstance(getattr(module, bn), nn.BatchNorm2d):
-            setattr(module, conv, fuse_conv_bn_eval(getattr(module, conv).eval(), getattr(module, bn).eval()))
-            setattr(module, bn, nn.Identity())
-
-
-def fuse_for_inference(model: nn.Module) -> nn.Module:
-    """Fold BatchNorm into the convs of every EfficientNet level of ``model`` (in place; eval only)."""
-    for m in model.modules():
-        if isinstance(m, EfficientLevel):
-            m.fuse_batchnorm()
-    return model
+    fold_pairs(module, pairs)
 
 
 def make_levels() -> list[EfficientLevel]:

@@ -45,11 +45,13 @@ class FPNDecoder(nn.Module):
 
     @staticmethod
     def _merge(skip: Tensor, x: Tensor) -> Tensor:
-        """skip (B, C, H, W) repeated to x's batch (each image's maps are consecutive) + nearest-up x."""
-        reps = x.shape[0] // skip.shape[0]
-        if reps > 1:
-            skip = skip.repeat_interleave(reps, dim=0)
-        return skip + F.interpolate(x, size=skip.shape[-2:], mode="nearest")
+        """skip (B, C, H, W) broadcast over x's maps (each image's maps are consecutive) + nearest-up x.
+        Broadcasting instead of repeating the skip: one pass less over Q maps at stride 4."""
+        b, reps = skip.shape[0], x.shape[0] // skip.shape[0]
+        up = F.interpolate(x, size=skip.shape[-2:], mode="nearest")
+        if reps == 1:
+            return skip + up
+        return (skip[:, None] + up.view(b, reps, *up.shape[1:])).view(up.shape)
 
     def forward(self, x: Tensor, skips: list[Tensor]) -> Tensor:
         x = F.relu(self.gn1(self.lay1(x)))

@@ -18,7 +18,7 @@ from PIL import Image
 
 from .camera import Camera
 from .correlation import TRAIN_BASELINE, TRAIN_FOCAL
-from .efficientnet import fuse_for_inference
+from .fusion import fuse_for_inference
 from .image_io import ImageError, to_rgb_uint8
 from .model import INSTR, INSTROutput
 from .palette import instance_colors
@@ -59,15 +59,20 @@ class Predictor:
     """INSTR inference on one stereo pair at a time. Thread-safe: one lock per model."""
 
     def __init__(self, model: INSTR, config: dict[str, Any], device: str = "cpu", precision: str = "fp32",
-                 name: str = "", fuse: bool = True) -> None:
-        """fuse: fold BatchNorm into the EfficientNet levels' convs (the same function up to float
-        rounding, faster; the model is then for inference only)."""
+                 name: str = "", fuse: bool | None = None) -> None:
+        """fuse: fold BatchNorm into the convs and the axial attention (``instr/fusion.py``; the same
+        function up to float rounding, faster; the model is then for inference only). None (default)
+        fuses except for the paper preset in fp32, which stays bit-close to the published arithmetic
+        (its parity test; on the chaotic parity weights folding alone moves logits by ~0.5)."""
         self.model = model.eval().to(device)
-        if fuse:
-            fuse_for_inference(self.model)
         self.config = config
         self.device = device
         self.precision = resolve_precision(precision, device)
+        if fuse is None:
+            fuse = not (config.get("preset") == "paper" and self.precision == "fp32")
+        if fuse:
+            fuse_for_inference(self.model)
+        self.fused = fuse
         self.name = name
         self.input_size: tuple[int, int] = tuple(config["input_size"])  # type: ignore[assignment]
         self.lock = threading.Lock()
@@ -83,7 +88,7 @@ class Predictor:
 
     @classmethod
     def load(cls, weights: str | Path = "lite", device: str = "cpu", precision: str = "fp32",
-             fuse: bool = True) -> Predictor:
+             fuse: bool | None = None) -> Predictor:
         """Shipped weights by name ("lite"), our checkpoint, or the released .pth (raw or Lightning)."""
         model, config, _ = load_model(weights)
         return cls(model, config, device=device, precision=precision, name=str(weights), fuse=fuse)

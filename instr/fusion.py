@@ -1,0 +1,65 @@
+"""Inference-only rewrites of a trained INSTR: the same function, fewer passes over memory.
+
+``fuse_for_inference`` folds every eval-mode BatchNorm into the conv in front of it (ResNet and
+axial stages, the correlation reduction, the EfficientNet levels), lets the axial attention fold
+its similarity and output BatchNorms (``AxialAttention.fuse_batchnorm``), and puts the ResNet
+stages' convs in channels-last layout (oneDNN's native one on CPU). Outputs agree with the unfused
+model up to float rounding (tested against the published outputs, ``tests/test_parity.py``). The
+state_dict changes (BN keys disappear), so a fused model is never trained or saved.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+from torch.nn.utils.fusion import fuse_conv_bn_eval
+
+from .axial import AxialAttention, AxialBlock
+from .backbone import BasicBlock, Bottleneck
+from .efficientnet import EfficientLevel
+from .model import CorrReduction
+
+# (conv, bn) attribute pairs per module type; BN becomes Identity after folding.
+PAIRS: dict[type, list[tuple[str, str]]] = {
+    Bottleneck: [("conv1", "bn1"), ("conv2", "bn2"), ("conv3", "bn3")],
+    BasicBlock: [("conv1", "bn1"), ("conv2", "bn2")],
+    AxialBlock: [("conv_down", "bn1"), ("conv_up", "bn2")],
+    CorrReduction: [("conv", "norm")],
+}
+
+
+def fold_pairs(module: nn.Module, pairs: list[tuple[str, str]]) -> None:
+    """Fold ``module.<bn>`` into ``module.<conv>`` for each pair whose BN is still there."""
+    for conv, bn in pairs:
+        if isinstance(getattr(module, bn), nn.modules.batchnorm._BatchNorm):
+            setattr(module, conv, fuse_conv_bn_eval(getattr(module, conv).eval(), getattr(module, bn).eval()))
+            setattr(module, bn, nn.Identity())
+
+
+def _fold_sequential(seq: nn.Sequential) -> None:
+    """Conv directly followed by BN inside a Sequential (downsample branches, the paper's stem)."""
+    names = list(seq._modules)
+    for a, b in zip(names, names[1:]):
+        conv, bn = seq._modules[a], seq._modules[b]
+        if isinstance(conv, nn.Conv2d) and isinstance(bn, nn.BatchNorm2d):
+            seq._modules[a] = fuse_conv_bn_eval(conv.eval(), bn.eval())
+            seq._modules[b] = nn.Identity()
+
+
+@torch.no_grad()
+def fuse_for_inference(model: nn.Module) -> nn.Module:
+    """Fold BatchNorm everywhere it follows a conv, in place; returns the model (eval mode)."""
+    model.eval()
+    for m in list(model.modules()):
+        if isinstance(m, EfficientLevel):
+            m.fuse_batchnorm()
+        elif isinstance(m, AxialAttention):
+            m.fuse_batchnorm()
+        elif type(m) in PAIRS:
+            fold_pairs(m, PAIRS[type(m)])
+        elif isinstance(m, nn.Sequential):
+            _fold_sequential(m)
+    for m in model.modules():  # oneDNN runs NCHW convs through a layout conversion each call
+        if isinstance(m, (Bottleneck, BasicBlock)):
+            m.to(memory_format=torch.channels_last)
+    return model

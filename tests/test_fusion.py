@@ -1,0 +1,62 @@
+"""Inference rewrites (instr/fusion.py, the axial softmax clamp): the same function as before."""
+
+from __future__ import annotations
+
+import copy
+
+import torch
+from torch import nn
+
+from instr.axial import AxialAttention, AxialBlock, softmax_without_denormals
+from instr.backbone import Bottleneck
+from instr.fusion import fuse_for_inference
+from instr.predictor import Predictor
+from instr.presets import build_model
+
+
+def _random_statistics(module: nn.Module) -> nn.Module:
+    """Trained-looking BatchNorms (identity statistics would hide a folding mistake)."""
+    torch.manual_seed(0)
+    for bn in module.modules():
+        if isinstance(bn, nn.modules.batchnorm._BatchNorm):
+            bn.running_mean.normal_()
+            bn.running_var.uniform_(0.5, 2.0)
+            bn.weight.data.normal_()
+            bn.bias.data.normal_()
+    return module.eval()
+
+
+def _agree(module: nn.Module, x: torch.Tensor) -> float:
+    module = _random_statistics(module)
+    fused = fuse_for_inference(nn.Sequential(copy.deepcopy(module)))
+    with torch.no_grad():
+        a, b = module(x), fused(x)
+    assert not any(isinstance(m, nn.modules.batchnorm._BatchNorm) for m in fused.modules())
+    return float((a - b).abs().max() / a.abs().max())
+
+
+def test_folded_axial_attention_computes_the_same_function():
+    x = torch.randn(2, 64, 10, 12)
+    assert _agree(AxialAttention(64, 12, width=True), x) < 1e-5
+    assert _agree(AxialAttention(64, 10, stride=2), x) < 1e-5
+
+
+def test_folded_blocks_compute_the_same_function():
+    down = nn.Sequential(nn.Conv2d(64, 64, 1, stride=2, bias=False), nn.BatchNorm2d(64))
+    assert _agree(AxialBlock(64, 32, (10, 12), 2, down), torch.randn(2, 64, 10, 12)) < 1e-5
+    down = nn.Sequential(nn.Conv2d(32, 64, 1, bias=False), nn.BatchNorm2d(64))
+    assert _agree(Bottleneck(32, 16, downsample=down), torch.randn(2, 32, 9, 11)) < 1e-5
+
+
+def test_softmax_clamp_leaves_no_denormals_and_changes_nothing_visible():
+    sim = torch.randn(4, 8, 60, 60) * 60
+    p, ref = softmax_without_denormals(sim, 3), torch.softmax(sim, 3)
+    assert ((p > 0) & (p < torch.finfo(torch.float32).tiny)).sum() == 0
+    assert ((ref > 0) & (ref < torch.finfo(torch.float32).tiny)).sum() > 0  # the case it is for
+    assert (p - ref).abs().max() < 1e-30
+
+
+def test_paper_predictor_keeps_the_exact_path_in_fp32_and_folds_otherwise():
+    model = build_model("paper")
+    assert not Predictor(model, {"preset": "paper", "input_size": [480, 640]}).fused
+    assert Predictor(build_model("lite_scratch"), {"preset": "lite_scratch", "input_size": [192, 256]}).fused
