@@ -151,7 +151,8 @@ def build_parser() -> argparse.ArgumentParser:
     rd.add_argument("--seed", type=int, default=0)
     rd.add_argument("--width", type=int, default=640)
     rd.add_argument("--height", type=int, default=480)
-    rd.add_argument("--split", default="train", choices=["train", "val"], help="val draws held-out families")
+    rd.add_argument("--split", default="train", choices=["train", "val", "domain2"],
+                    help="val draws held-out families; domain2 is the second held-out domain (model card)")
     rd.add_argument("--workers", type=int, default=2)
     rd.set_defaults(func=cmd_render)
 

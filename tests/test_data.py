@@ -108,3 +108,25 @@ def test_xie_metrics_and_disparity_error():
     assert x["obj_f75"] == 0.0
     d = disparity_errors(np.full((4, 4), 10.0), np.full((4, 4), 12.0), np.ones((4, 4), bool))
     assert d["epe"] == pytest.approx(2.0) and d["bad3"] == 0.0
+
+
+def test_second_held_out_domain_is_disjoint_from_training_and_validation():
+    """split domain2 draws families and photos no other split draws, with a lower, tilted camera."""
+    import numpy as np
+    import pytest
+
+    from instr.synth import shapes
+    from instr.synth.scene import make_scene
+
+    seen: dict[str, set[str]] = {"train": set(), "val": set(), "domain2": set()}
+    elevations: dict[str, list[float]] = {k: [] for k in seen}
+    for split in seen:
+        for seed in range(40):
+            scene = make_scene(np.random.default_rng(seed), "simple", split)
+            seen[split] |= {o.family for o in scene.objects}
+            elevations[split].append(scene.meta["elevation_deg"])
+    assert not seen["train"] & set(shapes.DOMAIN2_SHAPES) and not seen["val"] & set(shapes.DOMAIN2_SHAPES)
+    assert set(shapes.DOMAIN2_SHAPES) <= seen["domain2"]
+    assert max(elevations["domain2"]) <= 40 < min(elevations["train"]) + 10
+    with pytest.raises(ValueError, match="unknown split"):
+        make_scene(np.random.default_rng(0), "simple", "test")

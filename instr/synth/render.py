@@ -152,7 +152,7 @@ class StereoRenderer:
         return rgb, ids.reshape(camera.height, camera.width), depth
 
     def render(self, camera: Camera, rng: np.random.Generator) -> StereoFrame:
-        ambient = float(rng.uniform(0.15, 0.4))
+        ambient = float(rng.uniform(*self.scene.meta.get("ambient", (0.15, 0.4))))
         sigma = float(rng.uniform(0.5, 4.0))
         directions = _directions(camera, self.scene.cam_rotation)
         left, gt, depth = self.render_view(camera, directions, self.scene.cam_center, rng, ambient, sigma)

@@ -55,15 +55,26 @@ def look_at(eye: np.ndarray, target: np.ndarray, roll: float) -> np.ndarray:
     return r @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
 
 
+SPLITS = ("train", "val", "domain2")
+
+
 def _texture(rng: np.random.Generator, split: str) -> np.ndarray:
-    names = [n for n in textures.FAMILIES if split == "val" or n not in textures.HELD_OUT_TEXTURES]
+    if split == "domain2":  # mostly unseen photographs and pages, else the plain families
+        names = list(textures.DOMAIN2_TEXTURES) if rng.random() < 0.6 else ["solid", "noise", "stripes", "dots"]
+        return textures.make_texture(rng, str(rng.choice(names)))
+    names = [n for n in textures.FAMILIES if n not in textures.DOMAIN2_TEXTURES
+             and (split == "val" or n not in textures.HELD_OUT_TEXTURES)]
     if split == "val" and rng.random() < 0.5:
         names = list(textures.HELD_OUT_TEXTURES)
     return textures.make_texture(rng, str(rng.choice(names)))
 
 
 def _shape_family(rng: np.random.Generator, split: str) -> str:
-    names = [n for n in shapes.FAMILIES if n not in shapes.HELD_OUT_SHAPES]
+    if split == "domain2":  # unseen families, with some held-out and common ones among them
+        r = rng.random()
+        names = shapes.DOMAIN2_SHAPES if r < 0.6 else shapes.HELD_OUT_SHAPES if r < 0.75 else ("box", "cylinder", "bottle")
+        return str(rng.choice(names))
+    names = [n for n in shapes.FAMILIES if n not in shapes.HELD_OUT_SHAPES and n not in shapes.DOMAIN2_SHAPES]
     if split == "val" and rng.random() < 0.4:
         names = list(shapes.HELD_OUT_SHAPES)
     return str(rng.choice(names))
@@ -77,8 +88,17 @@ def _slab(size: tuple[float, float], z: float, texture: np.ndarray, scale: float
 
 
 def make_scene(rng: np.random.Generator, kind: str = "simple", split: str = "train",
-               n_objects: tuple[int, int] = (4, 12)) -> Scene:
-    """kind: "simple" (objects apart) or "difficult" (touching and stacked), as in STIOS."""
+               n_objects: tuple[int, int] | None = None) -> Scene:
+    """kind: "simple" (objects apart) or "difficult" (touching and stacked), as in STIOS.
+
+    split "domain2" is the second held-out domain: unseen shape families and photographs, more
+    clutter (8-16 objects), one to three lights with less ambient light, and a lower, more tilted
+    camera (elevation 15-40 degrees instead of 30-89, roll up to 60 degrees instead of 45).
+    """
+    if split not in SPLITS:
+        raise ValueError(f"unknown split {split!r}; choose one of {', '.join(SPLITS)}")
+    shifted = split == "domain2"
+    n_objects = n_objects or ((8, 16) if shifted else (4, 12))
     n = int(rng.integers(n_objects[0], n_objects[1] + 1))
     spread = rng.uniform(0.15, 0.4)
     placed: list[tuple[np.ndarray, float, float]] = []  # (xy, radius, top z)
@@ -112,12 +132,19 @@ def make_scene(rng: np.random.Generator, kind: str = "simple", split: str = "tra
                                    rng.uniform(0.05, 0.4), family))
     table = _slab((rng.uniform(0.6, 1.2), rng.uniform(0.6, 1.2)), 0.0, _texture(rng, split), rng.uniform(0.1, 1.0))
     floor = _slab((6.0, 6.0), -rng.uniform(0.6, 0.9), _texture(rng, split), rng.uniform(0.3, 2.0))
-    lights = [(np.array([rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(1.0, 1.5)]), rng.uniform(0.6, 1.4))
-              for _ in range(2)]
+    if shifted:  # low, raking lights: long shadows and dark sides
+        lights = [(np.array([rng.uniform(-1.5, 1.5), rng.uniform(-1.5, 1.5), rng.uniform(0.3, 1.2)]),
+                   rng.uniform(0.4, 2.0)) for _ in range(int(rng.integers(1, 4)))]
+    else:
+        lights = [(np.array([rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(1.0, 1.5)]), rng.uniform(0.6, 1.4))
+                  for _ in range(2)]
     target = (placed[int(rng.integers(len(placed)))][0] if placed else np.zeros(2)) + rng.normal(0, 0.05, 2)
     target = np.array([target[0], target[1], 0.02])
-    dist, elev, azim = rng.uniform(0.3, 1.5), np.deg2rad(rng.uniform(30, 89)), rng.uniform(0, 2 * np.pi)
+    elev_deg, roll = ((15, 40), 1.05) if shifted else ((30, 89), 0.785)
+    dist, elev, azim = rng.uniform(0.3, 1.5), np.deg2rad(rng.uniform(*elev_deg)), rng.uniform(0, 2 * np.pi)
     eye = target + dist * np.array([np.cos(elev) * np.cos(azim), np.cos(elev) * np.sin(azim), np.sin(elev)])
-    rot = look_at(eye, target, rng.uniform(-0.785, 0.785))
-    return Scene(objects, table, [floor], lights, rot, eye, kind,
-                 {"distance": float(dist), "elevation_deg": float(np.rad2deg(elev))})
+    rot = look_at(eye, target, rng.uniform(-roll, roll))
+    meta = {"distance": float(dist), "elevation_deg": float(np.rad2deg(elev))}
+    if shifted:
+        meta["ambient"] = (0.05, 0.2)
+    return Scene(objects, table, [floor], lights, rot, eye, kind, meta)

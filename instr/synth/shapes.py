@@ -119,9 +119,43 @@ def composite(rng: np.random.Generator) -> Mesh:
     return _rest_on_ground((np.concatenate([v1, v2]).astype(np.float32), np.concatenate([t1, t2 + len(v1)])))
 
 
+def capsule(rng: np.random.Generator) -> Mesh:
+    """A pill or a sausage: a cylinder with hemispherical ends, standing or lying."""
+    r, length = _size(rng, 0.015, 0.05), _size(rng, 0.03, 0.15)
+    a = np.linspace(-np.pi / 2, np.pi / 2, 9)
+    z = np.concatenate([r + r * np.sin(a[:5]), length + r + r * np.sin(a[4:])])
+    radius = np.maximum(np.concatenate([r * np.cos(a[:5]), r * np.cos(a[4:])]), 1e-4)
+    v, t = lathe(radius, z - z.min(), 24)
+    if rng.random() < 0.6:  # lying on its side
+        v, t = v[:, [2, 1, 0]].copy(), t[:, ::-1].copy()
+    return _rest_on_ground((v, t))
+
+
+def prism(rng: np.random.Generator) -> Mesh:
+    """A 3-, 5- or 6-sided prism (a chocolate bar, a pencil box, a nut)."""
+    sides = int(rng.choice([3, 5, 6]))
+    r, h = _size(rng, 0.02, 0.07), _size(rng, 0.02, 0.15)
+    return _rest_on_ground(lathe(np.array([r, r]), np.array([0.0, h]), sides))
+
+
+def mug(rng: np.random.Generator) -> Mesh:
+    """An open cup (inner wall and floor) with a ring handle."""
+    r, h, wall = _size(rng, 0.03, 0.05), _size(rng, 0.06, 0.11), rng.uniform(0.003, 0.006)
+    cup_r = np.array([r * 0.9, r, r, r - wall, r - wall])
+    cup_z = np.array([0.0, 0.005, h, h, h * 0.1])
+    v1, t1 = lathe(cup_r, cup_z, 32)
+    handle = o3d.geometry.TriangleMesh.create_torus(h * 0.3, wall * 1.5, 20, 8)
+    v2, t2 = _from_o3d(handle)
+    v2 = v2[:, [0, 2, 1]] + np.array([r + h * 0.2, 0.0, h * 0.55], np.float32)  # upright ring beside the wall
+    return _rest_on_ground((np.concatenate([v1, v2]).astype(np.float32), np.concatenate([t1, t2 + len(v1)])))
+
+
 FAMILIES: dict[str, Callable[[np.random.Generator], Mesh]] = {
     "box": box, "ellipsoid": ellipsoid, "cylinder": cylinder, "cone": cone, "torus": torus,
     "hull": hull, "bottle": bottle, "bowl": bowl, "blob": blob, "composite": composite,
+    "capsule": capsule, "prism": prism, "mug": mug,
 }
 # Whole families kept out of training so validation measures generalisation to unseen shapes.
 HELD_OUT_SHAPES = ("torus", "bowl")
+# Families only the second held-out domain (split "domain2") draws: neither training nor validation.
+DOMAIN2_SHAPES = ("capsule", "prism", "mug")

@@ -60,6 +60,8 @@ def _photo(name: str) -> np.ndarray:
 
 PHOTOS_TRAIN = ("astronaut", "rocket", "brick", "grass", "gravel", "camera", "coins")
 PHOTOS_VAL = ("coffee", "chelsea")
+# The second held-out domain: photographs and printed pages no other split sees.
+PHOTOS_DOMAIN2 = ("hubble_deep_field", "immunohistochemistry", "retina", "page", "text", "moon")
 
 
 def _photo_crop(rng: np.random.Generator, names: tuple[str, ...]) -> np.ndarray:
@@ -81,11 +83,16 @@ def photo_val(rng: np.random.Generator) -> np.ndarray:
     return _photo_crop(rng, PHOTOS_VAL)
 
 
+def photo_domain2(rng: np.random.Generator) -> np.ndarray:
+    return _photo_crop(rng, PHOTOS_DOMAIN2)
+
+
 FAMILIES: dict[str, Callable[[np.random.Generator], np.ndarray]] = {
     "solid": solid, "noise": noise, "stripes": stripes, "checker": checker, "dots": dots, "photo": photo,
-    "photo_val": photo_val,
+    "photo_val": photo_val, "photo_domain2": photo_domain2,
 }
 HELD_OUT_TEXTURES = ("checker", "photo_val")
+DOMAIN2_TEXTURES = ("photo_domain2",)
 
 
 def make_texture(rng: np.random.Generator, family: str) -> np.ndarray:
