@@ -71,7 +71,7 @@ def make_predictor(cfg: dict, paper_weights: str | None, lite_weights: str | Non
         torch.manual_seed(0)
         model, config = build_model("lite"), {**get_config("lite"), "preset": "lite"}
         path = lite_weights or ROOT / "assets" / "instr_lite.pt"
-        if Path(path).is_file():
+        if lite_weights != "none" and Path(path).is_file():  # "none": the current preset, random weights
             model, config, _ = load_model(path)
     return Predictor(model, config, precision=precision, fuse=cfg.get("fuse"))
 

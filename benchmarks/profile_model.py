@@ -52,12 +52,14 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--ops", type=int, default=25, help="operator rows to print")
+    ap.add_argument("--lite-weights", help="a checkpoint, or 'none' for the current lite preset with random weights "
+                                           "(default: the shipped file)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     cfg = {"preset": args.preset, "mode": "predictor", "precision": args.precision}
     if args.corr:
         cfg["corr"] = args.corr
-    pred = make_predictor(cfg, None, None, args.precision)
+    pred = make_predictor(cfg, None, args.lite_weights, args.precision)
     left, right = scene()
     times: dict[str, list[float]] = defaultdict(list)
     starts: dict[str, float] = {}

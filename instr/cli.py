@@ -98,7 +98,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from .evaluate import evaluate, format_table
     from .predictor import Predictor
 
-    predictor = Predictor.load(args.weights, precision=args.precision)
+    predictor = Predictor.load(args.weights, precision=args.precision, snap_edges=not args.no_snap)
     from .baseline import PlaneBaseline
 
     res = evaluate(predictor, args.data, args.sensor, with_sgbm=not args.no_sgbm, limit=args.limit,
@@ -196,6 +196,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--limit", type=int)
     ev.add_argument("--no-sgbm", action="store_true")
     ev.add_argument("--no-baseline", action="store_true", help="skip the classical baseline (SGBM + table plane)")
+    ev.add_argument("--no-snap", action="store_true", help="masks as the network gives them, not snapped to image edges")
     ev.add_argument("--precision", default="fp32", choices=["fp32", "bf16", "auto"])
     ev.add_argument("--rerun", metavar="FILE.rrd")
     ev.set_defaults(func=cmd_eval)

@@ -80,14 +80,21 @@ def instances_from_probs(probs: Tensor, score_threshold: float = 0.5, min_area: 
 
 
 def instances_from_logits(logits: Tensor, size: tuple[int, int], score_threshold: float = 0.5,
-                          min_area: int = 0, with_masks: bool = True) -> Instances:
+                          min_area: int = 0, with_masks: bool = True, guide: Tensor | None = None) -> Instances:
     """Fast path for the predictor: score all queries at the network resolution, then upsample only
-    the kept queries' logits to ``size`` (bilinear) and assign pixels there. logits: (Q, h, w)."""
+    the kept queries' logits to ``size`` (bilinear) and assign pixels there. logits: (Q, h, w).
+    guide: the left image as (H, W) gray in [0, 1] at ``size``: the kept queries' probabilities are
+    snapped to its edges first (``instr.edges.guided_filter``)."""
     scores = query_scores(torch.sigmoid(logits))
     keep = kept_queries(scores, score_threshold)
     up = logits[keep]
     if keep.numel() and up.shape[-2:] != tuple(size):
         up = torch.nn.functional.interpolate(up[None], size=tuple(size), mode="bilinear", align_corners=False)[0]
+    if guide is not None and keep.numel():
+        from .edges import guided_filter, radius_for
+
+        margins = guided_filter(torch.sigmoid(up), guide, radius_for(size[1])) - MASK_THRESHOLD
+        return assign_pixels(margins, keep, scores[keep], tuple(size), min_area, with_masks)
     # sigmoid is monotonic: the most probable query has the largest logit; foreground is logit >= 0.
     return assign_pixels(up, keep, scores[keep], tuple(size), min_area, with_masks)
 

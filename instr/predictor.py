@@ -18,6 +18,7 @@ from PIL import Image
 
 from .camera import Camera
 from .correlation import TRAIN_BASELINE, TRAIN_FOCAL
+from .edges import gray_guide, guided_filter, radius_for
 from .fusion import fuse_for_inference
 from .image_io import ImageError, to_rgb_uint8
 from .model import INSTR, INSTROutput
@@ -59,11 +60,14 @@ class Predictor:
     """INSTR inference on one stereo pair at a time. Thread-safe: one lock per model."""
 
     def __init__(self, model: INSTR, config: dict[str, Any], device: str = "cpu", precision: str = "fp32",
-                 name: str = "", fuse: bool | None = None) -> None:
+                 name: str = "", fuse: bool | None = None, snap_edges: bool = True) -> None:
         """fuse: fold BatchNorm into the convs and the axial attention (``instr/fusion.py``; the same
         function up to float rounding, faster; the model is then for inference only). None (default)
         fuses except for the paper preset in fp32, which stays bit-close to the published arithmetic
-        (its parity test; on the chaotic parity weights folding alone moves logits by ~0.5)."""
+        (its parity test; on the chaotic parity weights folding alone moves logits by ~0.5).
+        snap_edges: masks and probabilities at the input resolution follow the left image's edges
+        (``instr/edges.py``); False gives the network's upsampled maps as they are."""
+        self.snap_edges = snap_edges
         self.model = model.eval().to(device)
         self.config = config
         self.device = device
@@ -88,10 +92,11 @@ class Predictor:
 
     @classmethod
     def load(cls, weights: str | Path = "lite", device: str = "cpu", precision: str = "fp32",
-             fuse: bool | None = None) -> Predictor:
+             fuse: bool | None = None, snap_edges: bool = True) -> Predictor:
         """Shipped weights by name ("lite"), our checkpoint, or the released .pth (raw or Lightning)."""
         model, config, _ = load_model(weights)
-        return cls(model, config, device=device, precision=precision, name=str(weights), fuse=fuse)
+        return cls(model, config, device=device, precision=precision, name=str(weights), fuse=fuse,
+                   snap_edges=snap_edges)
 
     # ----------------------------------------------------------------------------------- input
     def set_stereo_pair(self, left: np.ndarray, right: np.ndarray, camera: Camera | None = None,
@@ -110,6 +115,7 @@ class Predictor:
         if (camera.width, camera.height) != (w, h):
             camera = camera.scaled(w, h)
         self._left, self._right, self._camera = left, right, camera
+        self._guide: torch.Tensor | None = None
         self._pair = (preprocess(left, self.input_size).to(self.device),
                       preprocess(right, self.input_size).to(self.device))
         self._run(decode)
@@ -183,8 +189,17 @@ class Predictor:
             h, w = self.camera.height, self.camera.width
             if logits.shape[-2:] != (h, w):
                 logits = F.interpolate(logits[None], size=(h, w), mode="bilinear", align_corners=False)[0]
-            self._probs_cache = {idx: torch.sigmoid(logits)}
+            probs = torch.sigmoid(logits)
+            if self.snap_edges:
+                probs = guided_filter(probs, self.guide(), radius_for(w))
+            self._probs_cache = {idx: probs}
         return self._probs_cache[idx]
+
+    def guide(self) -> torch.Tensor:
+        """The left image as (H, W) gray in [0, 1]: what masks are snapped to."""
+        if self._guide is None:
+            self._guide = gray_guide(self.left_image)
+        return self._guide
 
     def logits(self, layer: int = -1) -> np.ndarray:
         """(Q, h, w) raw mask logits at the network resolution."""
@@ -197,7 +212,8 @@ class Predictor:
         idx = self._layer_index(layer)  # may re-run with all layers decoded
         out = self._require()
         logits = out.logits[0, out.layers.index(idx)]
-        return instances_from_logits(logits, (self.camera.height, self.camera.width), score_threshold, min_area)
+        return instances_from_logits(logits, (self.camera.height, self.camera.width), score_threshold, min_area,
+                                     guide=self.guide() if self.snap_edges else None)
 
     def disparity(self) -> np.ndarray:
         """(H, W) float32 disparity in pixels of this camera at the input resolution."""
