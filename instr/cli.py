@@ -50,8 +50,19 @@ def cmd_predict(args: argparse.Namespace) -> int:
 
 
 def cmd_render(args: argparse.Namespace) -> int:
-    from .synth.generate import render_dataset
+    import numpy as np
 
+    from .synth.generate import random_camera, render_dataset
+
+    if args.random_cameras:  # a training set: one folder per random camera, as RenderedStream draws them
+        fork = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
+        n = 0
+        for c in range(args.random_cameras):
+            camera = random_camera(np.random.default_rng((args.seed, c)), args.width, args.height)
+            n += render_dataset(Path(args.out), camera, f"cam_{c:02d}", args.surfaces, args.frames_per_surface,
+                                args.seed * 1000 + c, split=args.split, workers=args.workers, start_method=fork)
+        print(f"rendered {n} stereo pairs into {args.out} ({args.random_cameras} random cameras)")
+        return 0
     if args.sensor in CAMERA_PRESETS:
         camera = Camera.preset(args.sensor, args.width, args.height)
         sensor = args.sensor
@@ -154,6 +165,8 @@ def build_parser() -> argparse.ArgumentParser:
     rd.add_argument("--split", default="train", choices=["train", "val", "domain2"],
                     help="val draws held-out families; domain2 is the second held-out domain (model card)")
     rd.add_argument("--workers", type=int, default=2)
+    rd.add_argument("--random-cameras", type=int, default=0, metavar="N",
+                    help="training set: N folders cam_NN, each with its own random camera (instead of --sensor)")
     rd.set_defaults(func=cmd_render)
 
     tr = sub.add_parser("train", help="train a preset (DDP under torchrun)")
