@@ -114,6 +114,19 @@ def validate(model: torch.nn.Module, root: Path, size: tuple[int, int], frames: 
     return res
 
 
+class ResumableSampler(DistributedSampler):
+    """DistributedSampler (also for one process) that leaves out the first ``skip`` indices of an
+    epoch: a resumed run continues the epoch where the checkpoint left it."""
+
+    skip = 0
+
+    def __iter__(self):
+        return iter(list(super().__iter__())[self.skip:])
+
+    def __len__(self) -> int:
+        return super().__len__() - self.skip
+
+
 def init_weights(model: torch.nn.Module, path: Path | str) -> list[str]:
     """Start from a checkpoint: strictly when it fits, else (an older architecture, e.g. the lite
     model before its disparity read-out) every tensor that fits, the rest freshly initialised.
@@ -200,11 +213,14 @@ def train(opts: TrainOptions) -> Path:
     criterion = SetCriterion(disp_weight=opts.disp_weight)
 
     if opts.data:
+        # The data-stream position is the step: epoch = step // steps per epoch, the order within an
+        # epoch is seeded by (seed, epoch), and a resumed run skips what the epoch already gave.
         ds = StiosTrainSet(opts.data, size, augment=True, seed=opts.seed)
-        sampler = DistributedSampler(ds, world, rank, shuffle=True, seed=opts.seed) if world > 1 else None
-        loader = DataLoader(ds, opts.batch_size, shuffle=sampler is None, sampler=sampler, drop_last=True,
-                            num_workers=opts.workers, persistent_workers=opts.workers > 0)
-    else:
+        sampler = ResumableSampler(ds, world, rank, shuffle=True, seed=opts.seed, drop_last=True)
+        # not persistent: workers are re-created each epoch with the dataset's new epoch (augmentation)
+        loader = DataLoader(ds, opts.batch_size, sampler=sampler, drop_last=True, num_workers=opts.workers)
+        sampler.skip = (step % max(1, len(loader))) * opts.batch_size
+    else:  # rendered frames: the stream's seeds start from the step
         sampler = None
         loader = DataLoader(RenderedStream(size, opts.seed + step, rank), opts.batch_size, num_workers=opts.workers)
 
@@ -213,9 +229,10 @@ def train(opts: TrainOptions) -> Path:
         while True:
             if sampler is not None:
                 sampler.set_epoch(epoch)
-            if opts.data:
                 loader.dataset.epoch = epoch
             yield from loader
+            if sampler is not None:
+                sampler.skip = 0
             epoch += 1
 
     bar = tqdm(total=opts.steps, initial=step, desc="train", disable=not opts.progress or rank != 0, unit="step")

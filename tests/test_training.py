@@ -99,3 +99,20 @@ def test_two_process_ddp(tiny_set, tmp_path):
     assert res.returncode == 0, res.stderr[-2000:]
     ck = safe_torch_load(tmp_path / "ddp" / "last.pt")
     assert ck["step"] == 3 and ck["meta"]["world_size"] == 2 and ck["meta"]["batch_size"] == 2
+
+
+def test_resumed_epoch_continues_where_the_checkpoint_left_it():
+    """The data-stream position is the step: same order per (seed, epoch), the first k left out."""
+    from instr.train import ResumableSampler
+
+    data = list(range(20))
+    full = ResumableSampler(data, 1, 0, shuffle=True, seed=3)
+    full.set_epoch(2)
+    order = list(full)
+    resumed = ResumableSampler(data, 1, 0, shuffle=True, seed=3)
+    resumed.set_epoch(2)
+    resumed.skip = 6
+    assert list(resumed) == order[6:] and len(resumed) == 14
+    other = ResumableSampler(data, 1, 0, shuffle=True, seed=3)
+    other.set_epoch(3)
+    assert list(other) != order
