@@ -19,7 +19,9 @@ bench:
 	$(PY) benchmarks/bench_inference.py
 
 # Model training in the background (model card, "Training"): resumes the run in $(CACHE)/runs/lite
-# when it has a checkpoint, else starts from the shipped weights; renders the validation set once.
+# when it has a checkpoint, else starts from the shipped weights. Renders once (about 10 minutes):
+# the validation set and a 9600-pair training set at the network size (pre-rendered frames with fresh
+# augmentation train 2x faster than rendering on the fly here: benchmarks/bench_training.py).
 CACHE ?= $(HOME)/.cache/instr
 STEPS ?= 12000
 train: setup
@@ -28,6 +30,8 @@ train: setup
 	test -d $(CACHE)/val/zed || ( $(VENV)/bin/instr render --out $(CACHE)/val --sensor rc_visard --surfaces 2 \
 		--frames-per-surface 12 --seed 900 --split val && $(VENV)/bin/instr render --out $(CACHE)/val --sensor zed \
 		--surfaces 2 --frames-per-surface 12 --seed 901 --split val )
+	test -f $(CACHE)/trainset/cam_47/surface_00/gt/199.png || $(VENV)/bin/instr render --out $(CACHE)/trainset \
+		--random-cameras 48 --surfaces 1 --frames-per-surface 200 --width 256 --height 192 --seed 31 --split train
 	nohup nice $(VENV)/bin/instr train --preset lite --out $(CACHE)/runs/lite --init assets/instr_lite.pt \
-		--steps $(STEPS) --seed 31 --threads 1 --workers 1 --val-data $(CACHE)/val --val-every 500 \
-		>> $(CACHE)/runs/lite/train.log 2>&1 & echo "training in the background: tail -f $(CACHE)/runs/lite/train.log"
+		--data $(CACHE)/trainset --steps $(STEPS) --seed 31 --threads 2 --workers 0 --val-data $(CACHE)/val \
+		--val-every 500 >> $(CACHE)/runs/lite/train.log 2>&1 & echo "training in the background: tail -f $(CACHE)/runs/lite/train.log"

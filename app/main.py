@@ -99,7 +99,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-record", action="store_true", help="do not record the session to rerun")
     args = ap.parse_args(argv)
     try:
-        predictor = Predictor.load(args.weights, precision=args.precision)
+        # BatchNorm folded for every preset: the fastest path that computes the same function (the
+        # library default keeps paper fp32 bit-close to the published arithmetic for its parity test)
+        predictor = Predictor.load(args.weights, precision=args.precision, fuse=True)
         datasets = {"demo": StiosDataset(DEMO)}
         if args.data:
             datasets[Path(args.data).name or "data"] = StiosDataset(args.data)

@@ -13,7 +13,7 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from .baseline import PlaneBaseline, classical_instances
-from .metrics import disparity_errors, gt_masks, stios_scores, xie_scores
+from .metrics import disparity_errors, false_instances, gt_masks, stios_scores, table_flatness, xie_scores
 from .predictor import Predictor
 from .sgbm import sgbm_disparity
 from .stios import StiosDataset, StiosError
@@ -46,6 +46,7 @@ def evaluate(predictor: Predictor, root: str | Path, sensor: str, with_sgbm: boo
         inst = predictor.instances(0.5).instances
         rec.update(xie_scores(inst, fr.gt))
         rec["num_pred"] = int(inst.max())
+        rec["num_false"] = false_instances(inst, fr.gt)
         rec["num_gt"] = int(len(np.unique(fr.gt)) - (fr.gt == 0).any())
         if baseline is not None:
             rec.update(score_baseline(classical_instances(fr.left, fr.right, fr.camera, baseline), fr.gt))
@@ -53,9 +54,12 @@ def evaluate(predictor: Predictor, root: str | Path, sensor: str, with_sgbm: boo
             gt_disp = fr.camera.depth_to_disparity(fr.depth)
             objects = fr.gt > 0
             rec.update({f"disp_{k}": v for k, v in disparity_errors(predictor.disparity(), gt_disp, objects).items()})
+            rec["table_rms_m"] = table_flatness(predictor.depth(), fr.depth, fr.gt, fr.camera)["plane_rms_m"]
             if with_sgbm:
                 sg = sgbm_disparity(fr.left, fr.right, max_disparity=int(min(fr.left.shape[1] // 2, 256)))
                 rec.update({f"sgbm_{k}": v for k, v in disparity_errors(sg, gt_disp, objects & (sg > 0)).items()})
+                rec["sgbm_table_rms_m"] = table_flatness(fr.camera.disparity_to_depth(sg), fr.depth, fr.gt,
+                                                         fr.camera)["plane_rms_m"]
                 rec["sgbm_coverage"] = float((sg[objects] > 0).mean()) if objects.any() else float("nan")
         per_frame.append(rec)
         if on_frame:
@@ -108,11 +112,14 @@ def summarize(per_frame: list[dict], sensor: str) -> dict:
         "uois": {k: 100 * _mean(per_frame, k) for k in keys},
         "disparity": {"instr_epe": _mean(per_frame, "disp_epe"), "instr_bad3": 100 * _mean(per_frame, "disp_bad3"),
                       "sgbm_epe": _mean(per_frame, "sgbm_epe"), "sgbm_bad3": 100 * _mean(per_frame, "sgbm_bad3"),
-                      "sgbm_coverage": 100 * _mean(per_frame, "sgbm_coverage")},
+                      "sgbm_coverage": 100 * _mean(per_frame, "sgbm_coverage"),
+                      "instr_table_rms_mm": 1000 * _mean(per_frame, "table_rms_m"),
+                      "sgbm_table_rms_mm": 1000 * _mean(per_frame, "sgbm_table_rms_m")},
         "precision": 100 * _mean(per_frame, "precision"),
         "recall": 100 * _mean(per_frame, "recall"),
         "num_pred": _mean(per_frame, "num_pred"),
         "num_gt": _mean(per_frame, "num_gt"),
+        "num_false": _mean(per_frame, "num_false"),
         "baseline": base,
         "latency_ms": _mean(per_frame, "latency_ms"),
         "per_frame": per_frame,
@@ -140,4 +147,7 @@ def format_table(res: dict) -> str:
                  f"objects F>=75% {u['obj_f75']:.1f}")
     lines.append(f"disparity on objects: INSTR EPE {d['instr_epe']:.2f} px, >3px {d['instr_bad3']:.1f}%  |  "
                  f"SGBM EPE {d['sgbm_epe']:.2f} px, >3px {d['sgbm_bad3']:.1f}% (coverage {d['sgbm_coverage']:.0f}%)")
+    lines.append(f"table plane RMS: INSTR {d.get('instr_table_rms_mm', float('nan')):.1f} mm, SGBM "
+                 f"{d.get('sgbm_table_rms_mm', float('nan')):.1f} mm  |  instances {res['num_pred']:.1f} for "
+                 f"{res['num_gt']:.1f} objects, not an object {res.get('num_false', float('nan')):.2f} per frame")
     return "\n".join(lines)

@@ -115,3 +115,52 @@ def disparity_errors(pred: np.ndarray, gt: np.ndarray, mask: np.ndarray) -> dict
         return {"epe": float("nan"), "bad3": float("nan"), "pixels": 0}
     err = np.abs(pred[valid] - gt[valid])
     return {"epe": float(err.mean()), "bad3": float((err > 3).mean()), "pixels": int(valid.sum())}
+
+
+def false_instances(instances: np.ndarray, gt: np.ndarray) -> int:
+    """Predicted instances (ids > 0 of ``instances``) that are not an object: less than half of
+    their pixels lie on any single gt object (background, or smeared over several objects)."""
+    if instances.shape != gt.shape:
+        instances = cv2.resize(instances, gt.shape[::-1], interpolation=cv2.INTER_NEAREST)
+    false = 0
+    for k in np.unique(instances[instances > 0]):
+        on = gt[instances == k]
+        ids, counts = np.unique(on[on > 0], return_counts=True)
+        if not len(ids) or counts.max() < 0.5 * on.size:
+            false += 1
+    return false
+
+
+def table_flatness(pred_depth: np.ndarray, gt_depth: np.ndarray, gt: np.ndarray, camera,
+                   inlier_m: float = 0.003) -> dict[str, float]:
+    """How flat the predicted point cloud is where the table is.
+
+    Table pixels: background (gt == 0) pixels whose gt points lie within ``inlier_m`` of the
+    dominant plane of the gt background (least squares, refit twice on its inliers). A plane is
+    fitted to the predicted points of those pixels; returns the RMS of their distances to it
+    ("plane_rms_m"), the pixels used and the mean gt depth there ("depth_m").
+    """
+    table = (gt == 0) & (gt_depth > 0)
+    if table.sum() < 100:
+        return {"plane_rms_m": float("nan"), "pixels": 0, "depth_m": float("nan")}
+    pts, _ = camera.backproject(np.where(table, gt_depth, 0))
+    inl = np.ones(len(pts), bool)
+    for _ in range(3):
+        normal, d = _fit_plane(pts[inl])
+        inl = np.abs(pts @ normal + d) < max(inlier_m, 0.0)
+    mask = np.zeros_like(table)
+    mask[table] = inl
+    mask &= pred_depth > 0
+    if mask.sum() < 100:
+        return {"plane_rms_m": float("nan"), "pixels": int(mask.sum()), "depth_m": float("nan")}
+    pred_pts, _ = camera.backproject(np.where(mask, pred_depth, 0))
+    normal, d = _fit_plane(pred_pts)
+    return {"plane_rms_m": float(np.sqrt(np.mean((pred_pts @ normal + d) ** 2))), "pixels": int(mask.sum()),
+            "depth_m": float(gt_depth[mask].mean())}
+
+
+def _fit_plane(points: np.ndarray) -> tuple[np.ndarray, float]:
+    """Least-squares plane n.x + d = 0 (|n| = 1) through (N, 3) points."""
+    c = points.mean(0)
+    normal = np.linalg.svd(points - c, full_matrices=False)[2][-1]
+    return normal, float(-normal @ c)

@@ -85,3 +85,33 @@ def test_cli_eval_json_has_the_baseline(small_set, lite_checkpoint, tmp_path):
     assert data["baseline"]["method"].startswith("SGBM") and "miou" in data["baseline"]
     assert "classical baseline" in res.stdout
     assert PlaneBaseline().to_dict()["min_height"] > 0
+
+
+def test_table_flatness_is_zero_on_gt_depth_and_grows_with_noise():
+    """The point-cloud flatness metric of instr eval, on a rendered frame's gt depth."""
+    import numpy as np
+
+    from instr.camera import Camera
+    from instr.metrics import table_flatness
+    from instr.synth.generate import render_frame
+
+    cam = Camera.preset("rc_visard", 320, 240)
+    fr = render_frame(900 * 1_000_003, cam, "val")
+    exact = table_flatness(fr.depth, fr.depth, fr.gt, cam)
+    assert exact["pixels"] > 1000 and exact["plane_rms_m"] < 0.002
+    noisy = fr.depth * (1 + np.random.default_rng(0).normal(0, 0.02, fr.depth.shape)).astype(np.float32)
+    assert table_flatness(noisy, fr.depth, fr.gt, cam)["plane_rms_m"] > 0.005
+
+
+def test_false_instances_counts_what_is_not_an_object():
+    import numpy as np
+
+    from instr.metrics import false_instances
+
+    gt = np.zeros((20, 20), np.uint8)
+    gt[:10, :10], gt[:10, 10:] = 1, 2
+    pred = np.zeros_like(gt)
+    pred[:10, :10] = 1  # object 1
+    pred[15:, :] = 2  # background
+    pred[5:15, 5:15] = 3  # a quarter on each object, half background: not an object
+    assert false_instances(pred, gt) == 2
