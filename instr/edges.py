@@ -17,9 +17,10 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-# Chosen on 24 rendered training-split frames (never validation) with benchmarks/tune_edges.py:
-# boundary F 22.3 -> 35.2 and mIoU 53.0 -> 55.8 with the shipped lite weights; radius in pixels at
-# 640-px width (``radius_for`` scales it), eps in squared gray levels of [0, 1].
+# Chosen on 24 rendered training-split frames (never validation) with benchmarks/tune_edges.py, run
+# at half the input size as the predictor runs it: boundary F 22.7 -> 36.0 and mIoU 53.0 -> 56.0 with
+# the shipped lite weights; radius in pixels at 640-px width (``radius_for`` scales it to the size
+# filtered), eps in squared gray levels of [0, 1].
 DEFAULT_RADIUS = 16
 DEFAULT_EPS = 1e-4
 DEFAULT_SUBSAMPLE = 4

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 import torch
 from torch import Tensor
@@ -83,20 +84,37 @@ def instances_from_logits(logits: Tensor, size: tuple[int, int], score_threshold
                           min_area: int = 0, with_masks: bool = True, guide: Tensor | None = None) -> Instances:
     """Fast path for the predictor: score all queries at the network resolution, then upsample only
     the kept queries' logits to ``size`` (bilinear) and assign pixels there. logits: (Q, h, w).
-    guide: the left image as (H, W) gray in [0, 1] at ``size``: the kept queries' probabilities are
-    snapped to its edges first (``instr.edges.guided_filter``)."""
+    guide: the left image as (h', w') gray in [0, 1]: the kept queries' probabilities are snapped to
+    its edges at the guide's size (``instr.edges.guided_filter``; the predictor passes half the
+    input size, which keeps boundaries within a pixel at 640 width for a quarter of the cost) and
+    the id map is brought to ``size`` by nearest neighbour."""
     scores = query_scores(torch.sigmoid(logits))
     keep = kept_queries(scores, score_threshold)
-    up = logits[keep]
-    if keep.numel() and up.shape[-2:] != tuple(size):
-        up = torch.nn.functional.interpolate(up[None], size=tuple(size), mode="bilinear", align_corners=False)[0]
     if guide is not None and keep.numel():
         from .edges import guided_filter, radius_for
 
-        margins = guided_filter(torch.sigmoid(up), guide, radius_for(size[1])) - MASK_THRESHOLD
-        return assign_pixels(margins, keep, scores[keep], tuple(size), min_area, with_masks)
+        work = tuple(guide.shape)
+        up = torch.nn.functional.interpolate(logits[keep][None], size=work, mode="bilinear", align_corners=False)[0]
+        margins = guided_filter(torch.sigmoid(up), guide, radius_for(work[1])) - MASK_THRESHOLD
+        scale = work[0] * work[1] / (size[0] * size[1])
+        inst = assign_pixels(margins, keep, scores[keep], work, int(min_area * scale), with_masks=False)
+        return _resized(inst, size, with_masks)
+    up = logits[keep]
+    if keep.numel() and up.shape[-2:] != tuple(size):
+        up = torch.nn.functional.interpolate(up[None], size=tuple(size), mode="bilinear", align_corners=False)[0]
     # sigmoid is monotonic: the most probable query has the largest logit; foreground is logit >= 0.
     return assign_pixels(up, keep, scores[keep], tuple(size), min_area, with_masks)
+
+
+def _resized(inst: Instances, size: tuple[int, int], with_masks: bool) -> Instances:
+    """The id map brought to ``size`` (nearest), masks rebuilt from it."""
+    ids = inst.instances
+    if ids.shape != tuple(size):
+        ids = cv2.resize(ids, (size[1], size[0]), interpolation=cv2.INTER_NEAREST)
+    k = len(inst.scores)
+    masks = (ids[None] == np.arange(1, k + 1, dtype=np.uint8)[:, None, None]) if with_masks else \
+        np.zeros((0, *size), bool)
+    return Instances(ids, masks, inst.scores, inst.query_ids)
 
 
 def query_index_map(logits: Tensor) -> np.ndarray:

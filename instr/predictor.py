@@ -187,18 +187,23 @@ class Predictor:
             out = self._require()
             logits = out.logits[0, out.layers.index(idx)]
             h, w = self.camera.height, self.camera.width
-            if logits.shape[-2:] != (h, w):
+            if logits.shape[-2:] != (h, w) and not self.snap_edges:
                 logits = F.interpolate(logits[None], size=(h, w), mode="bilinear", align_corners=False)[0]
-            probs = torch.sigmoid(logits)
-            if self.snap_edges:
-                probs = guided_filter(probs, self.guide(), radius_for(w))
+            if self.snap_edges:  # snapped at half size (as instances are), then brought to the input size
+                g = self.guide()
+                small = F.interpolate(logits[None], size=tuple(g.shape), mode="bilinear", align_corners=False)[0]
+                probs = guided_filter(torch.sigmoid(small), g, radius_for(g.shape[1]))
+                probs = F.interpolate(probs[None], size=(h, w), mode="bilinear", align_corners=False)[0]
+            else:
+                probs = torch.sigmoid(logits)
             self._probs_cache = {idx: probs}
         return self._probs_cache[idx]
 
     def guide(self) -> torch.Tensor:
-        """The left image as (H, W) gray in [0, 1]: what masks are snapped to."""
+        """The left image as gray in [0, 1] at half the input size: what masks are snapped to."""
         if self._guide is None:
-            self._guide = gray_guide(self.left_image)
+            h, w = self.left_image.shape[:2]
+            self._guide = gray_guide(self.left_image, (max(1, h // 2), max(1, w // 2)))
         return self._guide
 
     def logits(self, layer: int = -1) -> np.ndarray:

@@ -56,3 +56,25 @@ def test_guide_and_radius_helpers():
     g = gray_guide(rgb)
     assert g.shape == (48, 64) and float(g[0, 0]) == 0.0 and float(g[0, 63]) == 1.0
     assert radius_for(640) == 16 and radius_for(1280) == 32 and radius_for(64) >= 1
+
+
+def test_predictor_snaps_at_half_size_and_returns_full_size_outputs():
+    from pathlib import Path
+
+    from instr.predictor import Predictor
+    from instr.stios import StiosDataset
+
+    ds = StiosDataset(Path(__file__).resolve().parents[1] / "assets" / "demo", "rc_visard")
+    fr = ds.load(ds.frames[0])
+    snapped, raw = Predictor.load("lite"), Predictor.load("lite", snap_edges=False)
+    for p in (snapped, raw):
+        p.set_stereo_pair(fr.left, fr.right, fr.camera)
+    h, w = fr.left.shape[:2]
+    assert snapped.guide().shape == (h // 2, w // 2)
+    a, b = snapped.predict(), raw.predict()
+    assert a.instances.shape == b.instances.shape == (h, w)
+    assert all((a.instances == k + 1).sum() == a.masks[k].sum() for k in range(len(a.scores)))
+    probs = snapped.probabilities()
+    assert probs.shape[-2:] == (h, w) and float(probs.min()) >= 0 and float(probs.max()) <= 1
+    # the same objects, with boundaries moved: most instance pixels agree
+    assert (a.instances > 0).sum() > 0 and ((a.instances > 0) == (b.instances > 0)).mean() > 0.9
