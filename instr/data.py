@@ -17,6 +17,10 @@ from .stios import StiosDataset
 from .synth.generate import random_camera, render_frame
 
 FB_TRAIN = TRAIN_FOCAL * TRAIN_BASELINE
+# Targets above this (training-camera px at 640 width; both presets search up to ~240-256 px there)
+# are left out of the loss: a camera a few cm from a surface gave targets of ~1750 px whose Huber
+# terms swamped whole batches (seen as jumps in the training curve at steps 459, 1322, 2535).
+MAX_TARGET_DISPARITY = 256.0
 
 
 def make_sample(left: np.ndarray, right: np.ndarray, gt: np.ndarray, depth: np.ndarray | None,
@@ -33,7 +37,7 @@ def make_sample(left: np.ndarray, right: np.ndarray, gt: np.ndarray, depth: np.n
     if depth is not None:
         if depth.shape != (h, w):
             depth = cv2.resize(depth, (w, h), interpolation=cv2.INTER_NEAREST)
-        valid = depth > 0
+        valid = depth > FB_TRAIN / MAX_TARGET_DISPARITY
         disp[valid] = FB_TRAIN / np.minimum(depth[valid], 10.0)
     return {
         "left": preprocess(left, size)[0],

@@ -146,6 +146,8 @@ def table_flatness(pred_depth: np.ndarray, gt_depth: np.ndarray, gt: np.ndarray,
     pts, _ = camera.backproject(np.where(table, gt_depth, 0))
     inl = np.ones(len(pts), bool)
     for _ in range(3):
+        if inl.sum() < 100:  # no dominant plane in the background (a wall-filling view, say)
+            return {"plane_rms_m": float("nan"), "pixels": 0, "depth_m": float("nan")}
         normal, d = _fit_plane(pts[inl])
         inl = np.abs(pts @ normal + d) < max(inlier_m, 0.0)
     mask = np.zeros_like(table)

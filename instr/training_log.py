@@ -8,6 +8,7 @@ between the two) are dropped, so the log always matches what the checkpoint has 
 from __future__ import annotations
 
 import csv
+import statistics
 from pathlib import Path
 
 COLUMNS = ["step", "loss", "mask", "disp", "lr", "pairs_per_s", "wall_s", "val_miou", "val_f1", "val_epe"]
@@ -46,17 +47,12 @@ def append_log(path: str | Path, rows: list[dict[str, float]]) -> None:
 
 
 def _smooth(values: list[float], k: int) -> list[float]:
-    out, acc = [], 0.0
-    for i, v in enumerate(values):  # trailing mean over k rows
-        acc += v
-        if i >= k:
-            acc -= values[i - k]
-        out.append(acc / min(i + 1, k))
-    return out
+    """Trailing median over k rows: single outlier batches do not hide the trend."""
+    return [statistics.median(values[max(0, i - k + 1) : i + 1]) for i in range(len(values))]
 
 
 def plot_log(csv_path: str | Path, png_path: str | Path, title: str = "") -> Path:
-    """Loss terms (trailing mean over 50 steps) and validation mIoU / F1 / disparity EPE against step."""
+    """Loss terms (trailing median over 50 steps) and validation mIoU / F1 / disparity EPE against step."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -71,7 +67,7 @@ def plot_log(csv_path: str | Path, png_path: str | Path, title: str = "") -> Pat
         ax_loss.plot(steps, _smooth([r.get(key, float("nan")) for r in rows], 50), label=label)
     ax_loss.set_yscale("log")
     ax_loss.set_xlabel("step")
-    ax_loss.set_title("training loss (mean of 50 steps)")
+    ax_loss.set_title("training loss (median of 50 steps)")
     ax_loss.legend()
     val = [r for r in rows if "val_miou" in r]
     if val:
