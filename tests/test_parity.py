@@ -27,10 +27,16 @@ FILES = fixture_files()
 
 @pytest.fixture(scope="module")
 def paper_model():
+    # The random parity weights are chaotic: even the number of intra-op threads (how oneDNN splits
+    # its sums) moves the logits by ~0.47 (1 thread) against 4e-6 (2 threads, as the fixtures were
+    # made), so the comparison runs with 2 threads whatever the machine has.
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
     make_weights = reference_module("make_weights")
     model = build_model("paper").eval()
     model.load_state_dict(make_weights.make_state_dict(0), strict=True)
-    return model, make_weights
+    yield model, make_weights
+    torch.set_num_threads(threads)
 
 
 @pytest.mark.skipif(not FILES, reason="no parity fixtures (set INSTR_PARITY_FIXTURES or provide ../shared/reference/parity)")
