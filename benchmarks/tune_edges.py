@@ -32,11 +32,17 @@ from instr.predictor import Predictor  # noqa: E402
 from instr.stios import StiosDataset  # noqa: E402
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("root")
+def tuning_arguments(doc: str) -> argparse.ArgumentParser:
+    """What every tuning script takes: a training-split STIOS root, a sensor, the weights."""
+    ap = argparse.ArgumentParser(description=doc.splitlines()[0])
+    ap.add_argument("root", help="rendered TRAINING-split frames (never validation)")
     ap.add_argument("--sensor", default="rc_visard")
     ap.add_argument("--weights", default="lite")
+    return ap
+
+
+def main() -> None:
+    ap = tuning_arguments(__doc__)
     ap.add_argument("--radii", default="4,8,16")
     ap.add_argument("--eps", default="1e-4,1e-3,1e-2")
     args = ap.parse_args()

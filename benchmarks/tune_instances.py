@@ -9,7 +9,6 @@ validation or held-out frames: the chosen values are Predictor.predict's default
 
 from __future__ import annotations
 
-import argparse
 import itertools
 import sys
 from pathlib import Path
@@ -18,6 +17,9 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from tune_edges import tuning_arguments  # noqa: E402
 
 from instr.metrics import false_instances, xie_scores  # noqa: E402
 from instr.predictor import Predictor  # noqa: E402
@@ -25,10 +27,7 @@ from instr.stios import StiosDataset  # noqa: E402
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("root")
-    ap.add_argument("--sensor", default="rc_visard")
-    ap.add_argument("--weights", default="lite")
+    ap = tuning_arguments(__doc__)
     ap.add_argument("--scores", default="0.5,0.6,0.7,0.8")
     ap.add_argument("--areas", default="0,0.001,0.003", help="minimum area as a fraction of the image")
     args = ap.parse_args()
