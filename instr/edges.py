@@ -69,3 +69,10 @@ def guided_filter(p: Tensor, guide: Tensor, radius: int = DEFAULT_RADIUS, eps: f
     a = F.interpolate(_box(a, r), size=(h, w), mode="bilinear", align_corners=False)
     b = F.interpolate(_box(b, r), size=(h, w), mode="bilinear", align_corners=False)
     return (a * full + b)[0].clamp_(0.0, 1.0)
+
+
+def snap_logits(logits: Tensor, guide: Tensor, eps: float = DEFAULT_EPS) -> Tensor:
+    """Mask logits (K, h, w) at any size -> probabilities (K, H', W') snapped to the edges of the
+    guide (H', W'), at the guide's size; the radius follows the guide's width (``radius_for``)."""
+    up = F.interpolate(logits[None], size=tuple(guide.shape), mode="bilinear", align_corners=False)[0]
+    return guided_filter(torch.sigmoid(up), guide, radius_for(guide.shape[1]), eps)

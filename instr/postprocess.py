@@ -91,11 +91,10 @@ def instances_from_logits(logits: Tensor, size: tuple[int, int], score_threshold
     scores = query_scores(torch.sigmoid(logits))
     keep = kept_queries(scores, score_threshold)
     if guide is not None and keep.numel():
-        from .edges import guided_filter, radius_for
+        from .edges import snap_logits
 
         work = tuple(guide.shape)
-        up = torch.nn.functional.interpolate(logits[keep][None], size=work, mode="bilinear", align_corners=False)[0]
-        margins = guided_filter(torch.sigmoid(up), guide, radius_for(work[1])) - MASK_THRESHOLD
+        margins = snap_logits(logits[keep], guide) - MASK_THRESHOLD
         scale = work[0] * work[1] / (size[0] * size[1])
         inst = assign_pixels(margins, keep, scores[keep], work, int(min_area * scale), with_masks=False)
         return _resized(inst, size, with_masks)

@@ -18,7 +18,7 @@ from PIL import Image
 
 from .camera import Camera
 from .correlation import TRAIN_BASELINE, TRAIN_FOCAL
-from .edges import gray_guide, guided_filter, radius_for
+from .edges import gray_guide, snap_logits
 from .fusion import fuse_for_inference
 from .image_io import ImageError, to_rgb_uint8
 from .model import INSTR, INSTROutput
@@ -187,14 +187,12 @@ class Predictor:
             out = self._require()
             logits = out.logits[0, out.layers.index(idx)]
             h, w = self.camera.height, self.camera.width
-            if logits.shape[-2:] != (h, w) and not self.snap_edges:
-                logits = F.interpolate(logits[None], size=(h, w), mode="bilinear", align_corners=False)[0]
             if self.snap_edges:  # snapped at half size (as instances are), then brought to the input size
-                g = self.guide()
-                small = F.interpolate(logits[None], size=tuple(g.shape), mode="bilinear", align_corners=False)[0]
-                probs = guided_filter(torch.sigmoid(small), g, radius_for(g.shape[1]))
+                probs = snap_logits(logits, self.guide())
                 probs = F.interpolate(probs[None], size=(h, w), mode="bilinear", align_corners=False)[0]
             else:
+                if logits.shape[-2:] != (h, w):
+                    logits = F.interpolate(logits[None], size=(h, w), mode="bilinear", align_corners=False)[0]
                 probs = torch.sigmoid(logits)
             self._probs_cache = {idx: probs}
         return self._probs_cache[idx]
