@@ -219,13 +219,14 @@ def train(opts: TrainOptions) -> Path:
         sampler = ResumableSampler(ds, world, rank, shuffle=True, seed=opts.seed, drop_last=True)
         # not persistent: workers are re-created each epoch with the dataset's new epoch (augmentation)
         loader = DataLoader(ds, opts.batch_size, sampler=sampler, drop_last=True, num_workers=opts.workers)
-        sampler.skip = (step % max(1, len(loader))) * opts.batch_size
+        per_epoch = max(1, len(loader))  # before the skip below shortens the loader
+        sampler.skip = (step % per_epoch) * opts.batch_size
     else:  # rendered frames: the stream's seeds start from the step
-        sampler = None
+        sampler, per_epoch = None, 1
         loader = DataLoader(RenderedStream(size, opts.seed + step, rank), opts.batch_size, num_workers=opts.workers)
 
     def batches():
-        epoch = step // max(1, len(loader)) if opts.data else 0
+        epoch = step // per_epoch if opts.data else 0
         while True:
             if sampler is not None:
                 sampler.set_epoch(epoch)
