@@ -23,6 +23,12 @@ FB_TRAIN = TRAIN_FOCAL * TRAIN_BASELINE
 MAX_TARGET_DISPARITY = 256.0
 
 
+def training_disparity(depth: np.ndarray) -> np.ndarray:
+    """What the network regresses for a depth (m > 0): the training camera's disparity at 640-px
+    width, 35.174 / z, with depth capped at 10 m."""
+    return FB_TRAIN / np.minimum(depth, 10.0)
+
+
 def make_sample(left: np.ndarray, right: np.ndarray, gt: np.ndarray, depth: np.ndarray | None,
                 camera: Camera, size: tuple[int, int], rng: np.random.Generator | None) -> dict[str, torch.Tensor]:
     """Resize to the network size and build tensors. The disparity target is the training camera's
@@ -38,7 +44,7 @@ def make_sample(left: np.ndarray, right: np.ndarray, gt: np.ndarray, depth: np.n
         if depth.shape != (h, w):
             depth = cv2.resize(depth, (w, h), interpolation=cv2.INTER_NEAREST)
         valid = depth > FB_TRAIN / MAX_TARGET_DISPARITY
-        disp[valid] = FB_TRAIN / np.minimum(depth[valid], 10.0)
+        disp[valid] = training_disparity(depth[valid])
     return {
         "left": preprocess(left, size)[0],
         "right": preprocess(right, size)[0],

@@ -20,7 +20,7 @@ from tqdm import tqdm
 
 from .checkpoint import describe_mismatch, extract, load_strict, safe_torch_load, save_checkpoint, transfer_weights
 from .criterion import SetCriterion
-from .data import FB_TRAIN, RenderedStream, StiosTrainSet
+from .data import RenderedStream, StiosTrainSet, training_disparity
 from .efficientnet import load_imagenet_backbone
 from .metrics import stios_scores
 from .predictor import MEAN, STD, preprocess
@@ -105,7 +105,7 @@ def validate(model: torch.nn.Module, root: Path, size: tuple[int, int], frames: 
             disp = torch.nn.functional.interpolate(out.disparity, size=fr.depth.shape, mode="bilinear",
                                                    align_corners=False)[0, 0].numpy()
             valid = fr.depth > 0
-            epes.append(float(np.abs(disp[valid] - FB_TRAIN / np.minimum(fr.depth[valid], 10.0)).mean()))
+            epes.append(float(np.abs(disp[valid] - training_disparity(fr.depth[valid])).mean()))
     for m, mode in modes:
         m.training = mode
     res = {"miou": 100 * float(np.mean(ious)), "f1": 100 * float(np.mean(f1s)), "frames": len(idx)}
