@@ -4,8 +4,10 @@
 axial stages, the correlation reduction, the EfficientNet levels), lets the axial attention fold
 its similarity and output BatchNorms (``AxialAttention.fuse_batchnorm``), and puts the ResNet
 stages' convs in channels-last layout (oneDNN's native one on CPU). Outputs agree with the unfused
-model up to float rounding (tested against the published outputs, ``tests/test_parity.py``). The
-state_dict changes (BN keys disappear), so a fused model is never trained or saved.
+model up to float rounding (``tests/test_fusion.py``, per module with trained-looking statistics);
+the chaotic parity weights amplify that rounding past the parity tolerance, which is why the
+predictor keeps paper fp32 unfolded by default. The state_dict changes (BN keys disappear), so a
+fused model is never trained or saved.
 """
 
 from __future__ import annotations
