@@ -217,7 +217,7 @@ class TabUI:
 
     # ------------------------------------------------------------------------ inference
     def set_frame(self, frame: FrameInput) -> None:
-        self.state.frame, self.state.sgbm, self.state.bundle = frame, None, None
+        self.state.frame, self.state.sgbm, self.state.bundle, self.state.drawn = frame, None, None, None
         self.state.hidden = set()
         self._camera_to_fields(frame.camera)
         show_mode(self.client, self.settings_mode, frame.left.shape[:2])
@@ -244,6 +244,7 @@ class TabUI:
                 self._ensure_sgbm()
             self.redraw()
             self.update_panels()
+            self.state.drawn = self.state.bundle
             if self.ctx.recorder is not None:
                 self.ctx.recorder.log_bundle(self.state)
 

@@ -132,7 +132,7 @@ def show_images(client: viser.ClientHandle, state: ClientState, s: DisplaySettin
     planes = panel_layout(fr.left.shape[:2])
     shown: dict[str, np.ndarray] = {"right": fr.right}
     left = fr.left
-    ref_label = None
+    ref, ref_label = reference_map(state, s)  # titled while predicting too: the frame has it or not
     if b is not None:
         inst = b.instances(s.score_threshold, s.layer)
         left = (compose.error_overlay(fr.left, inst.instances, fr.gt) if s.show_errors and fr.gt is not None
@@ -142,7 +142,6 @@ def show_images(client: viser.ClientHandle, state: ClientState, s: DisplaySettin
         shown["disparity"] = compose.depth_image(values, lo, hi)
         maps = b.attention_maps(s.layer, s.head)
         shown["attention"] = compose.attention_overlay(fr.left, maps[min(s.query, len(maps) - 1)])
-        ref, ref_label = reference_map(state, s)
         if ref is not None:
             shown["reference"] = compose.depth_image(ref, lo, hi)
         shown["gallery"] = b.gallery(s.layer, s.head, frozenset(int(x) for x in inst.query_ids))

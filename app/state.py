@@ -31,6 +31,7 @@ class FrameInput:
 class ClientState:
     frame: FrameInput | None = None
     bundle: PredictionBundle | None = None
+    drawn: PredictionBundle | None = None  # the prediction whose panels and figures are on screen
     hidden: set[int] = field(default_factory=set)  # query ids the user switched off
     sgbm: np.ndarray | None = None
     busy: bool = False

@@ -36,6 +36,11 @@ def wait_for(cond, timeout: float = 60.0, what: str = "condition"):
     raise AssertionError(f"timed out waiting for {what}")
 
 
+def prediction_drawn(ui) -> bool:
+    """The tab's prediction is drawn and its figures are written (it is published before that)."""
+    return ui.state.bundle is not None and ui.state.drawn is ui.state.bundle
+
+
 @pytest.fixture(scope="module")
 def app_server(lite_checkpoint):
     ctx = AppContext(ModelService(Predictor.load(lite_checkpoint)), {"demo": StiosDataset(DEMO)})
@@ -105,13 +110,13 @@ def test_end_to_end_flow_in_browser(app_server, browser, tmp_path):
     page = browser.new_page(viewport={"width": 1280, "height": 800})
     page.goto(url)
     ui = wait_for(lambda: next(iter(tabs.values()), None), what="a tab")
-    wait_for(lambda: ui.state.bundle is not None, what="the first prediction")
+    wait_for(lambda: prediction_drawn(ui), what="the first prediction")
     assert ui.sensor.value == "rc_visard" and ui.state.frame.gt is not None
     first = ui.state.bundle
     assert first.logits.shape[0] == ctx.service.num_layers
     # load another demo scene through the GUI handle (runs the same callbacks as the browser)
     ui.frame.value = "01"
-    wait_for(lambda: ui.state.bundle is not None and ui.state.bundle is not first, what="second prediction")
+    wait_for(lambda: prediction_drawn(ui) and ui.state.bundle is not first, what="second prediction")
     assert ui.state.frame.key == "rc_visard/demo/01"
     # change the attention query: the attention plane is redrawn with that query's map
     ui.query.value = 7
@@ -139,7 +144,7 @@ def test_bad_upload_notifies_and_server_keeps_running(app_server, browser):
     before = set(tabs)
     page.goto(url)
     ui = wait_for(lambda: next((tabs[k] for k in tabs if k not in before), None), what="a new tab")
-    wait_for(lambda: ui.state.bundle is not None, what="prediction")
+    wait_for(lambda: prediction_drawn(ui), what="prediction")
     ui.state.upload_left = np.zeros((100, 120, 3), np.uint8)
     ui.state.upload_right = np.zeros((90, 120, 3), np.uint8)
     page.get_by_role("button", name="Run on uploaded pair").click()
@@ -150,7 +155,7 @@ def test_bad_upload_notifies_and_server_keeps_running(app_server, browser):
     page.get_by_role("button", name="Run on uploaded pair").click()
     page.get_by_text("Prediction failed").wait_for(timeout=10000)
     ui.frame.value = "02"  # still serving
-    wait_for(lambda: ui.state.frame.key == "rc_visard/demo/02" and ui.state.bundle is not None, what="recovery")
+    wait_for(lambda: ui.state.frame.key == "rc_visard/demo/02" and prediction_drawn(ui), what="recovery")
     page.close()
 
 
@@ -163,7 +168,7 @@ def test_eight_tabs_each_with_own_state(app_server, browser):
         p.goto(url)
     new = wait_for(lambda: [tabs[k] for k in tabs if k not in before] if len(set(tabs) - before) >= 8 else None,
                    timeout=120, what="8 tabs")
-    wait_for(lambda: all(t.state.bundle is not None for t in new), timeout=180, what="8 predictions")
+    wait_for(lambda: all(prediction_drawn(t) for t in new), timeout=180, what="8 predictions")
     new[0].opacity.value = 0.9
     assert new[1].opacity.value == 0.5 and len({id(t.state) for t in new}) == 8
     context.close()
@@ -175,7 +180,7 @@ def test_panels_titles_legend_metrics_and_eval_follow_the_settings(app_server, b
     before = set(tabs)
     page.goto(url)
     ui = wait_for(lambda: next((tabs[k] for k in tabs if k not in before), None), what="a new tab")
-    wait_for(lambda: ui.state.bundle is not None and ui.state.frame.gt is not None, what="prediction")
+    wait_for(lambda: prediction_drawn(ui) and ui.state.frame.gt is not None, what="prediction")
     ui.update_panels()
     # panel titles with units
     def title(name: str) -> str:

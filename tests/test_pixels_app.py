@@ -26,7 +26,7 @@ from .pixels import (
     to_screen,
     write_pattern_dataset,
 )
-from .test_app import free_port, wait_for
+from .test_app import free_port, prediction_drawn, wait_for
 
 SHAPES = [(480, 640), (720, 1280), (500, 741)]  # 741x500: the middlebury demo's odd size
 VIEWPORTS = [(1200, 800), (1400, 860)]
@@ -71,12 +71,12 @@ def test_every_panel_is_upright_and_in_view(pattern_app, browser, viewport, shap
     try:
         page.goto(url)
         ui = wait_for(lambda: next((tabs[k] for k in tabs if k not in before), None), what="a new tab")
-        wait_for(lambda: ui.state.bundle is not None, what="the first prediction")
+        wait_for(lambda: prediction_drawn(ui), what="the first prediction")
         ui.threshold.value = 1.0  # no instance overlay: the left panel shows the file as it is
         key = f"pattern/s{w}x{h}/00"
         if ui.surface.value != f"s{w}x{h}":
             ui.surface.value = f"s{w}x{h}"
-        wait_for(lambda: ui.state.frame.key == key and ui.state.bundle is not None
+        wait_for(lambda: ui.state.frame.key == key and prediction_drawn(ui)
                  and ui.state.bundle.left.shape[:2] == shape and "gallery" in ui.state.shown, what="this frame")
         time.sleep(2.0)
         dismiss_notifications(page)
