@@ -18,6 +18,7 @@ from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 from .axial import AxialAttention, AxialBlock
 from .backbone import BasicBlock, Bottleneck
+from .disparity import DisparityRefinement
 from .efficientnet import EfficientLevel
 from .model import CorrReduction
 
@@ -61,7 +62,10 @@ def fuse_for_inference(model: nn.Module) -> nn.Module:
             fold_pairs(m, PAIRS[type(m)])
         elif isinstance(m, nn.Sequential):
             _fold_sequential(m)
-    for m in model.modules():  # oneDNN runs NCHW convs through a layout conversion each call
-        if isinstance(m, (Bottleneck, BasicBlock)):
+    # oneDNN runs NCHW convs through a layout conversion each call. Measured on the lite preset
+    # (interleaved, 25 runs): the EfficientNet levels and the few-channel disparity refinement in
+    # channels-last take the forward from 66 to 60 ms median; the rest gains nothing more.
+    for m in model.modules():
+        if isinstance(m, (Bottleneck, BasicBlock, EfficientLevel, DisparityRefinement)):
             m.to(memory_format=torch.channels_last)
     return model

@@ -24,6 +24,15 @@ def query_scores(probs: Tensor, threshold: float = MASK_THRESHOLD) -> Tensor:
     return torch.where(area > 0, total / area.clamp(min=1), torch.zeros_like(total))
 
 
+def query_scores_from_logits(logits: Tensor) -> Tensor:
+    """``query_scores(sigmoid(logits))`` without the (Q, H, W) comparison of probabilities: the
+    foreground is logit >= 0, its probabilities summed where it holds. logits: (Q, H, W) -> (Q,)."""
+    fg = logits >= 0
+    area = fg.flatten(1).sum(1)
+    total = torch.sigmoid(logits).mul_(fg).flatten(1).sum(1)
+    return torch.where(area > 0, total / area.clamp(min=1), torch.zeros_like(total))
+
+
 @dataclass
 class Instances:
     """instances: (H, W) uint8, 0 = background, k + 1 = masks[k]; masks: (K, H, W) bool, exclusive;
@@ -88,7 +97,7 @@ def instances_from_logits(logits: Tensor, size: tuple[int, int], score_threshold
     its edges at the guide's size (``instr.edges.guided_filter``; the predictor passes half the
     input size, which keeps boundaries within a pixel at 640 width for a quarter of the cost) and
     the id map is brought to ``size`` by nearest neighbour."""
-    scores = query_scores(torch.sigmoid(logits))
+    scores = query_scores_from_logits(logits)
     keep = kept_queries(scores, score_threshold)
     if guide is not None and keep.numel():
         from .edges import snap_logits

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from instr.postprocess import instances_from_probs, query_index_map, query_scores
+from instr.postprocess import instances_from_probs, query_index_map, query_scores, query_scores_from_logits
 
 
 def probs_with(objects: dict[int, tuple[slice, slice, float]], q: int = 5) -> torch.Tensor:
@@ -28,6 +28,8 @@ def test_empty_queries_dropped_and_threshold():
     p = probs_with({1: (slice(0, 5), slice(0, 5), 0.95), 3: (slice(10, 15), slice(10, 20), 0.6)})
     s = query_scores(p)
     assert s[0] == 0 and s[2] == 0 and abs(float(s[1]) - 0.95) < 1e-6
+    logits = torch.randn(6, 20, 30) * 3
+    assert torch.allclose(query_scores_from_logits(logits), query_scores(torch.sigmoid(logits)), atol=1e-6)
     assert instances_from_probs(p, score_threshold=0.5).scores.shape == (2,)
     high = instances_from_probs(p, score_threshold=0.8)
     assert high.query_ids.tolist() == [1] and high.masks.shape == (1, 20, 30)
