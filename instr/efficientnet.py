@@ -90,6 +90,8 @@ class EfficientLevel(nn.Module):
             block.fuse_batchnorm()
         self.to(memory_format=torch.channels_last)
 
+    runs_fp32 = True  # precision.cast_weights_bf16 leaves its weights alone
+
     def forward(self, x: Tensor) -> Tensor:
         # Always fp32, also under bf16 autocast: depthwise convs gain nothing from AMX, and their bf16
         # rounding changed ~1% of instance pixels (99.0% -> 99.9% bf16/fp32 agreement, measured).

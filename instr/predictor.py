@@ -24,7 +24,7 @@ from .image_io import ImageError, to_rgb_uint8
 from .model import INSTR, INSTROutput
 from .palette import instance_colors
 from .postprocess import Instances, instances_from_logits
-from .precision import autocast, resolve_precision
+from .precision import autocast, cast_weights_bf16, resolve_precision
 from .weights import load_model
 
 MEAN = torch.tensor([0.485, 0.456, 0.406]).view(3, 1, 1)
@@ -76,6 +76,8 @@ class Predictor:
             fuse = not (config.get("preset") == "paper" and self.precision == "fp32")
         if fuse:
             fuse_for_inference(self.model)
+        if self.precision == "bf16":
+            cast_weights_bf16(self.model)  # it only runs under bf16 autocast from here on
         self.fused = fuse
         self.name = name
         self.input_size: tuple[int, int] = tuple(config["input_size"])  # type: ignore[assignment]

@@ -74,3 +74,24 @@ def test_bad_and_unusual_inputs(predictor, stereo_pair):
     predictor.set_stereo_pair(left.astype(np.uint16) * 257, right.astype(np.uint16) * 257)
     with pytest.raises(ImageError):
         predictor.set_stereo_pair(np.zeros((10, 10, 5), np.uint8), np.zeros((10, 10, 5), np.uint8))
+
+
+def test_bf16_stores_weights_in_bf16_and_gives_what_autocast_alone_gives_up_to_rounding(stereo_pair):
+    import torch
+
+    from instr.precision import autocast, cpu_has_fast_bf16
+
+    if not cpu_has_fast_bf16():
+        pytest.skip("bf16 resolves to fp32 on this CPU")
+    left, right = stereo_pair[:2]
+    p = Predictor.load("lite", precision="bf16")
+    fp32 = {id(m) for level in p.model.modules() if getattr(level, "runs_fp32", False) for m in level.modules()}
+    convs = [m for m in p.model.modules() if isinstance(m, torch.nn.Conv2d)]
+    assert fp32 and all((m.weight.dtype == torch.float32) == (id(m) in fp32) for m in convs)
+    p.set_stereo_pair(left, right)
+    ref = Predictor.load("lite")  # fp32 weights, run under the same autocast by hand
+    x = [t.contiguous(memory_format=torch.channels_last) for t in p._pair]
+    with torch.inference_mode(), autocast("bf16"):
+        out = ref.model(*x)
+    # the same up to bf16 rounding (oneDNN may pick another kernel for stored bf16 weights)
+    assert torch.allclose(out.logits.float(), p._require().logits, rtol=2**-7, atol=1e-2)
