@@ -11,7 +11,7 @@ import numpy as np
 
 from instr.camera import Camera
 from instr.metrics import gt_masks, stios_scores
-from instr.postprocess import Instances, instances_from_logits
+from instr.postprocess import Instances, default_min_area, instances_from_logits
 from instr.predictor import Predictor
 
 from . import compose
@@ -24,7 +24,9 @@ class PredictionBundle:
     """An immutable snapshot of one prediction, so tabs never read the shared predictor's state.
 
     logits: (L, Q, h, w) network-resolution mask logits of every decoder layer;
-    attention: (L, heads, Q, th, tw); disparity/depth: (H, W) at the input resolution.
+    attention: (L, heads, Q, th, tw); disparity/depth: (H, W) at the input resolution;
+    guide: the predictor's (H/2, W/2) gray edge guide when it snaps masks to edges (the instances
+    shown are then the ones ``Predictor.instances`` gives), else None.
     """
 
     left: np.ndarray
@@ -35,6 +37,7 @@ class PredictionBundle:
     disparity: np.ndarray
     depth: np.ndarray
     latency_ms: float
+    guide: np.ndarray | None = None
     _cache: dict = field(default_factory=dict, compare=False, repr=False)
 
     def instances(self, score_threshold: float, layer: int = -1, with_masks: bool = False) -> Instances:
@@ -45,8 +48,10 @@ class PredictionBundle:
         if key not in self._cache:
             if len(self._cache) > 16:
                 self._cache.clear()
-            self._cache[key] = instances_from_logits(torch.from_numpy(self.logits[key[1]]), self.left.shape[:2],
-                                                     score_threshold, with_masks=with_masks)
+            size = self.left.shape[:2]
+            guide = None if self.guide is None else torch.from_numpy(self.guide)
+            self._cache[key] = instances_from_logits(torch.from_numpy(self.logits[key[1]]), size, score_threshold,
+                                                     default_min_area(size), with_masks=with_masks, guide=guide)
         return self._cache[key]
 
     def frame_scores(self, gt: np.ndarray, layer: int = -1) -> dict[str, float]:
@@ -116,6 +121,7 @@ class ModelService:
                 logits=out.logits[0].numpy().copy(),
                 attention=np.stack([a[0].numpy() for a in out.attention]),
                 disparity=p.disparity(), depth=p.depth(), latency_ms=p.latency_ms,
+                guide=p.guide().numpy() if p.snap_edges else None,
             )
 
     def shutdown(self) -> None:

@@ -29,7 +29,7 @@ from instr.stios import StiosDataset  # noqa: E402
 def main() -> None:
     ap = tuning_arguments(__doc__)
     ap.add_argument("--scores", default="0.5,0.6,0.7,0.8")
-    ap.add_argument("--areas", default="0,0.001,0.003", help="minimum area as a fraction of the image")
+    ap.add_argument("--areas", default="0,0.0002,0.0005,0.001,0.003", help="minimum area as a fraction of the image")
     args = ap.parse_args()
     torch.set_num_threads(2)
     predictor = Predictor.load(args.weights)
@@ -52,7 +52,7 @@ def main() -> None:
           f"{'boundary F':>12}")
     for (score, area), rs in rows.items():
         m = {k: float(np.mean([r[k] for r in rs])) for k in rs[0]}
-        print(f"{score:>6.2f}{area:>10.3f}{m['pred']:>11.2f}{m['gt']:>9.2f}{m['false']:>13.2f}"
+        print(f"{score:>6.2f}{area:>10.4f}{m['pred']:>11.2f}{m['gt']:>9.2f}{m['false']:>13.2f}"
               f"{100 * m['overlap_f']:>11.1f}{100 * m['boundary_f']:>12.1f}")
 
 

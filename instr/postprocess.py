@@ -10,6 +10,16 @@ import torch
 from torch import Tensor
 
 MASK_THRESHOLD = 0.5  # sigmoid >= 0.5 is foreground, as in the published code and STIOS protocol
+# Instances smaller than this fraction of the image are fragments, not objects: dropped by default.
+# Chosen on 24 rendered training-split frames (benchmarks/tune_instances.py, never validation): at
+# 5e-4 (154 px at 640x480) the shipped lite model gives 6.21 instead of 6.79 instances per frame for
+# 6.29 objects, with overlap F (76.2), boundary F (39.7) and non-object instances (0.29) unchanged.
+MIN_AREA_FRACTION = 5e-4
+
+
+def default_min_area(size: tuple[int, int]) -> int:
+    """The default minimum instance area in pixels for an (H, W) image."""
+    return round(MIN_AREA_FRACTION * size[0] * size[1])
 
 
 def query_scores(probs: Tensor, threshold: float = MASK_THRESHOLD) -> Tensor:

@@ -23,7 +23,7 @@ from .fusion import fuse_for_inference
 from .image_io import ImageError, to_rgb_uint8
 from .model import INSTR, INSTROutput
 from .palette import instance_colors
-from .postprocess import Instances, instances_from_logits
+from .postprocess import Instances, default_min_area, instances_from_logits
 from .precision import autocast, cast_weights_bf16, resolve_precision
 from .weights import load_model
 
@@ -212,12 +212,15 @@ class Predictor:
         out = self._require()
         return out.logits[0, out.layers.index(idx)].numpy()
 
-    def instances(self, score_threshold: float = 0.5, min_area: int = 0, layer: int = -1) -> Instances:
-        """Scored, exclusive instances at the input resolution (ids 1..K in score order)."""
+    def instances(self, score_threshold: float = 0.5, min_area: int | None = None, layer: int = -1) -> Instances:
+        """Scored, exclusive instances at the input resolution (ids 1..K in score order). min_area in
+        pixels; None: ``postprocess.default_min_area`` of the image, 0: keep every fragment."""
         idx = self._layer_index(layer)  # may re-run with all layers decoded
         out = self._require()
         logits = out.logits[0, out.layers.index(idx)]
-        return instances_from_logits(logits, (self.camera.height, self.camera.width), score_threshold, min_area,
+        size = (self.camera.height, self.camera.width)
+        return instances_from_logits(logits, size, score_threshold,
+                                     default_min_area(size) if min_area is None else min_area,
                                      guide=self.guide() if self.snap_edges else None)
 
     def disparity(self) -> np.ndarray:
@@ -236,7 +239,7 @@ class Predictor:
         """(H, W) float32 depth in metres; 0 where the disparity is zero or negative."""
         return self.camera.disparity_to_depth(self.disparity())
 
-    def predict(self, score_threshold: float = 0.5, min_area: int = 0, layer: int = -1) -> Prediction:
+    def predict(self, score_threshold: float = 0.5, min_area: int | None = None, layer: int = -1) -> Prediction:
         inst = self.instances(score_threshold, min_area, layer)
         disp = self.disparity()
         return Prediction(inst.instances, inst.masks, inst.scores, inst.query_ids, disp,

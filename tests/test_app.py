@@ -92,6 +92,22 @@ def test_frame_scores_follow_the_protocol_and_are_memoised():
     assert b.frame_scores(gt2, 1)["iou"] == pytest.approx(1.0, abs=1e-6)
 
 
+def test_shown_instances_are_the_predictors_snapped_and_filtered_ones(lite_checkpoint):
+    from instr.postprocess import default_min_area
+
+    ds = StiosDataset(DEMO, "rc_visard")
+    fr = ds.load(ds.frames[1])
+    service = ModelService(Predictor.load(lite_checkpoint))
+    b = service.predict(fr.left, fr.right, fr.camera)
+    p = service.predictor
+    assert b.guide is not None and b.guide.shape == (240, 320)
+    shown, want = b.instances(0.5), p.instances(0.5)
+    assert np.array_equal(shown.instances, want.instances) and np.array_equal(shown.query_ids, want.query_ids)
+    everything = p.instances(0.5, min_area=0)
+    areas = np.bincount(shown.instances.ravel())[1:]
+    assert areas.min() >= default_min_area((480, 640)) and everything.instances.max() >= shown.instances.max()
+
+
 def test_gallery_and_overlays_shapes(stereo_pair):
     left, _ = stereo_pair
     maps = np.random.default_rng(0).random((15, 6, 8)).astype(np.float32)
