@@ -60,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
         server, tabs = build_server(AppContext(service, {"demo": StiosDataset(DEMO)}), "127.0.0.1", 0)
         page = browser.new_page(viewport={"width": w, "height": h})
         page.goto(f"http://127.0.0.1:{server.get_port()}")
-        _wait(lambda: tabs and next(iter(tabs.values())).state.bundle is not None)
+        _wait(lambda: tabs and (st := next(iter(tabs.values())).state).drawn is not None and st.drawn is st.bundle)
         ui = next(iter(tabs.values()))
         _settle(page)
         page.screenshot(path=str(args.out / "app_2d.png"))
