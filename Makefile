@@ -2,7 +2,7 @@
 VENV ?= .venv
 PY := $(VENV)/bin/python
 
-.PHONY: app test setup lint bench train
+.PHONY: app test setup lint bench train eval
 
 setup:
 	VENV=$(VENV) bash .ci/setup.sh
@@ -35,3 +35,23 @@ train: setup
 	nohup nice $(VENV)/bin/instr train --preset lite --out $(CACHE)/runs/lite --init assets/instr_lite.pt \
 		--data $(CACHE)/trainset --steps $(STEPS) --seed 31 --threads 2 --workers 0 --val-data $(CACHE)/val \
 		--val-every 500 >> $(CACHE)/runs/lite/train.log 2>&1 & echo "training in the background: tail -f $(CACHE)/runs/lite/train.log"
+
+# Score weights the way the model card does: `instr eval` at 480x640 on both validation sensors
+# and the second held-out domain (rendered once into $(CACHE) if missing), each beside the classical
+# baseline, plus the demo frames. Tables and JSON land in $(CACHE)/eval/$(TAG)_<set>_<sensor>.*
+WEIGHTS ?= assets/instr_lite.pt
+TAG ?= shipped
+eval: setup
+	mkdir -p $(CACHE)/eval
+	test -d $(CACHE)/val/zed || ( $(VENV)/bin/instr render --out $(CACHE)/val --sensor rc_visard --surfaces 2 \
+		--frames-per-surface 12 --seed 900 --split val && $(VENV)/bin/instr render --out $(CACHE)/val --sensor zed \
+		--surfaces 2 --frames-per-surface 12 --seed 901 --split val )
+	test -d $(CACHE)/domain2/zed || ( $(VENV)/bin/instr render --out $(CACHE)/domain2 --sensor rc_visard \
+		--surfaces 2 --frames-per-surface 12 --seed 950 --split domain2 && $(VENV)/bin/instr render --out \
+		$(CACHE)/domain2 --sensor zed --surfaces 2 --frames-per-surface 12 --seed 951 --split domain2 )
+	for set in val domain2; do for s in rc_visard zed; do $(VENV)/bin/instr eval --data $(CACHE)/$$set --sensor $$s \
+		--weights $(WEIGHTS) --json $(CACHE)/eval/$(TAG)_$${set}_$$s.json > $(CACHE)/eval/$(TAG)_$${set}_$$s.txt \
+		|| exit 2; done; done
+	for s in rc_visard zed; do $(VENV)/bin/instr eval --data assets/demo --sensor $$s --weights $(WEIGHTS) \
+		--json $(CACHE)/eval/$(TAG)_demo_$$s.json > $(CACHE)/eval/$(TAG)_demo_$$s.txt || exit 2; done
+	tail -n 7 $(CACHE)/eval/$(TAG)_*.txt
