@@ -129,17 +129,14 @@ class Camera:
         """Depth (m) from disparity (px at this camera's width); 0 where disparity <= min or invalid."""
         disp = np.asarray(disparity, dtype=np.float32)
         valid = np.isfinite(disp) & (disp > min_disparity)
-        depth = np.zeros_like(disp)
-        depth[valid] = (self.fx * self.baseline) / disp[valid]
-        return depth
+        # where= instead of boolean indexing: the same float32 division, no gather and scatter
+        return np.divide(np.float32(self.fx * self.baseline), disp, out=np.zeros_like(disp), where=valid)
 
     def depth_to_disparity(self, depth: np.ndarray) -> np.ndarray:
         """Disparity (px) from depth (m); 0 where depth is zero, negative or invalid."""
         z = np.asarray(depth, dtype=np.float32)
         valid = np.isfinite(z) & (z > 0)
-        disp = np.zeros_like(z)
-        disp[valid] = (self.fx * self.baseline) / z[valid]
-        return disp
+        return np.divide(np.float32(self.fx * self.baseline), z, out=np.zeros_like(z), where=valid)
 
     def backproject(self, depth: np.ndarray, mask: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Pixels with valid depth -> (N, 3) float32 points in the left camera frame (x right, y down,
