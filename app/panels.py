@@ -240,8 +240,7 @@ class TabUI:
             except Exception as exc:
                 notify_error(self.client, "Prediction failed", exc)
                 return
-            if self.reference_cloud.value == "sgbm":
-                self._ensure_sgbm()
+            self._ensure_sgbm(redraw=False)
             self.redraw()
             self.update_panels()
             self.state.drawn = self.state.bundle
@@ -250,11 +249,19 @@ class TabUI:
 
         fut.add_done_callback(done)
 
-    def _ensure_sgbm(self) -> None:
+    def _needs_sgbm(self) -> bool:
+        """SGBM is the reference panel's map when the frame has no gt depth, and the cloud's on request."""
         fr = self.state.frame
-        if fr is not None and self.state.sgbm is None and self.reference_cloud.value == "sgbm":
-            self.state.sgbm = sgbm_disparity(fr.left, fr.right, max_disparity=min(256, fr.left.shape[1] // 2))
-        self.redraw()
+        return fr is not None and (fr.depth is None or self.reference_cloud.value == "sgbm")
+
+    def _ensure_sgbm(self, redraw: bool = True) -> None:
+        fr = self.state.frame
+        if fr is not None and self.state.sgbm is None and self._needs_sgbm():
+            sgbm = sgbm_disparity(fr.left, fr.right, max_disparity=min(256, fr.left.shape[1] // 2))
+            if self.state.frame is fr:  # not a frame the user has left meanwhile
+                self.state.sgbm = sgbm
+        if redraw:
+            self.redraw()
 
     def redraw(self) -> None:
         if self.state.frame is not None:

@@ -190,6 +190,21 @@ def test_eight_tabs_each_with_own_state(app_server, browser):
     context.close()
 
 
+def test_a_frame_without_gt_depth_gets_sgbm_as_its_reference(app_server, browser):
+    server, tabs, url, ctx = app_server
+    page = browser.new_page()
+    before = set(tabs)
+    page.goto(url)
+    ui = wait_for(lambda: next((tabs[k] for k in tabs if k not in before), None), what="a new tab")
+    wait_for(lambda: prediction_drawn(ui), what="prediction")
+    ui.sensor.value = "middlebury"  # no gt depth: SGBM fills the reference panel
+    wait_for(lambda: ui.state.frame.key.startswith("middlebury") and prediction_drawn(ui), what="middlebury")
+    label = ui.client.scene._handle_from_node_name["/images/titles/reference"].text
+    assert label == "SGBM disparity (px)" and ui.state.sgbm is not None and "reference" in ui.state.shown
+    assert ui.state.sgbm.shape == ui.state.frame.left.shape[:2]
+    page.close()
+
+
 def test_panels_titles_legend_metrics_and_eval_follow_the_settings(app_server, browser):
     server, tabs, url, ctx = app_server
     page = browser.new_page(viewport={"width": 1400, "height": 860})
