@@ -36,6 +36,16 @@ def wait_for(cond, timeout: float = 60.0, what: str = "condition"):
     raise AssertionError(f"timed out waiting for {what}")
 
 
+def open_tab(browser, tabs: dict, url: str, **page_args):
+    """A new page on the app, its tab's UI once the first prediction is drawn: (page, ui)."""
+    page = browser.new_page(**page_args)
+    before = set(tabs)
+    page.goto(url)
+    ui = wait_for(lambda: next((tabs[k] for k in tabs if k not in before), None), what="a new tab")
+    wait_for(lambda: prediction_drawn(ui), what="prediction")
+    return page, ui
+
+
 def prediction_drawn(ui) -> bool:
     """The tab's prediction is drawn and its figures are written (it is published before that)."""
     return ui.state.bundle is not None and ui.state.drawn is ui.state.bundle
@@ -156,11 +166,7 @@ def test_end_to_end_flow_in_browser(app_server, browser, tmp_path):
 
 def test_bad_upload_notifies_and_server_keeps_running(app_server, browser):
     server, tabs, url, ctx = app_server
-    page = browser.new_page()
-    before = set(tabs)
-    page.goto(url)
-    ui = wait_for(lambda: next((tabs[k] for k in tabs if k not in before), None), what="a new tab")
-    wait_for(lambda: prediction_drawn(ui), what="prediction")
+    page, ui = open_tab(browser, tabs, url)
     ui.state.upload_left = np.zeros((100, 120, 3), np.uint8)
     ui.state.upload_right = np.zeros((90, 120, 3), np.uint8)
     page.get_by_role("button", name="Run on uploaded pair").click()
@@ -192,11 +198,7 @@ def test_eight_tabs_each_with_own_state(app_server, browser):
 
 def test_a_frame_without_gt_depth_gets_sgbm_as_its_reference(app_server, browser):
     server, tabs, url, ctx = app_server
-    page = browser.new_page()
-    before = set(tabs)
-    page.goto(url)
-    ui = wait_for(lambda: next((tabs[k] for k in tabs if k not in before), None), what="a new tab")
-    wait_for(lambda: prediction_drawn(ui), what="prediction")
+    page, ui = open_tab(browser, tabs, url)
     ui.sensor.value = "middlebury"  # no gt depth: SGBM fills the reference panel
     wait_for(lambda: ui.state.frame.key.startswith("middlebury") and prediction_drawn(ui), what="middlebury")
     label = ui.client.scene._handle_from_node_name["/images/titles/reference"].text
@@ -207,11 +209,8 @@ def test_a_frame_without_gt_depth_gets_sgbm_as_its_reference(app_server, browser
 
 def test_panels_titles_legend_metrics_and_eval_follow_the_settings(app_server, browser):
     server, tabs, url, ctx = app_server
-    page = browser.new_page(viewport={"width": 1400, "height": 860})
-    before = set(tabs)
-    page.goto(url)
-    ui = wait_for(lambda: next((tabs[k] for k in tabs if k not in before), None), what="a new tab")
-    wait_for(lambda: prediction_drawn(ui) and ui.state.frame.gt is not None, what="prediction")
+    page, ui = open_tab(browser, tabs, url, viewport={"width": 1400, "height": 860})
+    assert ui.state.frame.gt is not None
     ui.update_panels()
     # panel titles with units
     def title(name: str) -> str:
