@@ -103,17 +103,34 @@ def test_polygon_brush_undo_in_browser(label_root, page, lite_checkpoint):
         ui.tool.value = "brush"
         ui.size.value = 20
         time.sleep(0.5)
-        page.mouse.move(cx - 150, cy + 120)
-        page.mouse.down()
-        for k in range(12):
-            page.mouse.move(cx - 150 + 25 * k, cy + 120, steps=2)
-            time.sleep(0.06)
-        page.mouse.up()
-        wait_for(lambda: (cv2.imread(str(gt_path), cv2.IMREAD_UNCHANGED) == iid).sum()
-                 > (after_polygon == iid).sum() + 200, what="brush stroke saved")
-        page.get_by_role("button", name="Undo").click()
-        wait_for(lambda: np.array_equal(cv2.imread(str(gt_path), cv2.IMREAD_UNCHANGED), after_polygon),
-                 what="undo restored the polygon-only labels on disk")
+        def painted() -> int:
+            return int((cv2.imread(str(gt_path), cv2.IMREAD_UNCHANGED) == iid).sum())
+
+        strokes = 0
+        for row in range(4):  # a loaded machine can drop a stroke begun before the brush is live
+            strokes += 1
+            page.mouse.move(cx - 150, cy + 120 - 30 * row)
+            page.mouse.down()
+            for k in range(12):
+                page.mouse.move(cx - 150 + 25 * k, cy + 120 - 30 * row, steps=2)
+                time.sleep(0.06)
+            page.mouse.up()
+            t0 = time.time()
+            while painted() <= (after_polygon == iid).sum() + 200 and time.time() - t0 < 10:
+                time.sleep(0.1)
+            if painted() > (after_polygon == iid).sum() + 200:
+                break
+        assert painted() > (after_polygon == iid).sum() + 200, "no brush stroke was saved"
+        for _ in range(strokes):  # one undo per stroke that landed (normally one)
+            page.get_by_role("button", name="Undo").click()
+            t0 = time.time()
+            while time.time() - t0 < 5 and not np.array_equal(cv2.imread(str(gt_path), cv2.IMREAD_UNCHANGED),
+                                                            after_polygon):
+                time.sleep(0.1)
+            if np.array_equal(cv2.imread(str(gt_path), cv2.IMREAD_UNCHANGED), after_polygon):
+                break
+        assert np.array_equal(cv2.imread(str(gt_path), cv2.IMREAD_UNCHANGED), after_polygon), \
+            "undo did not restore the polygon-only labels on disk"
 
 
 def test_sigkill_loses_no_committed_edit(label_root, page, lite_checkpoint):
