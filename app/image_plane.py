@@ -135,17 +135,19 @@ def aim_camera(client: viser.ClientHandle, view: Callable[[], tuple[tuple, tuple
             client.camera.look_at = look_at
 
     apply()
+    if fresh:  # aimed before the canvas size is known (this call or a later one): aim again when it is
+        client._instr_pending = 1
     if not getattr(client, "_instr_camera_hooked", False):
         client._instr_camera_hooked = True
-        pending = {"n": 1 if fresh else 0}
 
         @client.camera.on_update
         def _(cam) -> None:
-            # the first report of a fresh client, and any report whose up direction is not +y (the
-            # client turned its camera with a change of up direction; orbiting never changes it)
+            # the first report that carries the canvas size after an aim without it, and any report
+            # whose up direction is not +y (the client turned its camera with a change of up
+            # direction; orbiting never changes it). A report without the size keeps the aim pending.
             tilted = not np.allclose(cam.up_direction, (0.0, 1.0, 0.0), atol=1e-3)
-            if pending["n"] > 0 or tilted:
-                pending["n"] = max(0, pending["n"] - 1)
+            if (getattr(client, "_instr_pending", 0) > 0 and _reported(client)) or tilted:
+                client._instr_pending = 0
                 apply()
 
 
