@@ -62,10 +62,10 @@ def fuse_for_inference(model: nn.Module) -> nn.Module:
             fold_pairs(m, PAIRS[type(m)])
         elif isinstance(m, nn.Sequential):
             _fold_sequential(m)
-    # oneDNN runs NCHW convs through a layout conversion each call. Measured on the lite preset
-    # (interleaved, 25 runs): the EfficientNet levels and the few-channel disparity refinement in
-    # channels-last take the forward from 66 to 60 ms median; the rest gains nothing more.
+    # oneDNN runs NCHW convs through a layout conversion each call. The EfficientNet levels switch
+    # themselves in fuse_batchnorm; measured on the lite preset (interleaved, 25 runs), the
+    # few-channel disparity refinement in channels-last takes the forward from 66 to 60 ms median.
     for m in model.modules():
-        if isinstance(m, (Bottleneck, BasicBlock, EfficientLevel, DisparityRefinement)):
+        if isinstance(m, (Bottleneck, BasicBlock, DisparityRefinement)):
             m.to(memory_format=torch.channels_last)
     return model
