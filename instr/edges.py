@@ -69,7 +69,7 @@ def _filter(p_small: np.ndarray, guide: Tensor, radius: int, eps: float, subsamp
     small = p_small.shape[:2]
     r = max(1, round(radius / subsample))
     full = np.ascontiguousarray(guide.float().numpy())
-    gi = _hwk(_resize(full[..., None], small))
+    gi = _resize(full[..., None], small)
     mean_i, mean_p = _box(gi, r), _box(p_small, r)
     var_i = _box(gi * gi, r) - mean_i * mean_i
     a = (_box(gi * p_small, r) - mean_i * mean_p) / (var_i + eps)
