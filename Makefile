@@ -39,8 +39,11 @@ train: setup
 # Score weights the way the model card does: `instr eval` at 480x640 on both validation sensors
 # and the second held-out domain (rendered once into $(CACHE) if missing), each beside the classical
 # baseline, plus the demo frames. Tables and JSON land in $(CACHE)/eval/$(TAG)_<set>_<sensor>.*
+# INPUT_SIZE=192x256 scores another network input than the weights' default.
 WEIGHTS ?= assets/instr_lite.pt
 TAG ?= shipped
+INPUT_SIZE ?=
+EVAL_ARGS = --weights $(WEIGHTS) $(if $(INPUT_SIZE),--input-size $(INPUT_SIZE))
 eval: setup
 	mkdir -p $(CACHE)/eval
 	test -d $(CACHE)/val/zed || ( $(VENV)/bin/instr render --out $(CACHE)/val --sensor rc_visard --surfaces 2 \
@@ -50,8 +53,8 @@ eval: setup
 		--surfaces 2 --frames-per-surface 12 --seed 950 --split domain2 && $(VENV)/bin/instr render --out \
 		$(CACHE)/domain2 --sensor zed --surfaces 2 --frames-per-surface 12 --seed 951 --split domain2 )
 	for set in val domain2; do for s in rc_visard zed; do $(VENV)/bin/instr eval --data $(CACHE)/$$set --sensor $$s \
-		--weights $(WEIGHTS) --json $(CACHE)/eval/$(TAG)_$${set}_$$s.json > $(CACHE)/eval/$(TAG)_$${set}_$$s.txt \
+		$(EVAL_ARGS) --json $(CACHE)/eval/$(TAG)_$${set}_$$s.json > $(CACHE)/eval/$(TAG)_$${set}_$$s.txt \
 		|| exit 2; done; done
-	for s in rc_visard zed; do $(VENV)/bin/instr eval --data assets/demo --sensor $$s --weights $(WEIGHTS) \
+	for s in rc_visard zed; do $(VENV)/bin/instr eval --data assets/demo --sensor $$s $(EVAL_ARGS) \
 		--json $(CACHE)/eval/$(TAG)_demo_$$s.json > $(CACHE)/eval/$(TAG)_demo_$$s.txt || exit 2; done
 	tail -n 7 $(CACHE)/eval/$(TAG)_*.txt

@@ -13,6 +13,7 @@ from pathlib import Path
 import viser
 
 from instr.checkpoint import CheckpointError
+from instr.cli import INPUT_SIZE_HELP, size_arg
 from instr.predictor import Predictor
 from instr.stios import StiosDataset, StiosError
 
@@ -91,6 +92,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--data", help="a STIOS-layout folder to browse beside the demo scenes")
     ap.add_argument("--weights", default="lite", help="lite (shipped) or a checkpoint path")
     ap.add_argument("--precision", default="fp32", choices=["fp32", "bf16", "auto"])
+    ap.add_argument("--input-size", type=size_arg, metavar="HxW", help=INPUT_SIZE_HELP)
     ap.add_argument("--eval-json", metavar="FILE", help="an `instr eval --json` result: frames listed worst first")
     ap.add_argument("--annotate", metavar="ROOT", help="open the annotator on a STIOS-layout folder")
     ap.add_argument("--rerun", metavar="FILE.rrd", help="record the session to this file")
@@ -101,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         # BatchNorm folded for every preset: the fastest path that computes the same function (the
         # library default keeps paper fp32 bit-close to the published arithmetic for its parity test)
-        predictor = Predictor.load(args.weights, precision=args.precision, fuse=True)
+        predictor = Predictor.load(args.weights, precision=args.precision, fuse=True, input_size=args.input_size)
         datasets = {"demo": StiosDataset(DEMO)}
         if args.data:
             datasets[Path(args.data).name or "data"] = StiosDataset(args.data)

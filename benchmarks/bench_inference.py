@@ -34,8 +34,10 @@ CONFIGS = {
     # parity weights amplify past the parity tolerance, so it is not the default
     "paper fp32 (BN folded)": {"preset": "paper", "mode": "predictor", "precision": "fp32", "fuse": True},
     "paper bf16": {"preset": "paper", "mode": "predictor", "precision": "bf16", "corr": "shift"},
+    # lite at its default network input (240x320) and at the fast one it was trained at
     "lite fp32": {"preset": "lite", "mode": "predictor", "precision": "fp32"},
     "lite bf16": {"preset": "lite", "mode": "predictor", "precision": "bf16"},
+    "lite fp32 192x256 (fast)": {"preset": "lite", "mode": "predictor", "precision": "fp32", "size": (192, 256)},
     "OpenCV SGBM 3-way": {"mode": "sgbm"},
 }
 
@@ -73,7 +75,7 @@ def make_predictor(cfg: dict, paper_weights: str | None, lite_weights: str | Non
         path = lite_weights or ROOT / "assets" / "instr_lite.pt"
         if lite_weights != "none" and Path(path).is_file():  # "none": the current preset, random weights
             model, config, _ = load_model(path)
-    return Predictor(model, config, precision=precision, fuse=cfg.get("fuse"))
+    return Predictor(model, config, precision=precision, fuse=cfg.get("fuse"), input_size=cfg.get("size"))
 
 
 def vm_hwm_mb() -> float:

@@ -26,6 +26,20 @@ def camera_arg(value: str | None, width: int, height: int) -> Camera:
     return Camera.from_yaml(value).scaled(width, height)
 
 
+def size_arg(text: str) -> tuple[int, int]:
+    """--input-size HxW; a malformed value is argparse's usage error (exit 2)."""
+    from .presets import parse_size
+
+    try:
+        return parse_size(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+INPUT_SIZE_HELP = ("network input HxW, multiples of 16 (default: the weights' own, 240x320 for lite; "
+                   "192x256 is lite's fast choice; the paper preset only runs at 480x640)")
+
+
 def cmd_predict(args: argparse.Namespace) -> int:
     from .export import write_prediction
     from .image_io import read_image
@@ -35,7 +49,7 @@ def cmd_predict(args: argparse.Namespace) -> int:
     if left.shape != right.shape:
         raise ImageError(f"left is {left.shape[1]}x{left.shape[0]} but right is {right.shape[1]}x{right.shape[0]}")
     camera = camera_arg(args.camera, left.shape[1], left.shape[0])
-    predictor = Predictor.load(args.weights, precision=args.precision)
+    predictor = Predictor.load(args.weights, precision=args.precision, input_size=args.input_size)
     predictor.set_stereo_pair(left, right, camera)
     pred = predictor.predict(score_threshold=args.score_threshold)
     points, colors = predictor.point_cloud()
@@ -60,7 +74,8 @@ def cmd_render(args: argparse.Namespace) -> int:
         for c in range(args.random_cameras):
             camera = random_camera(np.random.default_rng((args.seed, c)), args.width, args.height)
             n += render_dataset(Path(args.out), camera, f"cam_{c:02d}", args.surfaces, args.frames_per_surface,
-                                args.seed * 1000 + c, split=args.split, workers=args.workers, start_method=fork)
+                                args.seed * 1000 + c, split=args.split, workers=args.workers, start_method=fork,
+                                resume=args.resume)
         print(f"rendered {n} stereo pairs into {args.out} ({args.random_cameras} random cameras)")
         return 0
     if args.sensor in CAMERA_PRESETS:
@@ -72,7 +87,7 @@ def cmd_render(args: argparse.Namespace) -> int:
     # This process has not ray-cast anything, so its workers may be forked (no per-worker imports).
     fork = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
     n = render_dataset(Path(args.out), camera, sensor, args.surfaces, args.frames_per_surface, args.seed,
-                       split=args.split, workers=args.workers, start_method=fork)
+                       split=args.split, workers=args.workers, start_method=fork, resume=args.resume)
     print(f"rendered {n} stereo pairs into {args.out}/{sensor}")
     return 0
 
@@ -84,6 +99,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     init = args.init or recipe["init"]
     freeze = recipe["freeze"] if args.freeze is None else tuple(n for n in args.freeze.split(",") if n)
     opts = TrainOptions(out=Path(args.out), data=Path(args.data) if args.data else None, preset=args.preset,
+                        input_size=args.input_size,
                         steps=args.steps, batch_size=args.batch_size, lr=args.lr,
                         disp_weight=recipe["disp_weight"] if args.disp_weight is None else args.disp_weight,
                         workers=args.workers,
@@ -109,7 +125,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from .evaluate import evaluate, format_table
     from .predictor import Predictor
 
-    predictor = Predictor.load(args.weights, precision=args.precision, snap_edges=not args.no_snap)
+    predictor = Predictor.load(args.weights, precision=args.precision, snap_edges=not args.no_snap,
+                               input_size=args.input_size)
     from .baseline import PlaneBaseline
 
     res = evaluate(predictor, args.data, args.sensor, with_sgbm=not args.no_sgbm, limit=args.limit,
@@ -151,6 +168,7 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--out", default="out")
     pr.add_argument("--score-threshold", type=float, default=0.5)
     pr.add_argument("--precision", default="fp32", choices=["fp32", "bf16", "auto"])
+    pr.add_argument("--input-size", type=size_arg, metavar="HxW", help=INPUT_SIZE_HELP)
     pr.add_argument("--rerun", metavar="FILE.rrd", help="also log the prediction to a rerun recording")
     pr.set_defaults(func=cmd_predict)
 
@@ -165,6 +183,7 @@ def build_parser() -> argparse.ArgumentParser:
     rd.add_argument("--split", default="train", choices=["train", "val", "domain2"],
                     help="val draws held-out families; domain2 is the second held-out domain (model card)")
     rd.add_argument("--workers", type=int, default=2)
+    rd.add_argument("--resume", action="store_true", help="keep the frames an interrupted render completed")
     rd.add_argument("--random-cameras", type=int, default=0, metavar="N",
                     help="training set: N folders cam_NN, each with its own random camera (instead of --sensor)")
     rd.set_defaults(func=cmd_render)
@@ -173,6 +192,8 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--out", required=True)
     tr.add_argument("--data", help="STIOS-layout training set; omit to render on the fly")
     tr.add_argument("--preset", default="lite")
+    tr.add_argument("--input-size", type=size_arg, metavar="HxW",
+                    help="train at this network input (default the preset's); the weights then run at it")
     tr.add_argument("--steps", type=int, default=10000)
     tr.add_argument("--batch-size", type=int, default=8)
     tr.add_argument("--lr", type=float, default=3e-4)
@@ -211,6 +232,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--no-baseline", action="store_true", help="skip the classical baseline (SGBM + table plane)")
     ev.add_argument("--no-snap", action="store_true", help="masks as the network gives them, not snapped to image edges")
     ev.add_argument("--precision", default="fp32", choices=["fp32", "bf16", "auto"])
+    ev.add_argument("--input-size", type=size_arg, metavar="HxW", help=INPUT_SIZE_HELP)
     ev.add_argument("--rerun", metavar="FILE.rrd")
     ev.set_defaults(func=cmd_eval)
     return p

@@ -64,7 +64,7 @@ def evaluate(predictor: Predictor, root: str | Path, sensor: str, with_sgbm: boo
         per_frame.append(rec)
         if on_frame:
             on_frame(rec)
-    return summarize(per_frame, sensor)
+    return {**summarize(per_frame, sensor), "input_size": list(predictor.input_size)}
 
 
 def score_baseline(instances: np.ndarray, gt: np.ndarray) -> dict[str, float]:
@@ -150,4 +150,6 @@ def format_table(res: dict) -> str:
     lines.append(f"table plane RMS: INSTR {d.get('instr_table_rms_mm', float('nan')):.1f} mm, SGBM "
                  f"{d.get('sgbm_table_rms_mm', float('nan')):.1f} mm  |  instances {res['num_pred']:.1f} for "
                  f"{res['num_gt']:.1f} objects, not an object {res.get('num_false', float('nan')):.2f} per frame")
+    if "input_size" in res:
+        lines.append(f"network input {res['input_size'][0]}x{res['input_size'][1]}")
     return "\n".join(lines)

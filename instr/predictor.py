@@ -25,6 +25,7 @@ from .model import INSTR, INSTROutput
 from .palette import instance_colors
 from .postprocess import Instances, default_min_area, instances_from_logits
 from .precision import autocast, cast_weights_bf16, resolve_precision
+from .presets import inference_size
 from .weights import load_model
 
 MEAN = torch.tensor([0.485, 0.456, 0.406]).view(3, 1, 1)
@@ -60,13 +61,16 @@ class Predictor:
     """INSTR inference on one stereo pair at a time. Thread-safe: one lock per model."""
 
     def __init__(self, model: INSTR, config: dict[str, Any], device: str = "cpu", precision: str = "fp32",
-                 name: str = "", fuse: bool | None = None, snap_edges: bool = True) -> None:
+                 name: str = "", fuse: bool | None = None, snap_edges: bool = True,
+                 input_size: tuple[int, int] | None = None) -> None:
         """fuse: fold BatchNorm into the convs and the axial attention (``instr/fusion.py``; the same
         function up to float rounding, faster; the model is then for inference only). None (default)
         fuses except for the paper preset in fp32, which stays bit-close to the published arithmetic
         (its parity test; on the chaotic parity weights folding alone moves logits by ~0.5).
         snap_edges: masks and probabilities at the input resolution follow the left image's edges
-        (``instr/edges.py``); False gives the network's upsampled maps as they are."""
+        (``instr/edges.py``); False gives the network's upsampled maps as they are.
+        input_size: (H, W) the pairs are resized to for the network; None: the weights' default
+        (``presets.inference_size``). ValueError for a size the network cannot take."""
         self.snap_edges = snap_edges
         self.model = model.eval().to(device)
         self.config = config
@@ -80,7 +84,7 @@ class Predictor:
             cast_weights_bf16(self.model)  # it only runs under bf16 autocast from here on
         self.fused = fuse
         self.name = name
-        self.input_size: tuple[int, int] = tuple(config["input_size"])  # type: ignore[assignment]
+        self.input_size = inference_size(config, input_size)
         self.lock = threading.Lock()
         self._out: INSTROutput | None = None
         self._left: np.ndarray | None = None
@@ -94,11 +98,12 @@ class Predictor:
 
     @classmethod
     def load(cls, weights: str | Path = "lite", device: str = "cpu", precision: str = "fp32",
-             fuse: bool | None = None, snap_edges: bool = True) -> Predictor:
+             fuse: bool | None = None, snap_edges: bool = True,
+             input_size: tuple[int, int] | None = None) -> Predictor:
         """Shipped weights by name ("lite"), our checkpoint, or the released .pth (raw or Lightning)."""
         model, config, _ = load_model(weights)
         return cls(model, config, device=device, precision=precision, name=str(weights), fuse=fuse,
-                   snap_edges=snap_edges)
+                   snap_edges=snap_edges, input_size=input_size)
 
     # ----------------------------------------------------------------------------------- input
     def set_stereo_pair(self, left: np.ndarray, right: np.ndarray, camera: Camera | None = None,

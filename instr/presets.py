@@ -3,7 +3,7 @@
 ``paper`` is the published architecture exactly (loads the released checkpoint strictly).
 ``lite`` keeps every concept (shared backbone, sub-pixel correlation at two levels, transformer with
 expanded cross-attention, mask and disparity FPN decoders) but is small, takes any input size that
-is a multiple of 32, and is meant to be trained on a CPU: its backbone levels are EfficientNet-Lite0,
+is a multiple of 16, and is meant to be trained on a CPU: its backbone levels are EfficientNet-Lite0,
 so training starts from ImageNet features (``instr train --init imagenet``); it is what ships.
 ``lite_scratch`` is the same head on small BasicBlock ResNet levels trained from scratch (the first
 shipped model; kept so its checkpoints and the comparison stay reproducible).
@@ -95,6 +95,12 @@ PRESETS: dict[str, dict[str, Any]] = {
         "corr_normalize": True,
         "match_kernel": 3,
         "disp_refine": [16, 8],
+        # The size the predictor feeds by default (the network is fully convolutional but for the
+        # sine position encoding, so any multiple of 16 runs; the stride-32 level rounds up). Trained at 192x256, it segments
+        # better from a 240x320 view of a 480x640 pair: on rendered TRAINING-split frames
+        # (benchmarks/tune_resolution.py) mIoU 64.5 -> 67.1, boundary F 40.1 -> 47.1, disparity
+        # EPE unchanged, for ~1.5x the compute. 192x256 stays the fast choice (--input-size).
+        "infer_size": [240, 320],
     },
 }
 
@@ -106,6 +112,32 @@ def get_config(preset: str | dict[str, Any]) -> dict[str, Any]:
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}; choose one of {sorted(PRESETS)}")
     return copy.deepcopy(PRESETS[preset])
+
+
+def inference_size(config: dict[str, Any], requested: tuple[int, int] | None = None) -> tuple[int, int]:
+    """The (H, W) a predictor resizes pairs to: ``requested``, else the config's ``infer_size``, else
+    (checkpoints from before that key) the named preset's current one, else the training size.
+    Raises ValueError for a size this network cannot take."""
+    train = (int(config["input_size"][0]), int(config["input_size"][1]))
+    fixed = config.get("deep", {}).get("type") == "axial"  # relative-position tables of one size
+    if requested is None:
+        default = config.get("infer_size") or PRESETS.get(str(config.get("preset")), {}).get("infer_size")
+        requested = train if fixed or not default else (int(default[0]), int(default[1]))
+    h, w = int(requested[0]), int(requested[1])
+    if fixed and (h, w) != train:
+        raise ValueError(f"this network only runs at {train[0]}x{train[1]} (its axial attention is fixed to it), not {h}x{w}")
+    if h < 64 or w < 64 or h % 16 or w % 16:
+        raise ValueError(f"network input {h}x{w}: height and width must be multiples of 16, at least 64")
+    return h, w
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """'240x320' (HxW) -> (240, 320); ValueError with the expected form otherwise."""
+    try:
+        h, w = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise ValueError(f"size {text!r}: expected HEIGHTxWIDTH, e.g. 240x320") from None
+    return h, w
 
 
 def _deep_levels(cfg: dict[str, Any]) -> tuple[nn.Module, nn.Module, int, int]:

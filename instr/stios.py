@@ -11,6 +11,7 @@ Pure data code: no GUI, its own error type.
 
 from __future__ import annotations
 
+import io
 import os
 import tempfile
 from dataclasses import dataclass
@@ -226,10 +227,11 @@ def write_frame(root: Path, sensor: str, surface: str, name: str, left: np.ndarr
     if gt is not None:
         gt_path = base / "gt" / f"{name}.png"
         write_gt(gt_path, gt)
-    if depth is not None:
+    if depth is not None:  # written last, atomically: a resumed render trusts a frame that has it
         depth_path = base / "depth" / f"{name}.npy"
-        depth_path.parent.mkdir(parents=True, exist_ok=True)
-        np.save(depth_path, depth.astype(np.float32))
+        buf = io.BytesIO()
+        np.save(buf, depth.astype(np.float32))
+        atomic_write_bytes(depth_path, buf.getvalue())
     return FrameRef(Path(root), sensor, surface, name, base / "left_rgb" / f"{name}.png",
                     base / "right_rgb" / f"{name}.png", gt_path, depth_path)
 

@@ -24,7 +24,7 @@ from .data import RenderedStream, StiosTrainSet, training_disparity
 from .efficientnet import load_imagenet_backbone
 from .metrics import stios_scores
 from .predictor import MEAN, STD, preprocess
-from .presets import build_model, get_config
+from .presets import build_model, get_config, inference_size
 from .stios import StiosDataset
 from .training_log import append_log, truncate_log
 
@@ -34,6 +34,7 @@ class TrainOptions:
     out: Path
     data: Path | None = None  # STIOS-layout training set; None renders on the fly
     preset: str | dict = "lite"  # a preset name or a full config dict
+    input_size: tuple[int, int] | None = None  # train at this (H, W), not the preset's; then also run at it
     steps: int = 10000
     batch_size: int = 8
     lr: float = 3e-4
@@ -188,6 +189,9 @@ def train(opts: TrainOptions) -> Path:
     out = Path(opts.out)
     last = out / "last.pt"
     config = {**get_config(opts.preset), "preset": opts.preset if isinstance(opts.preset, str) else "custom"}
+    if opts.input_size:  # a model trained at a size runs at it by default (presets.inference_size)
+        inference_size(config, opts.input_size)  # a size the network cannot take fails here
+        config["input_size"] = config["infer_size"] = list(opts.input_size)
     size = tuple(config["input_size"])
     model = build_model(config).to(opts.device)
     optim = make_optimizer(model, opts)

@@ -99,4 +99,5 @@ def test_corrupt_and_missing_files(tmp_path):
 
 def test_our_checkpoint_carries_its_config(lite_checkpoint):
     p = Predictor.load(lite_checkpoint)
-    assert p.config["preset"] == "lite" and p.input_size == (192, 256)
+    assert p.config["preset"] == "lite" and tuple(p.config["input_size"]) == (192, 256)
+    assert p.input_size == (240, 320)  # trained at 192x256, run at its inference size

@@ -54,6 +54,7 @@ def test_predict_writes_all_outputs(pair_files, lite_checkpoint, tmp_path):
 @pytest.mark.parametrize(("case", "needle"), [
     ("missing", "not found"), ("notimage", "not a readable image"), ("sizes", "right is 320x240"),
     ("badcam", "missing"), ("wrongckpt", "matches no INSTR preset"), ("corruptckpt", "cannot read"),
+    ("badsize", "multiples of 16"),
 ])
 def test_bad_input_one_line_exit_2(pair_files, lite_checkpoint, case, needle):
     d = pair_files
@@ -70,10 +71,18 @@ def test_bad_input_one_line_exit_2(pair_files, lite_checkpoint, case, needle):
         extra = ["--weights", d / "wrong.pth"]
     elif case == "corruptckpt":
         extra = ["--weights", d / "notimage.png"]
+    elif case == "badsize":
+        extra += ["--input-size", "250x320"]
     res = run("predict", left, right, *extra, "--out", d / "o")
     assert res.returncode == 2
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("instr: error:") and needle in lines[0], res.stderr
+
+
+def test_malformed_input_size_is_a_usage_error(pair_files, lite_checkpoint):
+    d = pair_files
+    res = run("predict", d / "left.png", d / "right.png", "--weights", lite_checkpoint, "--input-size", "big")
+    assert res.returncode == 2 and "expected HEIGHTxWIDTH" in res.stderr, res.stderr
 
 
 def test_render_output_does_not_depend_on_workers(tmp_path):
@@ -86,6 +95,17 @@ def test_render_output_does_not_depend_on_workers(tmp_path):
     one = sorted(p.relative_to(tmp_path / "w1") for p in (tmp_path / "w1").rglob("*") if p.is_file())
     two = sorted(p.relative_to(tmp_path / "w2") for p in (tmp_path / "w2").rglob("*") if p.is_file())
     assert one == two and len(one) == 1 + 4 * 4  # camera.yaml + left, right, gt, depth per frame
+    assert all((tmp_path / "w1" / p).read_bytes() == (tmp_path / "w2" / p).read_bytes() for p in one)
+    # an interrupted render (one frame lost its depth map, another only half written) resumes to
+    # the same set, re-rendering only what was missing
+    w1 = tmp_path / "w1" / "zed"
+    (w1 / "surface_01" / "depth" / "00.npy").unlink()
+    (w1 / "surface_00" / "left_rgb" / "01.png").write_bytes(b"half")
+    (w1 / "surface_00" / "depth" / "01.npy").unlink()
+    kept = (w1 / "surface_00" / "depth" / "00.npy").stat().st_mtime_ns
+    res = run("render", "--out", tmp_path / "w1", *args, "--workers", 1, "--resume")
+    assert res.returncode == 0, res.stderr[-500:]
+    assert (w1 / "surface_00" / "depth" / "00.npy").stat().st_mtime_ns == kept
     assert all((tmp_path / "w1" / p).read_bytes() == (tmp_path / "w2" / p).read_bytes() for p in one)
 
 

@@ -9,6 +9,7 @@ import pytest
 from instr.camera import Camera
 from instr.image_io import ImageError
 from instr.predictor import Predictor
+from instr.presets import get_config, inference_size
 
 
 @pytest.fixture(scope="module")
@@ -30,6 +31,30 @@ def test_outputs_at_input_resolution(predictor, stereo_pair):
         assert np.array_equal(m, r.instances == k + 1)
 
 
+def test_network_input_size_default_override_and_bad_sizes(lite_checkpoint, stereo_pair):
+    left, right = stereo_pair
+    p = Predictor.load(lite_checkpoint)
+    assert p.input_size == (240, 320)
+    p.set_stereo_pair(left, right)
+    assert p.logits().shape[-2:] == (240, 320)  # the network input it was given
+    fast = Predictor.load(lite_checkpoint, input_size=(192, 256))
+    fast.set_stereo_pair(left, right)
+    assert fast.logits().shape[-2:] == (192, 256)
+    r = fast.predict()
+    assert r.instances.shape == r.disparity.shape == left.shape[:2]
+    for bad in [(250, 320), (48, 48)]:
+        with pytest.raises(ValueError, match="multiples of 16"):
+            Predictor.load(lite_checkpoint, input_size=bad)
+    # a checkpoint from before the key runs at its preset's current size; others at their training size
+    old = {k: v for k, v in get_config("lite").items() if k != "infer_size"}
+    assert inference_size({**old, "preset": "lite"}) == (240, 320)
+    assert inference_size({**get_config("lite_scratch"), "preset": "lite_scratch"}) == (192, 256)
+    paper = {**get_config("paper"), "preset": "paper"}
+    assert inference_size(paper) == (480, 640)
+    with pytest.raises(ValueError, match="only runs at 480x640"):
+        inference_size(paper, (240, 320))
+
+
 def test_disparity_scales_with_width_and_depth_does_not(predictor, stereo_pair):
     left, right = stereo_pair
     predictor.set_stereo_pair(left, right, Camera.preset("rc_visard"))
@@ -48,11 +73,13 @@ def test_attention_layers_heads_and_point_cloud(predictor, stereo_pair):
     predictor.set_stereo_pair(left, right, Camera.preset("zed", 640, 480))
     q = predictor.model.num_queries
     n = predictor.num_layers
+    h, w = predictor.input_size
+    tokens = (q, -(-h // 32), -(-w // 32))  # the stride-32 grid, rounded up (8x10 at 240x320)
     for layer in range(-n, n):
         a = predictor.attention(layer=layer)
-        assert a.shape == (q, 6, 8)
+        assert a.shape == tokens
         assert np.allclose(a.reshape(q, -1).sum(1), 1, atol=1e-4)  # softmax over tokens
-    assert predictor.attention(layer=0, head=3).shape == (q, 6, 8)
+    assert predictor.attention(layer=0, head=3).shape == tokens
     with pytest.raises(IndexError):
         predictor.attention(layer=n)
     first = predictor.instances(score_threshold=0.0, layer=0)  # decodes all layers on demand

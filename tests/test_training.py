@@ -85,6 +85,19 @@ def test_training_reduces_loss_and_resumes(tiny_set, tmp_path):
     assert safe_torch_load(tmp_path / "run" / "last.pt")["step"] == 33
 
 
+def test_training_at_another_input_size_runs_there_by_default(tiny_set, tmp_path):
+    from instr.predictor import Predictor
+
+    opts = TrainOptions(out=tmp_path / "run", data=tiny_set, preset=TINY, input_size=(64, 112), steps=2,
+                        batch_size=2, warmup=1, workers=0, save_every=2, progress=False)
+    train(opts)
+    ck = safe_torch_load(tmp_path / "run" / "last.pt")
+    assert ck["config"]["input_size"] == ck["config"]["infer_size"] == [64, 112]
+    assert Predictor.load(tmp_path / "run" / "last.pt").input_size == (64, 112)
+    with pytest.raises(ValueError, match="multiples of 16"):
+        train(TrainOptions(out=tmp_path / "bad", data=tiny_set, preset=TINY, input_size=(60, 112), steps=1))
+
+
 def test_two_process_ddp(tiny_set, tmp_path):
     script = tmp_path / "ddp.py"
     script.write_text(

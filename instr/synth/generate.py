@@ -41,8 +41,11 @@ def _render_job(args: tuple) -> tuple:
 
 def render_dataset(root: Path, camera: Camera, sensor: str, surfaces: int, frames_per_surface: int,
                    seed: int, split: str = "train", workers: int = 2, progress: bool = True,
-                   start_method: str = "spawn") -> int:
+                   start_method: str = "spawn", resume: bool = False) -> int:
     """Render surfaces x frames into ROOT/<sensor>/surface_KK/..., writing camera.yaml; returns count.
+
+    resume: skip frames already complete (their depth map, written last and atomically, exists),
+    so an interrupted render continues where it stopped and ends with the same set.
 
     Frame seeds are seed * 1_000_003 + index, so sets with different seeds never share a scene, and
     the output does not depend on the number of workers. start_method "fork" saves each worker the
@@ -54,7 +57,10 @@ def render_dataset(root: Path, camera: Camera, sensor: str, surfaces: int, frame
     for s in range(surfaces):
         for f in range(frames_per_surface):
             index = s * frames_per_surface + f
-            jobs.append((str(root), sensor, f"surface_{s:02d}", f"{f:02d}", seed * 1_000_003 + index, camera, split))
+            surface, name = f"surface_{s:02d}", f"{f:02d}"
+            if resume and (Path(root) / sensor / surface / "depth" / f"{name}.npy").is_file():
+                continue
+            jobs.append((str(root), sensor, surface, name, seed * 1_000_003 + index, camera, split))
     bar = tqdm(total=len(jobs), desc=f"render {sensor}", unit="pair", disable=not progress)
     if workers > 1:
         with mp.get_context(start_method).Pool(workers) as pool:
@@ -65,4 +71,4 @@ def render_dataset(root: Path, camera: Camera, sensor: str, surfaces: int, frame
             _render_job(job)
             bar.update()
     bar.close()
-    return len(jobs)
+    return surfaces * frames_per_surface
