@@ -86,16 +86,20 @@ def fit_into(image: np.ndarray, shape: tuple[int, int], width: int = 1024) -> np
     return canvas
 
 
-def attention_overlay(left: np.ndarray, attn: np.ndarray, opacity: float = 0.6) -> np.ndarray:
-    """One query's (th, tw) attention map, bilinearly upsampled and colour-mapped over the image."""
+def attention_overlay(left: np.ndarray, attn: np.ndarray, opacity: float = 0.6,
+                      coverage: tuple[float, float] = (1.0, 1.0)) -> np.ndarray:
+    """One query's (th, tw) attention map, bilinearly upsampled and colour-mapped over the image.
+    coverage: the fraction of the token grid the image covers (``postprocess.token_coverage``):
+    the map is stretched past the image by its inverse and cropped, so each token lies where it looked."""
     h, w = left.shape[:2]
-    a = cv2.resize(attn.astype(np.float32), (w, h), interpolation=cv2.INTER_LINEAR)
+    full = (max(w, round(w / coverage[1])), max(h, round(h / coverage[0])))
+    a = cv2.resize(attn.astype(np.float32), full, interpolation=cv2.INTER_LINEAR)[:h, :w]
     heat = colorize(a, 0.0, float(a.max()) + 1e-9, cv2.COLORMAP_INFERNO)
     return (left * (1 - opacity) + heat * opacity).clip(0, 255).astype(np.uint8)
 
 
 def attention_gallery(left: np.ndarray, maps: np.ndarray, active: set[int], cols: int = 5,
-                      tile_w: int = 192) -> np.ndarray:
+                      tile_w: int = 192, coverage: tuple[float, float] = (1.0, 1.0)) -> np.ndarray:
     """All queries side by side (Q tiles), each labelled with its query id; queries that produced
     an instance get a frame in their instance colour, so one sees which query found which object."""
     q = maps.shape[0]
@@ -105,7 +109,7 @@ def attention_gallery(left: np.ndarray, maps: np.ndarray, active: set[int], cols
     rows = (q + cols - 1) // cols
     canvas = np.full((rows * (tile_h + 4), cols * (tile_w + 4), 3), 30, np.uint8)
     for i in range(q):
-        tile = attention_overlay(small, maps[i], 0.7)
+        tile = attention_overlay(small, maps[i], 0.7, coverage)
         if i in active:
             cv2.rectangle(tile, (0, 0), (tile_w - 1, tile_h - 1), tuple(int(c) for c in PALETTE[i + 1]), 3)
         cv2.putText(tile, str(i), (6, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.7, (255, 255, 255), 2, cv2.LINE_AA)

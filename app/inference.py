@@ -11,7 +11,7 @@ import numpy as np
 
 from instr.camera import Camera
 from instr.metrics import gt_masks, stios_scores
-from instr.postprocess import Instances, default_min_area, instances_from_logits
+from instr.postprocess import Instances, default_min_area, instances_from_logits, token_coverage
 from instr.predictor import Predictor
 
 from . import compose
@@ -87,9 +87,15 @@ class PredictionBundle:
         frame's aspect, memoised: redraws for opacity, maps or the query slider reuse it (~20 ms)."""
         key = ("gallery", layer % len(self.logits), head, active)
         if key not in self._cache:
-            g = compose.attention_gallery(self.left, self.attention_maps(layer, head), set(active))
+            g = compose.attention_gallery(self.left, self.attention_maps(layer, head), set(active),
+                                          coverage=self.attention_coverage)
             self._cache[key] = compose.fit_into(g, self.left.shape[:2])
         return self._cache[key]
+
+    @property
+    def attention_coverage(self) -> tuple[float, float]:
+        """The fraction of the token grid the image covers (``postprocess.token_coverage``)."""
+        return token_coverage(self.logits.shape[-2:], self.attention.shape[-2:])
 
     def attention_maps(self, layer: int, head: int | None) -> np.ndarray:
         """(Q, th, tw) head mean or one head."""

@@ -275,7 +275,8 @@ class TabUI:
         s = self.settings()
         inst = b.instances(s.score_threshold, s.layer)
         ious = compose.matched_ious(inst, fr.gt) if fr.gt is not None else {}
-        lines = [f"**{fr.label}** · {len(inst.scores)} instances · {b.latency_ms:.0f} ms"]
+        h, w = b.logits.shape[-2:]  # the network's input size
+        lines = [f"**{fr.label}** · {len(inst.scores)} instances · {b.latency_ms:.0f} ms at {h}x{w}"]
         if fr.gt is not None:
             sc = b.frame_scores(fr.gt, s.layer)
             on = b.shown_scores(fr.gt, s.score_threshold, s.layer)

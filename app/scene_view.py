@@ -141,7 +141,8 @@ def show_images(client: viser.ClientHandle, state: ClientState, s: DisplaySettin
         lo, hi = _map_range(values, s)
         shown["disparity"] = compose.depth_image(values, lo, hi)
         maps = b.attention_maps(s.layer, s.head)
-        shown["attention"] = compose.attention_overlay(fr.left, maps[min(s.query, len(maps) - 1)])
+        shown["attention"] = compose.attention_overlay(fr.left, maps[min(s.query, len(maps) - 1)],
+                                                       coverage=b.attention_coverage)
         if ref is not None:
             shown["reference"] = compose.depth_image(ref, lo, hi)
         shown["gallery"] = b.gallery(s.layer, s.head, frozenset(int(x) for x in inst.query_ids))

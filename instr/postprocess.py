@@ -22,6 +22,16 @@ def default_min_area(size: tuple[int, int]) -> int:
     return round(MIN_AREA_FRACTION * size[0] * size[1])
 
 
+def token_coverage(input_size: tuple[int, int], grid: tuple[int, int]) -> tuple[float, float]:
+    """Which fraction (rows, columns) of a stride-s token grid the network input covers. A
+    (th, tw) grid from an (h, w) input has s = 2**round(log2(h / th)) and covers th * s rows:
+    more than h when h is not a multiple of s (240 rows give 8 tokens of 32 = 256 rows, 0.9375).
+    A map on the grid lies over the image when stretched by 1 / coverage and cropped."""
+    (h, w), (th, tw) = input_size, grid
+    s = 2.0 ** round(np.log2(h / th))
+    return h / (th * s), w / (tw * s)
+
+
 def query_scores(probs: Tensor, threshold: float = MASK_THRESHOLD) -> Tensor:
     """Confidence per query: mean probability over its foreground pixels, 0 for an empty query.
 

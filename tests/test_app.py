@@ -14,6 +14,7 @@ from app.inference import ModelService, PredictionBundle
 from app.main import DEMO, build_server
 from app.scene_view import panel_layout
 from app.state import AppContext
+from instr.postprocess import token_coverage
 from instr.predictor import Predictor
 from instr.stios import StiosDataset
 
@@ -127,6 +128,18 @@ def test_gallery_and_overlays_shapes(stereo_pair):
     assert fitted.shape == (768, 1024, 3)
     bar = compose.colorbar(10.0, 50.0, "px")
     assert bar.shape[2] == 3 and (bar[4:30, 10:-10].std(axis=(0, 2)) > 0).all()  # a real gradient
+    # a 240x320 input gives an 8x10 grid of 32-px tokens covering 256 rows: the last token row
+    # lies over image rows 448-479 (of 480), not 420-479
+    assert token_coverage((240, 320), (8, 10)) == (0.9375, 1.0)
+    assert token_coverage((480, 640), (30, 40)) == (1.0, 1.0) == token_coverage((192, 256), (6, 8))
+    one = np.zeros((8, 10), np.float32)
+    one[7, 4] = 1.0
+    dark = np.zeros((480, 640, 3), np.uint8)
+    def onset(coverage):  # first image row at half the brightest
+        rows = compose.attention_overlay(dark, one, 1.0, coverage).max(axis=(1, 2)).astype(int)
+        return int(np.argmax(rows >= rows.max() / 2))
+
+    assert onset(token_coverage((240, 320), (8, 10))) - onset((1.0, 1.0)) == pytest.approx(28, abs=3)
     err = compose.error_overlay(left, np.ones((480, 640), np.uint8), np.zeros((480, 640), np.uint8))
     assert (err == (255, 60, 60)).all()
 
@@ -160,7 +173,7 @@ def test_end_to_end_flow_in_browser(app_server, browser, tmp_path):
 
     img = cv2.imread(str(shot))
     assert img is not None and img.std() > 5, "screenshot is blank"
-    assert "instances" in ui.metrics.content
+    assert "instances" in ui.metrics.content and " ms at 240x320" in ui.metrics.content  # the lite default
     page.close()
 
 
