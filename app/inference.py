@@ -13,6 +13,7 @@ from instr.camera import Camera
 from instr.metrics import gt_masks, stios_scores
 from instr.postprocess import Instances, default_min_area, instances_from_logits, token_coverage
 from instr.predictor import Predictor
+from instr.presets import input_size_choices
 
 from . import compose
 
@@ -115,11 +116,19 @@ class ModelService:
     def num_layers(self) -> int:
         return len(self.predictor.model.transformer.decoder.layers)
 
-    def predict(self, left: np.ndarray, right: np.ndarray, camera: Camera) -> PredictionBundle:
+    @property
+    def input_sizes(self) -> list[tuple[int, int]]:
+        """Network inputs a tab may choose, the weights' default first."""
+        return input_size_choices(self.predictor.config)
+
+    def predict(self, left: np.ndarray, right: np.ndarray, camera: Camera,
+                input_size: tuple[int, int] | None = None) -> PredictionBundle:
+        """input_size: the network input for this call (None: the weights' default); each tab picks its own."""
         if max(left.shape[:2]) > MAX_SIDE:
             raise ValueError(f"image is {left.shape[1]}x{left.shape[0]}; the largest side may be {MAX_SIDE} px")
         with self._lock:
             p = self.predictor
+            p.set_input_size(input_size)
             p.set_stereo_pair(left, right, camera, decode="all")
             out = p._require()
             return PredictionBundle(
@@ -134,5 +143,6 @@ class ModelService:
         """No new work; a prediction that is running finishes on its own thread."""
         self._pool.shutdown(wait=False, cancel_futures=True)
 
-    def submit(self, left: np.ndarray, right: np.ndarray, camera: Camera) -> Future:
-        return self._pool.submit(self.predict, left, right, camera)
+    def submit(self, left: np.ndarray, right: np.ndarray, camera: Camera,
+               input_size: tuple[int, int] | None = None) -> Future:
+        return self._pool.submit(self.predict, left, right, camera, input_size)

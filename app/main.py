@@ -20,7 +20,7 @@ from instr.stios import StiosDataset, StiosError
 from .inference import ModelService
 from .panels import TabUI
 from .recording import Recorder, session_path
-from .state import AppContext, ClientState
+from .state import AppContext, ClientState, eval_key
 
 DEMO = Path(__file__).resolve().parent.parent / "assets" / "demo"
 
@@ -118,7 +118,8 @@ def main(argv: list[str] | None = None) -> int:
         try:
             res = json.loads(Path(args.eval_json).read_text())
             name = Path(args.data).name if args.data else "demo"
-            ctx.eval_results[f"{name}/{res['sensor']}"] = res["per_frame"]
+            size = tuple(res.get("input_size") or predictor.input_size)  # older results: the default
+            ctx.eval_results[eval_key(name, res["sensor"], size)] = res["per_frame"]
         except (OSError, ValueError, KeyError) as exc:
             print(f"instr-app: error: cannot read {args.eval_json}: {exc}", file=sys.stderr)
             return 2

@@ -9,11 +9,12 @@ import viser
 from instr.camera import CAMERA_PRESETS, Camera, CameraError
 from instr.correlation import max_disparity_for
 from instr.image_io import ImageError, decode_image
+from instr.presets import parse_size
 from instr.sgbm import sgbm_disparity
 
 from . import compose
 from .scene_view import DisplaySettings, refresh, show_mode
-from .state import AppContext, ClientState, FrameInput
+from .state import AppContext, ClientState, FrameInput, eval_key, size_text
 
 
 def notify_error(client: viser.ClientHandle, title: str, exc: BaseException) -> None:
@@ -54,6 +55,11 @@ class TabUI:
             self.baseline = gui.add_number("baseline (m)", 0.065, min=1e-4, step=0.0001)
             apply_cam = gui.add_button("Apply and re-run")
             self.adapt_info = gui.add_markdown("")
+            sizes = [size_text(sz) for sz in ctx.service.input_sizes]
+            self.net_size = gui.add_dropdown("Network input", sizes, initial_value=sizes[0],
+                                             disabled=len(sizes) == 1)
+            gui.add_markdown(f"The pair is resized to this for the network; {sizes[0]} is these weights' "
+                             "default" + (", 192x256 the fast choice." if "192x256" in sizes[1:] else "."))
 
         with tabs.add_tab("Display", viser.Icon.EYE):
             self.opacity = gui.add_slider("Mask opacity", 0.0, 1.0, 0.05, 0.5)
@@ -175,6 +181,13 @@ class TabUI:
 
         self.cam_preset.on_update(lambda _: self._preset_to_fields())
 
+        @self.net_size.on_update
+        def _(_) -> None:
+            fr = self.state.frame
+            if fr is not None:
+                self.set_frame(FrameInput(fr.left, fr.right, fr.camera, fr.gt, fr.depth, fr.label, fr.key))
+            self._fill_worst()
+
         @run_eval.on_click
         def _(_) -> None:
             self.run_eval()
@@ -229,7 +242,7 @@ class TabUI:
         if fr is None:
             return
         note = self.client.add_notification("Running INSTR", fr.label, loading=True, with_close_button=False)
-        fut = self.ctx.service.submit(fr.left, fr.right, fr.camera)
+        fut = self.ctx.service.submit(fr.left, fr.right, fr.camera, self.input_size())
 
         def done(f) -> None:
             note.remove()
@@ -275,8 +288,8 @@ class TabUI:
         s = self.settings()
         inst = b.instances(s.score_threshold, s.layer)
         ious = compose.matched_ious(inst, fr.gt) if fr.gt is not None else {}
-        h, w = b.logits.shape[-2:]  # the network's input size
-        lines = [f"**{fr.label}** · {len(inst.scores)} instances · {b.latency_ms:.0f} ms at {h}x{w}"]
+        net = size_text(b.logits.shape[-2:])  # the network's input size
+        lines = [f"**{fr.label}** · {len(inst.scores)} instances · {b.latency_ms:.0f} ms at {net}"]
         if fr.gt is not None:
             sc = b.frame_scores(fr.gt, s.layer)
             on = b.shown_scores(fr.gt, s.score_threshold, s.layer)
@@ -324,9 +337,13 @@ class TabUI:
         return Camera(float(self.fx.value), float(self.fx.value) * ratio, float(self.cx.value), float(self.cy.value),
                       float(self.baseline.value), w, h)
 
+    def input_size(self) -> tuple[int, int]:
+        """The network input this tab runs at."""
+        return parse_size(self.net_size.value)
+
     # ----------------------------------------------------------------------------- eval
     def _eval_key(self) -> str:
-        return f"{self.dataset.value}/{self.sensor.value}"
+        return eval_key(self.dataset.value, self.sensor.value, self.input_size())
 
     def run_eval(self) -> None:
         from instr.evaluate import evaluate
@@ -334,8 +351,11 @@ class TabUI:
         ds, sensor, key = self._ds(), self.sensor.value, self._eval_key()
         note = self.client.add_notification("Evaluating", key, loading=True, with_close_button=False)
 
+        size = self.input_size()
+
         def job():
             with self.ctx.service._lock:
+                self.ctx.service.predictor.set_input_size(size)
                 return evaluate(self.ctx.service.predictor, ds.root, sensor, with_sgbm=False, progress=False)
 
         def done(f) -> None:

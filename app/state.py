@@ -41,11 +41,20 @@ class ClientState:
     shown: dict[str, np.ndarray] = field(default_factory=dict)  # 2-D panel name -> image sent to the browser
 
 
+def size_text(size: tuple[int, int]) -> str:
+    return f"{size[0]}x{size[1]}"
+
+
+def eval_key(dataset: str, sensor: str, input_size: tuple[int, int]) -> str:
+    """Where an evaluation's rows are kept: one result per dataset, sensor and network input."""
+    return f"{dataset}/{sensor} at {size_text(input_size)}"
+
+
 @dataclass
 class AppContext:
     service: ModelService
     datasets: dict[str, StiosDataset]  # name -> dataset ("demo", and --data)
-    eval_results: dict[str, list[dict]] = field(default_factory=dict)  # "dataset/sensor" -> per-frame rows
+    eval_results: dict[str, list[dict]] = field(default_factory=dict)  # eval_key(...) -> per-frame rows
     recorder: object | None = None  # app.recording.Recorder
     lock: threading.Lock = field(default_factory=threading.Lock)
     annotate_root: Path | None = None

@@ -96,6 +96,11 @@ class Predictor:
         if self.precision == "bf16":
             self.model = self.model.to(memory_format=torch.channels_last)
 
+    def set_input_size(self, size: tuple[int, int] | None) -> None:
+        """Resize pairs to (H, W) for the network from the next ``set_stereo_pair`` on; None: the
+        weights' default. ValueError for a size the network cannot take."""
+        self.input_size = inference_size(self.config, size)
+
     @classmethod
     def load(cls, weights: str | Path = "lite", device: str = "cpu", precision: str = "fp32",
              fuse: bool | None = None, snap_edges: bool = True,

@@ -131,6 +131,18 @@ def inference_size(config: dict[str, Any], requested: tuple[int, int] | None = N
     return h, w
 
 
+# Network inputs offered for a lite-family model (the app's "Network input"): fast, default, fine.
+INPUT_SIZE_CHOICES = [(192, 256), (240, 320), (288, 384)]
+
+
+def input_size_choices(config: dict[str, Any]) -> list[tuple[int, int]]:
+    """The sizes a model may be run at, its default first (just the one for a fixed-size network)."""
+    default = inference_size(config)
+    if config.get("deep", {}).get("type") == "axial":
+        return [default]
+    return [default, *(s for s in INPUT_SIZE_CHOICES if s != default)]
+
+
 def parse_size(text: str) -> tuple[int, int]:
     """'240x320' (HxW) -> (240, 320); ValueError with the expected form otherwise."""
     try:

@@ -13,7 +13,7 @@ from app.image_plane import PLANE_WXYZ, ImagePlane
 from app.inference import ModelService, PredictionBundle
 from app.main import DEMO, build_server
 from app.scene_view import panel_layout
-from app.state import AppContext
+from app.state import AppContext, eval_key
 from instr.postprocess import token_coverage
 from instr.predictor import Predictor
 from instr.stios import StiosDataset
@@ -220,6 +220,25 @@ def test_a_frame_without_gt_depth_gets_sgbm_as_its_reference(app_server, browser
     page.close()
 
 
+def test_network_input_choice_reruns_the_frame_and_keys_its_evaluation(app_server, browser):
+    server, tabs, url, ctx = app_server
+    page, ui = open_tab(browser, tabs, url)
+    assert list(ui.net_size.options) == ["240x320", "192x256", "288x384"] and ui.net_size.value == "240x320"
+    assert ui.state.bundle.logits.shape[-2:] == (240, 320)
+    ctx.eval_results[eval_key("demo", "rc_visard", (240, 320))] = [{"frame": "rc_visard/demo/00", "iou": 0.5, "f1": 0.6}]
+    ui._fill_worst()
+    assert "at 240x320, 1 frames" in ui.eval_info.content
+    ui.net_size.value = "192x256"
+    wait_for(lambda: prediction_drawn(ui) and ui.state.bundle.logits.shape[-2:] == (192, 256), what="the re-run")
+    page.get_by_text("Display", exact=True).first.click()
+    page.get_by_text("ms at 192x256").wait_for(timeout=10000)  # what the user reads
+    assert ui.eval_info.content == "not evaluated yet: demo/rc_visard at 192x256"
+    other, ui2 = open_tab(browser, tabs, url)  # another tab keeps the default
+    assert ui2.state.bundle.logits.shape[-2:] == (240, 320)
+    for pg in (page, other):
+        pg.close()
+
+
 def test_panels_titles_legend_metrics_and_eval_follow_the_settings(app_server, browser):
     server, tabs, url, ctx = app_server
     page, ui = open_tab(browser, tabs, url, viewport={"width": 1400, "height": 860})
@@ -249,7 +268,8 @@ def test_panels_titles_legend_metrics_and_eval_follow_the_settings(app_server, b
     wait_for(lambda: "score >= 1.00, 0 masks" in ui.metrics.content, what="metrics at threshold 1")
     assert ui.metrics.content.split("  \n")[1] == protocol and "mIoU **0.0**" in ui.metrics.content.split("  \n")[2]
     # an evaluation result belongs to its dataset/sensor; a sensor without gt says so
-    ctx.eval_results["demo/rc_visard"] = [{"frame": "rc_visard/demo/00", "iou": 0.5, "f1": 0.6}]
+    ctx.eval_results[eval_key("demo", "rc_visard", ui.input_size())] = [{"frame": "rc_visard/demo/00", "iou": 0.5,
+                                                                        "f1": 0.6}]
     ui._fill_worst()
     assert "mIoU **50.0**" in ui.eval_info.content
     ui.sensor.value = "middlebury"
