@@ -151,11 +151,23 @@ def load_strict(model: nn.Module, state_dict: dict[str, torch.Tensor], source: s
 def transfer_weights(model: nn.Module, state_dict: dict[str, torch.Tensor],
                      skip: tuple[str, ...] = ()) -> list[str]:
     """Fine-tuning across an architecture change: copy every tensor whose key and shape the model
-    shares (keys starting with a ``skip`` prefix excepted); returns the model keys left at their
-    initialisation. Never used to load weights for inference, which is always strict."""
+    shares (keys starting with a ``skip`` prefix excepted). A conv that gained input channels
+    (same key, more channels in dim 1) keeps its old ones and gets zero weights on the new ones, so
+    it computes what it did until training uses the new inputs. Returns the model keys left at
+    their initialisation. Never used to load weights for inference, which is always strict."""
     own = model.state_dict()
-    take = {k: v for k, v in state_dict.items()
-            if k in own and tuple(v.shape) == tuple(own[k].shape) and not k.startswith(skip)}
+    take = {}
+    for k, v in state_dict.items():
+        if k not in own or k.startswith(skip):
+            continue
+        mine = own[k]
+        if tuple(v.shape) == tuple(mine.shape):
+            take[k] = v
+        elif (v.dim() == 4 and mine.dim() == 4 and v.shape[0] == mine.shape[0] and v.shape[2:] == mine.shape[2:]
+              and v.shape[1] < mine.shape[1]):
+            grown = torch.zeros_like(mine)
+            grown[:, :v.shape[1]] = v
+            take[k] = grown
     model.load_state_dict(take, strict=False)
     return [k for k in own if k not in take]
 

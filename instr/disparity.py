@@ -46,26 +46,54 @@ class CostVolumeReadout(nn.Module):
         return (p * disps[None, :, None, None]).sum(1, keepdim=True)
 
 
+def warp_right(right: Tensor, disp_px: Tensor) -> Tensor:
+    """The right view seen from the left: out(x) = right(x - d(x)), bilinear, zero outside.
+
+    right (B, C, H, W); disp_px (B, 1, H, W) disparity in pixels of this resolution -> (B, C, H, W).
+    """
+    b, _, h, w = right.shape
+    xs = torch.arange(w, device=right.device, dtype=right.dtype).view(1, 1, w)
+    ys = torch.arange(h, device=right.device, dtype=right.dtype).view(1, h, 1)
+    gx = (xs - disp_px[:, 0] + 0.5) * (2.0 / w) - 1.0  # pixel centres, align_corners=False
+    gy = ((ys + 0.5) * (2.0 / h) - 1.0).expand(b, h, w)
+    grid = torch.stack([gx, gy], -1)
+    return F.grid_sample(right, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+
+
 class DisparityRefinement(nn.Module):
     """One StereoNet refinement stage: bilinear x2 (or to the image's size), then a residual from
-    dilated residual convs over [disparity / 64, image]. The output conv starts at zero, so a new
-    stage first passes the upsampled disparity through unchanged.
+    dilated residual convs over [disparity / 64, image] and, with ``warp``, the photometric error
+    [image - right view warped by the upsampled disparity] (iResNet, Liang et al. 2018): the stage
+    then sees where the current estimate fails to match at its resolution, which the image alone
+    cannot tell it. The output conv starts at zero, so a new stage first passes the upsampled
+    disparity through unchanged; the error's input weights start at zero too (``grow_inputs``).
 
-    forward(disp (B, 1, h, w), image (B, 3, H, W)) -> (B, 1, H, W).
+    forward(disp (B, 1, h, w), image (B, 3, H, W), right (B, 3, H, W) | None, px_per_unit (B,) |
+    float) -> (B, 1, H, W). px_per_unit turns disparity units into pixels of this resolution.
     """
 
-    def __init__(self, width: int, dilations: tuple[int, ...] = (1, 2, 4, 1), residual_scale: float = 8.0):
+    def __init__(self, width: int, dilations: tuple[int, ...] = (1, 2, 4, 1), residual_scale: float = 8.0,
+                 warp: bool = False):
         super().__init__()
-        self.inp = nn.Conv2d(4, width, 3, padding=1)
+        self.warp = warp
+        self.inp = nn.Conv2d(7 if warp else 4, width, 3, padding=1)
         self.blocks = nn.ModuleList(nn.Conv2d(width, width, 3, padding=d, dilation=d) for d in dilations)
         self.out = nn.Conv2d(width, 1, 3, padding=1)
         nn.init.zeros_(self.out.weight)
         nn.init.zeros_(self.out.bias)
         self.residual_scale = residual_scale
 
-    def forward(self, disp: Tensor, image: Tensor) -> Tensor:
+    def forward(self, disp: Tensor, image: Tensor, right: Tensor | None = None,
+                px_per_unit: Tensor | float = 1.0) -> Tensor:
         up = F.interpolate(disp, size=image.shape[-2:], mode="bilinear", align_corners=False)
-        x = F.leaky_relu(self.inp(torch.cat([up / 64.0, image], 1)), 0.2)
+        feats = [up / 64.0, image]
+        if self.warp:
+            if right is None:
+                raise ValueError("a warping refinement stage needs the right view")
+            # training passes per-sample ratios in float64 (the correlation's range arithmetic)
+            scale = px_per_unit.to(up.dtype).view(-1, 1, 1, 1) if isinstance(px_per_unit, Tensor) else px_per_unit
+            feats.append(image - warp_right(right, up * scale))
+        x = F.leaky_relu(self.inp(torch.cat(feats, 1)), 0.2)
         for conv in self.blocks:
             x = F.leaky_relu(x + conv(x), 0.2)
         return up + self.out(x) * self.residual_scale
@@ -87,7 +115,10 @@ class RefinedDisparity(nn.Module):
         self.readouts = nn.ModuleList(readouts)
         self.stages = nn.ModuleList(stages)
 
-    def forward(self, corrs: list[Tensor], head: Tensor, image: Tensor) -> tuple[Tensor, dict[str, Tensor]]:
+    def forward(self, corrs: list[Tensor], head: Tensor, image: Tensor, right: Tensor | None = None,
+                ratio: Tensor | float = 1.0) -> tuple[Tensor, dict[str, Tensor]]:
+        """right: the right view (B, 3, H, W), for warping stages; ratio: (B,) or scalar f*b /
+        (f_train*b_train), what turns the training camera's disparity into this camera's."""
         width = image.shape[-1]
         estimates = {f"corr{i + 1}": r(c, width) for i, (r, c) in enumerate(zip(self.readouts, corrs))}
         disp = estimates["corr1"] + head
@@ -96,5 +127,8 @@ class RefinedDisparity(nn.Module):
         for i, stage in enumerate(self.stages):
             k = 2 ** (n - 1 - i)
             guide = F.avg_pool2d(image, k) if k > 1 else image
-            disp = stage(disp, guide)
+            other = None if right is None or not stage.warp else F.avg_pool2d(right, k) if k > 1 else right
+            # disparity units are px at 640-px width of the training camera: x ratio for this
+            # camera, x guide width / 640 for this stage's pixels
+            disp = stage(disp, guide, other, ratio * (guide.shape[-1] / 640.0))
         return disp, estimates

@@ -150,7 +150,9 @@ class INSTR(nn.Module):
         disp = self.disp_decoder(mem, skips) * self.disparity_scale
         estimates: dict[str, Tensor] = {}
         if self.disparity is not None:  # always at the input resolution: the refinement is the upsampling
-            disp, estimates = self.disparity([corr1, corr2], disp, left)
+            # the cameras' f*b ratio, per sample or as adapted, for the stages that warp the right view
+            cam_ratio = d1 / self.corr_layer1.d_max_train
+            disp, estimates = self.disparity([corr1, corr2], disp, left, right, cam_ratio)
         elif full_res:
             disp = F.interpolate(disp, size=(h, w), mode="bilinear", align_corners=False)
         attention = [a.view(b, a.shape[1], q, th, tw) for a in out.attn]

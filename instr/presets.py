@@ -95,6 +95,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "corr_normalize": True,
         "match_kernel": 3,
         "disp_refine": [16, 8],
+        "refine_warp": True,  # the refinement also sees the right view warped by its input disparity
         # The size the predictor feeds by default (the network is fully convolutional but for the
         # sine position encoding, so any multiple of 16 runs; the stride-32 level rounds up). Trained at 192x256, it segments
         # better from a 240x320 view of a 480x640 pair: on rendered TRAINING-split frames
@@ -201,7 +202,7 @@ def build_model(preset: str | dict[str, Any] = "paper", corr_method: str | None 
     disparity = None
     if cfg.get("disp_refine"):
         readouts = [CostVolumeReadout(k["channels"], k["d_max"], s) for k, s in ((k1, 4), (k2, 8))]
-        stages = [DisparityRefinement(wd) for wd in cfg["disp_refine"]]
+        stages = [DisparityRefinement(wd, warp=cfg.get("refine_warp", False)) for wd in cfg["disp_refine"]]
         disparity = RefinedDisparity(readouts, stages)
         # the head adds a residual to the read-out: start it at zero
         nn.init.zeros_(disp_decoder.out_lay.weight)

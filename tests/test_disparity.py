@@ -49,6 +49,41 @@ def test_refined_disparity_reaches_input_resolution_and_names_its_estimates():
     assert torch.allclose(est["coarse"], est["corr1"])  # a zero head residual
 
 
+def test_warp_right_undoes_a_known_shift_and_the_stage_reads_it_in_the_right_units():
+    from instr.disparity import warp_right
+
+    torch.manual_seed(0)
+    left = torch.randn(2, 3, 16, 40)
+    right = torch.zeros_like(left)
+    right[..., :-5] = left[..., 5:]  # a scene 5 px away: left(x) = right(x - 5)
+    warped = warp_right(right, torch.full((2, 1, 16, 40), 5.0))
+    assert torch.allclose(warped[..., 5:], left[..., 5:], atol=1e-5)
+    assert torch.all(warped[..., :4] == 0)  # outside the right view
+    half = warp_right(right, torch.full((2, 1, 16, 40), 4.5))  # sub-pixel: the mean of two neighbours
+    assert torch.allclose(half[..., 6:-1], 0.5 * (left[..., 6:-1] + left[..., 7:]), atol=1e-5)
+    # a warping stage turns disparity units into its own pixels: 5 px at 40 px width is
+    # 80 units at 640 for ratio 1, and 40 units for a camera with twice the f*b
+    stage = DisparityRefinement(4, warp=True)
+    seen = {}
+    stage.inp.register_forward_hook(lambda m, i, o: seen.update(x=i[0]))
+    for units, ratio in ((80.0, 1.0), (40.0, torch.tensor([2.0, 2.0], dtype=torch.float64))):  # as in training
+        stage(torch.full((2, 1, 8, 20), units), left, right, ratio * 40 / 640)
+        assert torch.allclose(seen["x"][:, 4:, :, 5:], 0 * left[..., 5:], atol=1e-5)  # image - warped = 0
+
+
+def test_a_stage_that_gains_the_warp_input_starts_as_the_stage_it_was():
+    from instr.checkpoint import transfer_weights
+
+    torch.manual_seed(0)
+    old, new = DisparityRefinement(8), DisparityRefinement(8, warp=True)
+    with torch.no_grad():
+        old.out.weight.normal_()  # a trained stage, not the zero-initialised one
+    fresh = transfer_weights(new, old.state_dict())
+    assert fresh == [] and torch.all(new.inp.weight[:, 4:] == 0)
+    disp, image, right = torch.rand(1, 1, 6, 8) * 50, torch.randn(1, 3, 12, 16), torch.randn(1, 3, 12, 16)
+    assert torch.allclose(new(disp, image, right, 0.02), old(disp, image), atol=1e-6)
+
+
 def test_cosine_correlation_is_bounded():
     corr = SubpixelCorrelation(8, 4, 5, 4.0, normalize=True, match_kernel=3)
     out = corr(torch.randn(2, 8, 6, 10) * 100, torch.randn(2, 8, 6, 10) * 100)
