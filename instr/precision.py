@@ -46,12 +46,16 @@ def autocast(precision: str, device: str = "cpu") -> Iterator[None]:
 def cast_weights_bf16(model: torch.nn.Module) -> torch.nn.Module:
     """Store conv and linear weights in bf16, in place, for a model that only runs under bf16
     autocast: autocast would cast them on every call (the same values; 4% of the paper preset's
-    bf16 forward, measured interleaved). Norms and everything else stay fp32, and so does every
-    part that turns autocast off for itself (``runs_fp32 = True`` on the module)."""
+    bf16 forward, measured interleaved). That includes the axial attention's 1-d convs and the
+    attention input projections, which the transformer slices per call (54 casts of 256x256 per
+    paper forward). Norms and everything else stay fp32, and so does every part that turns
+    autocast off for itself (``runs_fp32 = True`` on the module)."""
     if getattr(model, "runs_fp32", False):
         return model
-    if isinstance(model, (torch.nn.Conv2d, torch.nn.Linear)):
+    if isinstance(model, (torch.nn.Conv1d, torch.nn.Conv2d, torch.nn.Linear)):
         return model.to(torch.bfloat16)
+    if isinstance(model, torch.nn.MultiheadAttention) and model.in_proj_weight is not None:
+        model.in_proj_weight.data = model.in_proj_weight.data.to(torch.bfloat16)
     for child in model.children():
         cast_weights_bf16(child)
     return model

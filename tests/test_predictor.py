@@ -113,8 +113,10 @@ def test_bf16_stores_weights_in_bf16_and_gives_what_autocast_alone_gives_up_to_r
     left, right = stereo_pair[:2]
     p = Predictor.load("lite", precision="bf16")
     fp32 = {id(m) for level in p.model.modules() if getattr(level, "runs_fp32", False) for m in level.modules()}
-    convs = [m for m in p.model.modules() if isinstance(m, torch.nn.Conv2d)]
+    convs = [m for m in p.model.modules() if isinstance(m, (torch.nn.Conv2d, torch.nn.Linear))]
     assert fp32 and all((m.weight.dtype == torch.float32) == (id(m) in fp32) for m in convs)
+    attn = [m for m in p.model.modules() if isinstance(m, torch.nn.MultiheadAttention)]
+    assert attn and all(m.in_proj_weight.dtype == torch.bfloat16 for m in attn)
     p.set_stereo_pair(left, right)
     ref = Predictor.load("lite")  # fp32 weights, run under the same autocast by hand
     x = [t.contiguous(memory_format=torch.channels_last) for t in p._pair]
