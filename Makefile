@@ -2,7 +2,7 @@
 VENV ?= .venv
 PY := $(VENV)/bin/python
 
-.PHONY: app test setup lint bench train train-stage1 eval
+.PHONY: app test setup lint bench train train-phase2 eval
 
 setup:
 	VENV=$(VENV) bash .ci/setup.sh
@@ -18,16 +18,16 @@ test:
 bench:
 	$(PY) benchmarks/bench_inference.py
 
-# Model training in the background (model card, "Training"). Stage 2, the current one: fine-tune at
+# Model training in the background (model card, "Training"). Phase 3, the current one: fine-tune at
 # 240x320 (the inference size) on a fresh 320x240 render (new scenes, seed 32) in $(CACHE)/runs/lite320,
-# from stage 1's last checkpoint or, on a machine without the cache, the shipped weights. A run
+# from phase 2's last checkpoint or, on a machine without the cache, the shipped weights. A run
 # resumes from its own checkpoint; renders resume too (--resume), so an interrupted `make train`
 # just runs again. Pre-rendered frames with fresh augmentation train 2x faster than rendering on
-# the fly here (benchmarks/bench_training.py). `make train-stage1` is the 192x256 run that came first.
+# the fly here (benchmarks/bench_training.py). `make train-phase2` is the 192x256 run before it.
 CACHE ?= $(HOME)/.cache/instr
-STAGE1_STEPS ?= 12000
-STAGE2_STEPS ?= 8000
-INIT2 = $(if $(wildcard $(CACHE)/runs/lite/last.pt),$(CACHE)/runs/lite/last.pt,assets/instr_lite.pt)
+PHASE2_STEPS ?= 12000
+PHASE3_STEPS ?= 8000
+INIT3 = $(if $(wildcard $(CACHE)/runs/lite/last.pt),$(CACHE)/runs/lite/last.pt,assets/instr_lite.pt)
 VAL_SET = test -d $(CACHE)/val/zed || ( $(VENV)/bin/instr render --out $(CACHE)/val --sensor rc_visard --surfaces 2 \
 	--frames-per-surface 12 --seed 900 --split val && $(VENV)/bin/instr render --out $(CACHE)/val --sensor zed \
 	--surfaces 2 --frames-per-surface 12 --seed 901 --split val )
@@ -37,19 +37,19 @@ train: setup
 	$(VAL_SET)
 	nohup nice sh -c '$(VENV)/bin/instr render --out $(CACHE)/trainset320 --random-cameras 48 --surfaces 1 \
 		--frames-per-surface 200 --width 320 --height 240 --seed 32 --split train --workers 1 --resume && \
-		$(VENV)/bin/instr train --preset lite --input-size 240x320 --out $(CACHE)/runs/lite320 --init $(INIT2) \
-		--data $(CACHE)/trainset320 --steps $(STAGE2_STEPS) --lr 2e-4 --seed 32 --threads 2 --workers 0 \
+		$(VENV)/bin/instr train --preset lite --input-size 240x320 --out $(CACHE)/runs/lite320 --init $(INIT3) \
+		--data $(CACHE)/trainset320 --steps $(PHASE3_STEPS) --lr 2e-4 --seed 32 --threads 2 --workers 0 \
 		--val-data $(CACHE)/val --val-every 500' >> $(CACHE)/runs/lite320/train.log 2>&1 & \
 		echo "rendering, then training in the background: tail -f $(CACHE)/runs/lite320/train.log"
 
-train-stage1: setup
+train-phase2: setup
 	$(VENV)/bin/pip install -q -e .[train]
 	mkdir -p $(CACHE)/runs/lite
 	$(VAL_SET)
 	test -f $(CACHE)/trainset/cam_47/surface_00/gt/199.png || $(VENV)/bin/instr render --out $(CACHE)/trainset \
 		--random-cameras 48 --surfaces 1 --frames-per-surface 200 --width 256 --height 192 --seed 31 --split train
 	nohup nice $(VENV)/bin/instr train --preset lite --out $(CACHE)/runs/lite --init assets/instr_lite.pt \
-		--data $(CACHE)/trainset --steps $(STAGE1_STEPS) --seed 31 --threads 2 --workers 0 --val-data $(CACHE)/val \
+		--data $(CACHE)/trainset --steps $(PHASE2_STEPS) --seed 31 --threads 2 --workers 0 --val-data $(CACHE)/val \
 		--val-every 500 >> $(CACHE)/runs/lite/train.log 2>&1 & echo "training in the background: tail -f $(CACHE)/runs/lite/train.log"
 
 # Score weights the way the model card does: `instr eval` at 480x640 on both validation sensors
