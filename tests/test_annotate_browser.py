@@ -181,7 +181,7 @@ def test_sigkill_loses_no_committed_edit(label_root, page, lite_checkpoint):
             proc.kill()
 
 
-def test_annotator_usability_in_browser(tmp_path, page, lite_checkpoint):
+def test_annotator_usability_in_browser(tmp_path, page):
     """Hints per tool, no hover tint over the image, a free id when the YCB id is taken, pre-labels
     accepted once, per-frame label names."""
     from app.annotate_panel import TOOL_HINTS
@@ -190,7 +190,8 @@ def test_annotator_usability_in_browser(tmp_path, page, lite_checkpoint):
 
     root = tmp_path / "labelled"
     shutil.copytree(DEMO / "rc_visard", root / "rc_visard")  # gt of frame 00 uses ids 1..6
-    with annotator(root, lite_checkpoint, page) as (ui, _):
+    # the shipped weights: random ones need not predict any instance to pre-label
+    with annotator(root, "lite", page) as (ui, _):
         wait_for(lambda: ui.s.session is not None, what="frame opened")
         for tool in ("polygon", "stereo fill", "brush"):
             ui.tool.value = tool
@@ -220,10 +221,12 @@ def test_annotator_usability_in_browser(tmp_path, page, lite_checkpoint):
         wait_for(lambda: ui.current.value.startswith("7:"), what="a free id")
         assert "YCB id 1 is already used" in ui.status.content and "id 7" in ui.status.content
         # INSTR pre-labels: "All" twice adds them once
-        assert ui.s.prelabels, "the test weights predict no instance to accept"
+        assert ui.s.prelabels, "the shipped weights predict no instance to accept on the demo frame"
         page.get_by_role("button", name="All").click()
         wait_for(lambda: "pre-labels:" in ui.status.content, what="pre-labels accepted")
         n = len(ui.doc.instances)
         page.get_by_role("button", name="All").click()
-        wait_for(lambda: "already accepted" in ui.status.content, what="second accept")
-        assert len(ui.doc.instances) == n and " 0 added" in ui.status.content
+        # (the first accept may already name some: pre-labels that match an instance of the gt)
+        wait_for(lambda: " 0 added" in ui.status.content and "already accepted" in ui.status.content,
+                 what="second accept")
+        assert len(ui.doc.instances) == n

@@ -48,7 +48,8 @@ def test_predict_recording(tmp_path, stereo_pair, lite_checkpoint):
     fmt = column(ent["/world/camera/instances"], "SegmentationImage:format").to_pylist()[0][0]
     assert fmt["width"] == 640 and fmt["height"] == 480
     tensor = column(ent["/attention/layer_0"], "Tensor:data").to_pylist()[0][0]
-    assert tensor["names"] == ["query", "height", "width"] and tensor["shape"] == [15, 6, 8]
+    # the token grid of lite's default 240x320 input: 8x10 tokens of 32 px
+    assert tensor["names"] == ["query", "height", "width"] and tensor["shape"] == [15, 8, 10]
     seg = np.array(column(ent["/world/camera/instances"], "SegmentationImage:buffer").to_pylist()[0][0])
     assert seg.size == 480 * 640 and seg.max() <= 15
     ctx = column(ent["/world"], "AnnotationContext:context").to_pylist()[0][0]
