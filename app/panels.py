@@ -9,12 +9,12 @@ import viser
 from instr.camera import CAMERA_PRESETS, Camera, CameraError
 from instr.correlation import max_disparity_for
 from instr.image_io import ImageError, decode_image
-from instr.presets import parse_size
+from instr.presets import format_size, parse_size
 from instr.sgbm import sgbm_disparity
 
 from . import compose
 from .scene_view import DisplaySettings, refresh, show_mode
-from .state import AppContext, ClientState, FrameInput, eval_key, size_text
+from .state import AppContext, ClientState, FrameInput, eval_key
 
 
 def notify_error(client: viser.ClientHandle, title: str, exc: BaseException) -> None:
@@ -55,7 +55,7 @@ class TabUI:
             self.baseline = gui.add_number("baseline (m)", 0.065, min=1e-4, step=0.0001)
             apply_cam = gui.add_button("Apply and re-run")
             self.adapt_info = gui.add_markdown("")
-            sizes = [size_text(sz) for sz in ctx.service.input_sizes]
+            sizes = [format_size(sz) for sz in ctx.service.input_sizes]
             self.net_size = gui.add_dropdown("Network input", sizes, initial_value=sizes[0],
                                              disabled=len(sizes) == 1)
             gui.add_markdown(f"The pair is resized to this for the network; {sizes[0]} is these weights' "
@@ -288,7 +288,7 @@ class TabUI:
         s = self.settings()
         inst = b.instances(s.score_threshold, s.layer)
         ious = compose.matched_ious(inst, fr.gt) if fr.gt is not None else {}
-        net = size_text(b.logits.shape[-2:])  # the network's input size
+        net = format_size(b.logits.shape[-2:])  # the network's input size
         lines = [f"**{fr.label}** · {len(inst.scores)} instances · {b.latency_ms:.0f} ms at {net}"]
         if fr.gt is not None:
             sc = b.frame_scores(fr.gt, s.layer)

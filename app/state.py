@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from instr.camera import Camera
+from instr.presets import format_size
 from instr.stios import StiosDataset
 
 from .inference import ModelService, PredictionBundle
@@ -41,13 +42,9 @@ class ClientState:
     shown: dict[str, np.ndarray] = field(default_factory=dict)  # 2-D panel name -> image sent to the browser
 
 
-def size_text(size: tuple[int, int]) -> str:
-    return f"{size[0]}x{size[1]}"
-
-
 def eval_key(dataset: str, sensor: str, input_size: tuple[int, int]) -> str:
     """Where an evaluation's rows are kept: one result per dataset, sensor and network input."""
-    return f"{dataset}/{sensor} at {size_text(input_size)}"
+    return f"{dataset}/{sensor} at {format_size(input_size)}"
 
 
 @dataclass

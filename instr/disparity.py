@@ -66,7 +66,8 @@ class DisparityRefinement(nn.Module):
     [image - right view warped by the upsampled disparity] (iResNet, Liang et al. 2018): the stage
     then sees where the current estimate fails to match at its resolution, which the image alone
     cannot tell it. The output conv starts at zero, so a new stage first passes the upsampled
-    disparity through unchanged; the error's input weights start at zero too (``grow_inputs``).
+    disparity through unchanged; fine-tuned from a stage without the error, its input weights
+    start at zero too (``checkpoint.transfer_weights`` grows a conv's inputs).
 
     forward(disp (B, 1, h, w), image (B, 3, H, W), right (B, 3, H, W) | None, px_per_unit (B,) |
     float) -> (B, 1, H, W). px_per_unit turns disparity units into pixels of this resolution.

@@ -15,6 +15,7 @@ from tqdm import tqdm
 from .baseline import PlaneBaseline, classical_instances
 from .metrics import disparity_errors, false_instances, gt_masks, stios_scores, table_flatness, xie_scores
 from .predictor import Predictor
+from .presets import format_size
 from .sgbm import sgbm_disparity
 from .stios import StiosDataset, StiosError
 
@@ -151,5 +152,5 @@ def format_table(res: dict) -> str:
                  f"{d.get('sgbm_table_rms_mm', float('nan')):.1f} mm  |  instances {res['num_pred']:.1f} for "
                  f"{res['num_gt']:.1f} objects, not an object {res.get('num_false', float('nan')):.2f} per frame")
     if "input_size" in res:
-        lines.append(f"network input {res['input_size'][0]}x{res['input_size'][1]}")
+        lines.append(f"network input {format_size(res['input_size'])}")
     return "\n".join(lines)

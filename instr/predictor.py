@@ -84,7 +84,7 @@ class Predictor:
             cast_weights_bf16(self.model)  # it only runs under bf16 autocast from here on
         self.fused = fuse
         self.name = name
-        self.input_size = inference_size(config, input_size)
+        self.set_input_size(input_size)
         self.lock = threading.Lock()
         self._out: INSTROutput | None = None
         self._left: np.ndarray | None = None

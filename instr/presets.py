@@ -97,8 +97,8 @@ PRESETS: dict[str, dict[str, Any]] = {
         "disp_refine": [16, 8],
         "refine_warp": True,  # the refinement also sees the right view warped by its input disparity
         # The size the predictor feeds by default (the network is fully convolutional but for the
-        # sine position encoding, so any multiple of 16 runs; the stride-32 level rounds up). Trained at 192x256, it segments
-        # better from a 240x320 view of a 480x640 pair: on rendered TRAINING-split frames
+        # sine position encoding, so any multiple of 16 runs; the stride-32 level rounds up).
+        # Trained at 192x256, it segments better from a 240x320 view of a 480x640 pair: on rendered TRAINING-split frames
         # (benchmarks/tune_resolution.py) mIoU 64.5 -> 67.1, boundary F 40.1 -> 47.1, disparity
         # EPE unchanged, for ~1.5x the compute. 192x256 stays the fast choice (--input-size).
         "infer_size": [240, 320],
@@ -115,12 +115,17 @@ def get_config(preset: str | dict[str, Any]) -> dict[str, Any]:
     return copy.deepcopy(PRESETS[preset])
 
 
+def _fixed_size(config: dict[str, Any]) -> bool:
+    """An axial-attention network runs at one size only (its relative-position tables)."""
+    return config.get("deep", {}).get("type") == "axial"
+
+
 def inference_size(config: dict[str, Any], requested: tuple[int, int] | None = None) -> tuple[int, int]:
     """The (H, W) a predictor resizes pairs to: ``requested``, else the config's ``infer_size``, else
     (checkpoints from before that key) the named preset's current one, else the training size.
     Raises ValueError for a size this network cannot take."""
     train = (int(config["input_size"][0]), int(config["input_size"][1]))
-    fixed = config.get("deep", {}).get("type") == "axial"  # relative-position tables of one size
+    fixed = _fixed_size(config)
     if requested is None:
         default = config.get("infer_size") or PRESETS.get(str(config.get("preset")), {}).get("infer_size")
         requested = train if fixed or not default else (int(default[0]), int(default[1]))
@@ -139,9 +144,14 @@ INPUT_SIZE_CHOICES = [(192, 256), (240, 320), (288, 384)]
 def input_size_choices(config: dict[str, Any]) -> list[tuple[int, int]]:
     """The sizes a model may be run at, its default first (just the one for a fixed-size network)."""
     default = inference_size(config)
-    if config.get("deep", {}).get("type") == "axial":
+    if _fixed_size(config):
         return [default]
     return [default, *(s for s in INPUT_SIZE_CHOICES if s != default)]
+
+
+def format_size(size: tuple[int, int]) -> str:
+    """(240, 320) -> '240x320', the form ``parse_size`` reads."""
+    return f"{size[0]}x{size[1]}"
 
 
 def parse_size(text: str) -> tuple[int, int]:
