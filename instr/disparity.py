@@ -94,9 +94,9 @@ class DisparityRefinement(nn.Module):
             # training passes per-sample ratios in float64 (the correlation's range arithmetic)
             scale = px_per_unit.to(up.dtype).view(-1, 1, 1, 1) if isinstance(px_per_unit, Tensor) else px_per_unit
             feats.append(image - warp_right(right, up * scale))
-        x = F.leaky_relu(self.inp(torch.cat(feats, 1)), 0.2)
+        x = F.leaky_relu_(self.inp(torch.cat(feats, 1)), 0.2)
         for conv in self.blocks:
-            x = F.leaky_relu(x + conv(x), 0.2)
+            x = F.leaky_relu_(x + conv(x), 0.2)
         return up + self.out(x) * self.residual_scale
 
 

@@ -61,8 +61,8 @@ class MBConv(nn.Module):
         _fuse(self, pairs)
 
     def forward(self, x: Tensor) -> Tensor:
-        y = nn.functional.relu6(self._bn0(self._expand_conv(x))) if self.has_expand else x
-        y = nn.functional.relu6(self._bn1(self._depthwise_conv(y)))
+        y = nn.functional.relu6(self._bn0(self._expand_conv(x)), inplace=True) if self.has_expand else x
+        y = nn.functional.relu6(self._bn1(self._depthwise_conv(y)), inplace=True)
         y = self._bn2(self._project_conv(y))
         return y + x if self.residual else y
 
@@ -100,7 +100,7 @@ class EfficientLevel(nn.Module):
 
     def _levels(self, x: Tensor) -> Tensor:
         if self.stem:
-            x = nn.functional.relu6(self._bn0(self._conv_stem(x)))
+            x = nn.functional.relu6(self._bn0(self._conv_stem(x)), inplace=True)
         for block in self._blocks:
             x = block(x)
         return x

@@ -54,9 +54,9 @@ class FPNDecoder(nn.Module):
         return (skip[:, None] + up.view(b, reps, *up.shape[1:])).view(up.shape)
 
     def forward(self, x: Tensor, skips: list[Tensor]) -> Tensor:
-        x = F.relu(self.gn1(self.lay1(x)))
-        x = F.relu(self.gn2(self.lay2(x)))
-        x = F.relu(self.gn3(self.lay3(self._merge(self.adapter1(skips[0]), x))))
-        x = F.relu(self.gn4(self.lay4(self._merge(self.adapter2(skips[1]), x))))
-        x = F.relu(self.gn5(self.lay5(self._merge(self.adapter3(skips[2]), x))))
+        x = F.relu_(self.gn1(self.lay1(x)))
+        x = F.relu_(self.gn2(self.lay2(x)))
+        x = F.relu_(self.gn3(self.lay3(self._merge(self.adapter1(skips[0]), x))))
+        x = F.relu_(self.gn4(self.lay4(self._merge(self.adapter2(skips[1]), x))))
+        x = F.relu_(self.gn5(self.lay5(self._merge(self.adapter3(skips[2]), x))))
         return self.out_lay(x)

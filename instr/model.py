@@ -32,7 +32,7 @@ class CorrReduction(nn.Module):
         self.norm = nn.BatchNorm2d(cout)
 
     def forward(self, x: Tensor) -> Tensor:
-        return F.relu(self.norm(self.conv(x)))
+        return F.relu_(self.norm(self.conv(x)))
 
 
 class CorrInjection(nn.Module):
