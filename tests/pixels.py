@@ -164,6 +164,21 @@ def screenshot(page) -> np.ndarray:
     return cv2.cvtColor(cv2.imdecode(np.frombuffer(buf, np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
 
 
+def steady_screenshot(page, tries: int = 8, interval: float = 0.5, tol: float = 0.5) -> np.ndarray:
+    """The page once two screenshots ``interval`` s apart agree (mean absolute difference <= tol
+    grey levels): a view still re-aiming its camera or swapping a texture is not measured half-way."""
+    import time
+
+    last = screenshot(page)
+    for _ in range(tries):
+        time.sleep(interval)
+        shot = screenshot(page)
+        if np.abs(shot.astype(np.int16) - last.astype(np.int16)).mean() <= tol:
+            return shot
+        last = shot
+    return last
+
+
 def dismiss_notifications(page) -> None:
     """Close viser's notifications (e.g. 'Software WebGL rendering detected') that cover the canvas."""
     for btn in page.locator(".mantine-Notification-closeButton").all():

@@ -22,7 +22,7 @@ from .pixels import (
     dismiss_notifications,
     find_marks,
     fit_image_to_screen,
-    screenshot,
+    steady_screenshot,
     to_screen,
     write_pattern_dataset,
 )
@@ -81,7 +81,7 @@ def test_every_panel_is_upright_and_in_view(pattern_app, browser, viewport, shap
         time.sleep(2.0)
         dismiss_notifications(page)
         time.sleep(1.0)
-        shot = screenshot(page)
+        shot = steady_screenshot(page)
         box = page.locator("canvas").first.bounding_box()
         panel_left = page.get_by_text("Dataset", exact=True).first.bounding_box()["x"] - 12
         planes = panel_layout(shape)
