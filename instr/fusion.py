@@ -49,6 +49,41 @@ def _fold_sequential(seq: nn.Sequential) -> None:
             seq._modules[b] = nn.Identity()
 
 
+class _InplaceBatchNorm:
+    """Eval-mode BatchNorm written over its input under inference mode: the same kernel and so the
+    same bits, without allocating an output (the paper preset's BN outputs reach 39 MB, and fresh
+    memory costs page faults: 1250 -> 1167 ms per paper fp32 pair, measured). Only for BNs whose
+    input is a temporary nobody reads again, which holds for every BN in INSTR's stages (each
+    follows a conv, a Conv1d or a cat); training and autograd take the ordinary path."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.training or not torch.is_inference_mode_enabled() or self.running_mean is None:
+            return super().forward(x)
+        empty = x.new_empty(0)
+        torch.ops.aten.native_batch_norm.out(x, self.weight, self.bias, self.running_mean, self.running_var,
+                                             False, 0.0, self.eps, out=x, save_mean=empty, save_invstd=empty)
+        return x
+
+
+class InplaceBatchNorm1d(_InplaceBatchNorm, nn.BatchNorm1d):
+    pass
+
+
+class InplaceBatchNorm2d(_InplaceBatchNorm, nn.BatchNorm2d):
+    pass
+
+
+def inplace_batchnorm(model: nn.Module) -> nn.Module:
+    """Every BatchNorm1d/2d of ``model`` becomes its in-place twin (same parameters and state_dict
+    keys, bit-identical outputs at inference); in place, returns the model. For the exact paths
+    that keep BatchNorm unfolded."""
+    twins = {nn.BatchNorm1d: InplaceBatchNorm1d, nn.BatchNorm2d: InplaceBatchNorm2d}
+    for m in model.modules():
+        if type(m) in twins:
+            m.__class__ = twins[type(m)]  # same attributes and buffers: only forward changes
+    return model
+
+
 @torch.no_grad()
 def fuse_for_inference(model: nn.Module) -> nn.Module:
     """Fold BatchNorm everywhere it follows a conv, in place; returns the model (eval mode)."""

@@ -19,7 +19,7 @@ from PIL import Image
 from .camera import Camera
 from .correlation import TRAIN_BASELINE, TRAIN_FOCAL
 from .edges import gray_guide, snap_logits
-from .fusion import fuse_for_inference
+from .fusion import fuse_for_inference, inplace_batchnorm
 from .image_io import ImageError, to_rgb_uint8
 from .model import INSTR, INSTROutput
 from .palette import instance_colors
@@ -80,6 +80,8 @@ class Predictor:
             fuse = not (config.get("preset") == "paper" and self.precision == "fp32")
         if fuse:
             fuse_for_inference(self.model)
+        else:
+            inplace_batchnorm(self.model)  # bit-identical, fewer allocations
         if self.precision == "bf16":
             cast_weights_bf16(self.model)  # it only runs under bf16 autocast from here on
         self.fused = fuse
