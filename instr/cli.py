@@ -108,6 +108,7 @@ def cmd_train(args: argparse.Namespace) -> int:
                         init=None if init == "none" else init if init == "imagenet" else Path(init), freeze=freeze,
                         backbone_lr_scale=recipe["backbone_lr_scale"] if args.backbone_lr_scale is None
                         else args.backbone_lr_scale,
+                        ema=recipe.get("ema", 0.0) if args.ema is None else args.ema,
                         device=args.device, threads=args.threads)
     path = train(opts)
     print(f"checkpoint: {path}")
@@ -143,7 +144,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    """Strip a training checkpoint to weights + config (what assets/ ships)."""
+    """Strip a training checkpoint to weights + config (what assets/ ships): its moving average of
+    the weights when the run kept one (``--raw``: the last step's)."""
     from .checkpoint import extract, safe_torch_load, save_checkpoint
     from .weights import load_model
 
@@ -151,8 +153,12 @@ def cmd_export(args: argparse.Namespace) -> int:
     raw = safe_torch_load(args.checkpoint)
     meta = {k: v for k, v in (extract(raw)[2] or {}).items() if k != "history"}
     meta["steps"] = int(raw.get("step", meta.get("steps", 0))) if isinstance(raw, dict) else 0
+    ema = raw.get("ema") if isinstance(raw, dict) and not args.raw else None
+    if ema is not None:  # the run's moving average of the weights is what it validated
+        model.load_state_dict(ema["weights"])
+        meta["ema"] = {"decay": float(ema["decay"]), "updates": int(ema["updates"])}
     save_checkpoint(args.out, model, config, meta)
-    print(f"wrote {args.out} ({meta['steps']} steps)")
+    print(f"wrote {args.out} ({meta['steps']} steps{', EMA weights' if ema is not None else ''})")
     return 0
 
 
@@ -207,6 +213,8 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--init", help="a checkpoint to fine-tune, 'imagenet' or 'none' (recipe: imagenet for lite)")
     tr.add_argument("--freeze", help="comma-separated modules kept fixed ('' for none; recipe: layer1,layer2 for lite)")
     tr.add_argument("--backbone-lr-scale", type=float, help="lr multiplier of layer1-4 (recipe: 0.3 for lite)")
+    tr.add_argument("--ema", type=float, metavar="DECAY",
+                    help="moving average of the weights that validation scores and export ships (0: none; recipe: 0.999 lite)")
     tr.add_argument("--device", default="cpu")
     tr.add_argument("--threads", type=int, default=0)
     tr.set_defaults(func=cmd_train)
@@ -220,6 +228,7 @@ def build_parser() -> argparse.ArgumentParser:
     ex = sub.add_parser("export-weights", help="strip a training checkpoint to shippable weights")
     ex.add_argument("checkpoint")
     ex.add_argument("out")
+    ex.add_argument("--raw", action="store_true", help="the last step's weights, not the run's moving average")
     ex.set_defaults(func=cmd_export)
 
     ev = sub.add_parser("eval", help="STIOS protocol on a STIOS-layout folder")

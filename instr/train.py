@@ -22,6 +22,7 @@ from .checkpoint import describe_mismatch, extract, load_strict, safe_torch_load
 from .criterion import SetCriterion
 from .data import RenderedStream, StiosTrainSet, training_disparity
 from .efficientnet import load_imagenet_backbone
+from .ema import WeightAverage
 from .metrics import stios_scores
 from .predictor import MEAN, STD, preprocess
 from .presets import build_model, get_config, inference_size
@@ -51,6 +52,7 @@ class TrainOptions:
     init: Path | str | None = None  # start from these weights (fine-tuning), or "imagenet" (lite preset)
     freeze: tuple[str, ...] = ()  # top-level modules kept fixed, BN included (e.g. layer1, layer2)
     backbone_lr_scale: float = 1.0  # lr multiplier of the trainable layer1-4 parameters
+    ema: float = 0.0  # decay of a moving average of the weights (instr/ema.py) that validation scores; 0: none
     device: str = "cpu"
     threads: int = 0
     progress: bool = True
@@ -59,9 +61,10 @@ class TrainOptions:
 # How each preset's shipped weights were trained; `instr train` fills in what the command line leaves
 # open, so `instr train --out runs/x` reproduces the recipe. "none" means from random weights.
 RECIPES: dict[str, dict] = {
-    "lite": {"init": "imagenet", "freeze": ("layer1", "layer2"), "backbone_lr_scale": 0.3, "disp_weight": 0.1},
-    "lite_scratch": {"init": "none", "freeze": (), "backbone_lr_scale": 1.0, "disp_weight": 0.1},
-    "paper": {"init": "none", "freeze": (), "backbone_lr_scale": 1.0, "disp_weight": 1.0},
+    "lite": {"init": "imagenet", "freeze": ("layer1", "layer2"), "backbone_lr_scale": 0.3, "disp_weight": 0.1,
+             "ema": 0.999},
+    "lite_scratch": {"init": "none", "freeze": (), "backbone_lr_scale": 1.0, "disp_weight": 0.1, "ema": 0.0},
+    "paper": {"init": "none", "freeze": (), "backbone_lr_scale": 1.0, "disp_weight": 1.0, "ema": 0.0},
 }
 
 
@@ -196,6 +199,7 @@ def train(opts: TrainOptions) -> Path:
     model = build_model(config).to(opts.device)
     optim = make_optimizer(model, opts)
     step, history, wall0 = 0, [], 0.0
+    ckpt: dict = {}
     if last.is_file():  # resume after an interruption
         ckpt = safe_torch_load(last)
         load_strict(model, extract(ckpt)[0], str(last))
@@ -212,6 +216,9 @@ def train(opts: TrainOptions) -> Path:
         load_imagenet_backbone(model, MEAN, STD)
     elif opts.init:
         init_weights(model, opts.init)
+    ema = WeightAverage(model, opts.ema) if opts.ema else None
+    if ema is not None and "ema" in ckpt:
+        ema.load_state_dict(ckpt["ema"])  # else (a run that had none) the average starts here
     # The last decoder layer's FFN and the final norm feed no output (as published): unused parameters.
     ddp = torch.nn.parallel.DistributedDataParallel(model, find_unused_parameters=True) if world > 1 else model
     criterion = SetCriterion(disp_weight=opts.disp_weight)
@@ -257,6 +264,8 @@ def train(opts: TrainOptions) -> Path:
         terms.total.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
         optim.step()
+        if ema is not None:
+            ema.update(model)
         step += 1
         seen += dev["left"].shape[0] * world
         rec = {"step": step, "loss": terms.total.item(), "mask": terms.mask.item(), "disp": terms.disparity.item(),
@@ -265,7 +274,8 @@ def train(opts: TrainOptions) -> Path:
         bar.set_postfix(loss=f"{rec['loss']:.3f}", mask=f"{rec['mask']:.3f}", disp=f"{rec['disp']:.3f}")
         bar.update()
         if rank == 0 and opts.val_data and (step % opts.val_every == 0 or step == opts.steps):
-            rec.update({f"val_{k}": v for k, v in validate(model, opts.val_data, size, opts.val_frames).items()})
+            scored = model if ema is None else ema.averaged_copy(model)
+            rec.update({f"val_{k}": v for k, v in validate(scored, opts.val_data, size, opts.val_frames).items()})
             tqdm.write(f"step {step}: val mIoU {rec['val_miou']:.1f} F1 {rec['val_f1']:.1f} "
                        f"EPE {rec.get('val_epe', float('nan')):.2f}")
         history.append(rec)
@@ -275,7 +285,10 @@ def train(opts: TrainOptions) -> Path:
             saved_at = time.time()
             meta = {"history": history[-2000:], "steps": step, "batch_size": opts.batch_size * world,
                     "world_size": world, "wall_s": rec["wall_s"]}
-            save_checkpoint(last, model, config, meta, {"optimizer": optim.state_dict(), "step": step})
+            extra = {"optimizer": optim.state_dict(), "step": step}
+            if ema is not None:
+                extra["ema"] = ema.state_dict()
+            save_checkpoint(last, model, config, meta, extra)
             append_log(out / "log.csv", unlogged)  # after the checkpoint: a resume truncates to it
             unlogged = []
     bar.close()
