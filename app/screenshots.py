@@ -1,4 +1,4 @@
-"""Regenerate the README screenshots: the app's 2-D and 3-D views and the annotator on the bundled demo,
+"""Regenerate the README screenshots: the app's 2-D and 3-D views (front and side) and the annotator on the bundled demo,
 in headless Chromium (needs the test extras: playwright and Debian's chromium).
 
     python -m app.screenshots assets/screenshots
@@ -12,6 +12,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 from instr.predictor import Predictor
 from instr.stios import StiosDataset
@@ -70,6 +72,15 @@ def main(argv: list[str] | None = None) -> int:
         ui.cloud_colors.value = "instances"
         _settle(page)
         page.screenshot(path=str(args.out / "app_3d.png"))
+        # the same cloud from the side (camera to the right of the scene, looking along -x), beside
+        # the ground-truth cloud in yellow: how flat the table is and how far objects stand out
+        ui.reference_cloud.value = "gt"
+        depth = float(np.median(ui.state.bundle.depth[ui.state.bundle.depth > 0]))
+        ui.client.camera.up_direction = (0.0, 1.0, 0.0)
+        ui.client.camera.position = (1.1 * depth, 0.0, -depth)
+        ui.client.camera.look_at = (0.0, 0.0, -depth)
+        _settle(page)
+        page.screenshot(path=str(args.out / "app_3d_side.png"))
         page.close()
         server.stop()
         # the annotator on a copy of the demo scenes (labels of frame 00 shown)
@@ -86,7 +97,7 @@ def main(argv: list[str] | None = None) -> int:
             ui.close()
         server.stop()
         browser.close()
-    print(f"wrote {args.out}/app_2d.png, app_3d.png, annotator.png")
+    print(f"wrote {args.out}/app_2d.png, app_3d.png, app_3d_side.png, annotator.png")
     return 0
 
 

@@ -109,6 +109,8 @@ def cmd_train(args: argparse.Namespace) -> int:
                         backbone_lr_scale=recipe["backbone_lr_scale"] if args.backbone_lr_scale is None
                         else args.backbone_lr_scale,
                         ema=recipe.get("ema", 0.0) if args.ema is None else args.ema,
+                        object_disp_weight=recipe.get("object_disp_weight", 1.0) if args.object_disp_weight is None
+                        else args.object_disp_weight,
                         device=args.device, threads=args.threads)
     path = train(opts)
     print(f"checkpoint: {path}")
@@ -213,6 +215,8 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--init", help="a checkpoint to fine-tune, 'imagenet' or 'none' (recipe: imagenet for lite)")
     tr.add_argument("--freeze", help="comma-separated modules kept fixed ('' for none; recipe: layer1,layer2 for lite)")
     tr.add_argument("--backbone-lr-scale", type=float, help="lr multiplier of layer1-4 (recipe: 0.3 for lite)")
+    tr.add_argument("--object-disp-weight", type=float, metavar="W",
+                    help="weight of object pixels in the disparity loss, background 1 (recipe: 4 lite, 1 paper)")
     tr.add_argument("--ema", type=float, metavar="DECAY",
                     help="moving average of the weights that validation scores and export ships (0: none; recipe: 0.999 lite)")
     tr.add_argument("--device", default="cpu")

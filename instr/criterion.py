@@ -48,14 +48,18 @@ class LossTerms:
 ESTIMATE_WEIGHTS = {"corr1": 0.5, "corr2": 0.25, "coarse": 0.5}
 
 
-def disparity_loss(pred: Tensor, gt: Tensor) -> Tensor:
-    """Huber (beta 1 px) over pixels with valid depth; pred is resized to gt's size first."""
+def disparity_loss(pred: Tensor, gt: Tensor, weight: Tensor | None = None) -> Tensor:
+    """Huber (beta 1 px) over pixels with valid depth; pred is resized to gt's size first.
+    weight: optional (B, 1, H, W) per-pixel weights (a weighted mean over the valid pixels)."""
     if pred.shape[-2:] != gt.shape[-2:]:
         pred = F.interpolate(pred, size=gt.shape[-2:], mode="bilinear", align_corners=False)
     valid = gt > 0
     if not valid.any():
         return pred.sum() * 0
-    return F.smooth_l1_loss(pred.float()[valid], gt[valid], beta=1.0)
+    if weight is None:
+        return F.smooth_l1_loss(pred.float()[valid], gt[valid], beta=1.0)
+    w = weight[valid]
+    return (F.smooth_l1_loss(pred.float()[valid], gt[valid], beta=1.0, reduction="none") * w).sum() / w.sum()
 
 
 class SetCriterion(torch.nn.Module):
@@ -63,9 +67,15 @@ class SetCriterion(torch.nn.Module):
     estimates {name: (B, 1, h, w)} optional)."""
 
     def __init__(self, gamma: float = 0.2, pos_weight: float = 1.0, neg_weight: float = 1.0,
-                 disp_weight: float = 1.0, estimate_weights: dict[str, float] | None = None):
+                 disp_weight: float = 1.0, estimate_weights: dict[str, float] | None = None,
+                 object_disp_weight: float = 1.0):
+        """object_disp_weight: how much an object pixel counts in the disparity loss against a
+        background one (1: all alike, as published). Objects cover ~10-15% of a table-top frame,
+        so with equal weights the loss is mostly the table, and the lite model learned to pull
+        objects towards it (their disparity ~4% low on training frames, the table's within 1%)."""
         super().__init__()
         self.gamma, self.pos_weight, self.neg_weight, self.disp_weight = gamma, pos_weight, neg_weight, disp_weight
+        self.object_disp_weight = object_disp_weight
         self.estimate_weights = estimate_weights if estimate_weights is not None else ESTIMATE_WEIGHTS
 
     def layer_loss(self, probs: Tensor, targets: list[Tensor]) -> Tensor:
@@ -100,8 +110,14 @@ class SetCriterion(torch.nn.Module):
         probs = torch.sigmoid(logits.float()).flatten(3)  # (B, L, Q, P)
         per_layer = [self.layer_loss(probs[:, i], targets) for i in range(n_layers)]
         mask = torch.stack(per_layer).sum()
-        disp = disparity_loss(disp_pred, disp_gt)
+        weight = None
+        if self.object_disp_weight != 1.0:
+            obj = (segmap > 0).unsqueeze(1)
+            if obj.shape[-2:] != disp_gt.shape[-2:]:
+                obj = F.interpolate(obj.float(), size=disp_gt.shape[-2:], mode="nearest") > 0
+            weight = 1.0 + (self.object_disp_weight - 1.0) * obj.float()
+        disp = disparity_loss(disp_pred, disp_gt, weight)
         for name, est in (estimates or {}).items():
-            disp = disp + self.estimate_weights.get(name, 0.0) * disparity_loss(est, disp_gt)
+            disp = disp + self.estimate_weights.get(name, 0.0) * disparity_loss(est, disp_gt, weight)
         total = mask + self.disp_weight * disp
         return LossTerms(total, mask, disp, [float(x.detach()) for x in per_layer])

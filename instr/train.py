@@ -52,6 +52,7 @@ class TrainOptions:
     init: Path | str | None = None  # start from these weights (fine-tuning), or "imagenet" (lite preset)
     freeze: tuple[str, ...] = ()  # top-level modules kept fixed, BN included (e.g. layer1, layer2)
     backbone_lr_scale: float = 1.0  # lr multiplier of the trainable layer1-4 parameters
+    object_disp_weight: float = 1.0  # an object pixel's weight in the disparity loss (background: 1)
     ema: float = 0.0  # decay of a moving average of the weights (instr/ema.py) that validation scores; 0: none
     device: str = "cpu"
     threads: int = 0
@@ -62,7 +63,7 @@ class TrainOptions:
 # open, so `instr train --out runs/x` reproduces the recipe. "none" means from random weights.
 RECIPES: dict[str, dict] = {
     "lite": {"init": "imagenet", "freeze": ("layer1", "layer2"), "backbone_lr_scale": 0.3, "disp_weight": 0.1,
-             "ema": 0.999},
+             "ema": 0.999, "object_disp_weight": 4.0},
     "lite_scratch": {"init": "none", "freeze": (), "backbone_lr_scale": 1.0, "disp_weight": 0.1, "ema": 0.0},
     "paper": {"init": "none", "freeze": (), "backbone_lr_scale": 1.0, "disp_weight": 1.0, "ema": 0.0},
 }
@@ -221,7 +222,7 @@ def train(opts: TrainOptions) -> Path:
         ema.load_state_dict(ckpt["ema"])  # else (a run that had none) the average starts here
     # The last decoder layer's FFN and the final norm feed no output (as published): unused parameters.
     ddp = torch.nn.parallel.DistributedDataParallel(model, find_unused_parameters=True) if world > 1 else model
-    criterion = SetCriterion(disp_weight=opts.disp_weight)
+    criterion = SetCriterion(disp_weight=opts.disp_weight, object_disp_weight=opts.object_disp_weight)
 
     if opts.data:
         # The data-stream position is the step: epoch = step // steps per epoch, the order within an

@@ -129,3 +129,18 @@ def test_resumed_epoch_continues_where_the_checkpoint_left_it():
     other = ResumableSampler(data, 1, 0, shuffle=True, seed=3)
     other.set_epoch(3)
     assert list(other) != order
+
+
+def test_object_pixels_can_weigh_more_in_the_disparity_loss():
+    seg = torch.zeros(1, 8, 8, dtype=torch.long)
+    seg[0, 2:4, 2:4] = 1  # 4 object pixels of 64
+    gt = torch.full((1, 1, 8, 8), 10.0)
+    off_on_objects = gt.clone()
+    off_on_objects[0, 0, 2:4, 2:4] += 3.0
+    logits = torch.zeros(1, 1, 2, 8, 8)
+    plain = SetCriterion(object_disp_weight=1.0)(logits, seg, off_on_objects, gt).disparity
+    heavy = SetCriterion(object_disp_weight=4.0)(logits, seg, off_on_objects, gt).disparity
+    # Huber(3) = 2.5 on 4 of 64 pixels: mean 0.156 unweighted; 4 x 4 / (60 + 16) of 2.5 weighted
+    assert float(plain) == pytest.approx(2.5 * 4 / 64)
+    assert float(heavy) == pytest.approx(2.5 * 16 / 76)
+    assert float(SetCriterion(object_disp_weight=4.0)(logits, seg, gt, gt).disparity) == 0.0
