@@ -48,12 +48,16 @@ class LossTerms:
 ESTIMATE_WEIGHTS = {"corr1": 0.5, "corr2": 0.25, "coarse": 0.5}
 
 
-def disparity_loss(pred: Tensor, gt: Tensor, weight: Tensor | None = None) -> Tensor:
+def disparity_loss(pred: Tensor, gt: Tensor, weight: Tensor | None = None,
+                   max_disparity: float | None = None) -> Tensor:
     """Huber (beta 1 px) over pixels with valid depth; pred is resized to gt's size first.
-    weight: optional (B, 1, H, W) per-pixel weights (a weighted mean over the valid pixels)."""
+    weight: optional (B, 1, H, W) per-pixel weights (a weighted mean over the valid pixels).
+    max_disparity: targets above it are left out (what the correlation cannot reach)."""
     if pred.shape[-2:] != gt.shape[-2:]:
         pred = F.interpolate(pred, size=gt.shape[-2:], mode="bilinear", align_corners=False)
     valid = gt > 0
+    if max_disparity is not None:
+        valid &= gt <= max_disparity
     if not valid.any():
         return pred.sum() * 0
     if weight is None:
@@ -68,14 +72,18 @@ class SetCriterion(torch.nn.Module):
 
     def __init__(self, gamma: float = 0.2, pos_weight: float = 1.0, neg_weight: float = 1.0,
                  disp_weight: float = 1.0, estimate_weights: dict[str, float] | None = None,
-                 object_disp_weight: float = 1.0):
+                 object_disp_weight: float = 1.0, max_disparity: float | None = None):
         """object_disp_weight: how much an object pixel counts in the disparity loss against a
         background one (1: all alike, as published). Objects cover ~10-15% of a table-top frame,
         so with equal weights the loss is mostly the table, and the lite model learned to pull
-        objects towards it (their disparity ~4% low on training frames, the table's within 1%)."""
+        objects towards it (their disparity ~4% low on training frames, the table's within 1%).
+        max_disparity: disparity targets above it count nowhere: the training passes the first
+        correlation level's reach (192 px at 640 for lite at 240x320). 5% of the object pixels of
+        the 240x320 training set lie beyond it (close cameras); their errors of 100+ px, which no
+        weight can fix, would otherwise dominate an object-weighted loss."""
         super().__init__()
         self.gamma, self.pos_weight, self.neg_weight, self.disp_weight = gamma, pos_weight, neg_weight, disp_weight
-        self.object_disp_weight = object_disp_weight
+        self.object_disp_weight, self.max_disparity = object_disp_weight, max_disparity
         self.estimate_weights = estimate_weights if estimate_weights is not None else ESTIMATE_WEIGHTS
 
     def layer_loss(self, probs: Tensor, targets: list[Tensor]) -> Tensor:
@@ -116,8 +124,8 @@ class SetCriterion(torch.nn.Module):
             if obj.shape[-2:] != disp_gt.shape[-2:]:
                 obj = F.interpolate(obj.float(), size=disp_gt.shape[-2:], mode="nearest") > 0
             weight = 1.0 + (self.object_disp_weight - 1.0) * obj.float()
-        disp = disparity_loss(disp_pred, disp_gt, weight)
+        disp = disparity_loss(disp_pred, disp_gt, weight, self.max_disparity)
         for name, est in (estimates or {}).items():
-            disp = disp + self.estimate_weights.get(name, 0.0) * disparity_loss(est, disp_gt, weight)
+            disp = disp + self.estimate_weights.get(name, 0.0) * disparity_loss(est, disp_gt, weight, self.max_disparity)
         total = mask + self.disp_weight * disp
         return LossTerms(total, mask, disp, [float(x.detach()) for x in per_layer])

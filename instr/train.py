@@ -148,6 +148,16 @@ def init_weights(model: torch.nn.Module, path: Path | str) -> list[str]:
     return fresh
 
 
+def disparity_reach(model: torch.nn.Module, input_width: int) -> float | None:
+    """How far (training-camera px at 640 width) a model with a correlation read-out can see: its
+    first level's searched range at this input width. None for the paper head (no read-out)."""
+    disparity = getattr(model, "disparity", None)
+    if disparity is None:
+        return None
+    first = disparity.readouts[0]
+    return first.d_max_train * first.stride * 640.0 / input_width
+
+
 BACKBONE = ("layer1", "layer2", "layer3", "layer4")
 
 
@@ -222,7 +232,8 @@ def train(opts: TrainOptions) -> Path:
         ema.load_state_dict(ckpt["ema"])  # else (a run that had none) the average starts here
     # The last decoder layer's FFN and the final norm feed no output (as published): unused parameters.
     ddp = torch.nn.parallel.DistributedDataParallel(model, find_unused_parameters=True) if world > 1 else model
-    criterion = SetCriterion(disp_weight=opts.disp_weight, object_disp_weight=opts.object_disp_weight)
+    criterion = SetCriterion(disp_weight=opts.disp_weight, object_disp_weight=opts.object_disp_weight,
+                             max_disparity=disparity_reach(model, size[1]))
 
     if opts.data:
         # The data-stream position is the step: epoch = step // steps per epoch, the order within an

@@ -144,3 +144,18 @@ def test_object_pixels_can_weigh_more_in_the_disparity_loss():
     assert float(plain) == pytest.approx(2.5 * 4 / 64)
     assert float(heavy) == pytest.approx(2.5 * 16 / 76)
     assert float(SetCriterion(object_disp_weight=4.0)(logits, seg, gt, gt).disparity) == 0.0
+
+
+def test_disparity_targets_beyond_the_reach_count_nowhere():
+    from instr.presets import build_model
+    from instr.train import disparity_reach
+
+    assert disparity_reach(build_model(get_config("lite")), 320) == pytest.approx(24 * 4 * 2)
+    assert disparity_reach(build_model(get_config("paper")), 640) is None
+    seg = torch.zeros(1, 4, 4, dtype=torch.long)
+    gt = torch.full((1, 1, 4, 4), 10.0)
+    gt[0, 0, 0, 0] = 250.0  # beyond a reach of 192: its error of 240 is not a loss
+    pred = torch.full((1, 1, 4, 4), 10.0)
+    logits = torch.zeros(1, 1, 2, 4, 4)
+    assert float(SetCriterion(max_disparity=192.0)(logits, seg, pred, gt).disparity) == 0.0
+    assert float(SetCriterion()(logits, seg, pred, gt).disparity) > 10
