@@ -183,8 +183,10 @@ def show_cloud(client: viser.ClientHandle, state: ClientState, s: DisplaySetting
     pts, pix = cam.backproject(depth, mask)
     if s.cloud_colors == "instances":
         inst = b.instances(s.score_threshold, s.layer)
-        ids = inst.instances.astype(np.int64)
-        colors = instance_colors(np.where(ids > 0, inst.query_ids[np.maximum(ids - 1, 0)] + 1, 0))
+        # id k -> query + 1, so a query keeps its colour across frames; 0 stays background (also
+        # when no instance passed the threshold)
+        to_query = np.concatenate([[0], inst.query_ids.astype(np.int64) + 1])
+        colors = instance_colors(to_query[inst.instances.astype(np.int64)])
         cols = np.where((inst.instances[pix[:, 0], pix[:, 1]] > 0)[:, None], colors[pix[:, 0], pix[:, 1]],
                         fr.left[pix[:, 0], pix[:, 1]] // 3)
     else:

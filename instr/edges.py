@@ -18,11 +18,13 @@ import torch.nn.functional as F
 from torch import Tensor
 
 # Chosen on 24 rendered training-split frames (never validation) with benchmarks/tune_edges.py, run
-# at half the input size as the predictor runs it: boundary F 22.7 -> 36.0 and mIoU 53.0 -> 56.0 with
-# the shipped lite weights; radius in pixels at 640-px width (``radius_for`` scales it to the size
-# filtered), eps in squared gray levels of [0, 1].
-DEFAULT_RADIUS = 16
-DEFAULT_EPS = 1e-4
+# at half the input size as the predictor runs it; radius in pixels at 640-px width (``radius_for``
+# scales it to the size filtered, the subsampled grid rounds it: 4-8 all give a 1-cell window there,
+# 12-16 a 2-cell one), eps in squared gray levels of [0, 1]. Re-chosen for the phase-3 step-5000
+# weights: no snapping 72.8 mIoU / 50.5 boundary F, radius 16 / eps 1e-4 (the previous choice)
+# 72.9 / 51.4, radius 8 / eps 1e-3 74.8 / 57.3 (radius 24: 68.3 / 45.0; eps 1e-2: 74.7 / 56.5).
+DEFAULT_RADIUS = 8
+DEFAULT_EPS = 1e-3
 DEFAULT_SUBSAMPLE = 4
 
 

@@ -103,12 +103,12 @@ def test_frame_scores_follow_the_protocol_and_are_memoised():
     assert b.frame_scores(gt2, 1)["iou"] == pytest.approx(1.0, abs=1e-6)
 
 
-def test_shown_instances_are_the_predictors_snapped_and_filtered_ones(lite_checkpoint):
+def test_shown_instances_are_the_predictors_snapped_and_filtered_ones():
     from instr.postprocess import default_min_area
 
     ds = StiosDataset(DEMO, "rc_visard")
     fr = ds.load(ds.frames[1])
-    service = ModelService(Predictor.load(lite_checkpoint))
+    service = ModelService(Predictor.load("lite"))  # the shipped weights: random ones need not find anything
     b = service.predict(fr.left, fr.right, fr.camera)
     p = service.predictor
     assert b.guide is not None and b.guide.shape == (240, 320)
@@ -116,7 +116,7 @@ def test_shown_instances_are_the_predictors_snapped_and_filtered_ones(lite_check
     assert np.array_equal(shown.instances, want.instances) and np.array_equal(shown.query_ids, want.query_ids)
     everything = p.instances(0.5, min_area=0)
     areas = np.bincount(shown.instances.ravel())[1:]
-    assert areas.min() >= default_min_area((480, 640)) and everything.instances.max() >= shown.instances.max()
+    assert len(areas) and areas.min() >= default_min_area((480, 640)) and everything.instances.max() >= shown.instances.max()
 
 
 def test_gallery_and_overlays_shapes(stereo_pair):

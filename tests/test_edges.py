@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from instr.edges import gray_guide, guided_filter, radius_for
+from instr.edges import DEFAULT_RADIUS, gray_guide, guided_filter, radius_for
 
 
 def _ramp_and_edge(h: int = 96, w: int = 160, edge: int = 80, centre: int = 90, width: float = 12.0):
@@ -55,7 +55,7 @@ def test_guide_and_radius_helpers():
     rgb[:, 32:] = 255
     g = gray_guide(rgb)
     assert g.shape == (48, 64) and float(g[0, 0]) == 0.0 and float(g[0, 63]) == 1.0
-    assert radius_for(640) == 16 and radius_for(1280) == 32 and radius_for(64) >= 1
+    assert radius_for(640) == DEFAULT_RADIUS and radius_for(1280) == 2 * DEFAULT_RADIUS and radius_for(64) >= 1
 
 
 def test_predictor_snaps_at_half_size_and_returns_full_size_outputs():
