@@ -108,8 +108,8 @@ def cmd_train(args: argparse.Namespace) -> int:
                         init=None if init == "none" else init if init == "imagenet" else Path(init), freeze=freeze,
                         backbone_lr_scale=recipe["backbone_lr_scale"] if args.backbone_lr_scale is None
                         else args.backbone_lr_scale,
-                        ema=recipe.get("ema", 0.0) if args.ema is None else args.ema,
-                        object_disp_weight=recipe.get("object_disp_weight", 1.0) if args.object_disp_weight is None
+                        ema=recipe["ema"] if args.ema is None else args.ema,
+                        object_disp_weight=recipe["object_disp_weight"] if args.object_disp_weight is None
                         else args.object_disp_weight,
                         device=args.device, threads=args.threads)
     path = train(opts)

@@ -64,8 +64,10 @@ class TrainOptions:
 RECIPES: dict[str, dict] = {
     "lite": {"init": "imagenet", "freeze": ("layer1", "layer2"), "backbone_lr_scale": 0.3, "disp_weight": 0.1,
              "ema": 0.999, "object_disp_weight": 4.0},
-    "lite_scratch": {"init": "none", "freeze": (), "backbone_lr_scale": 1.0, "disp_weight": 0.1, "ema": 0.0},
-    "paper": {"init": "none", "freeze": (), "backbone_lr_scale": 1.0, "disp_weight": 1.0, "ema": 0.0},
+    "lite_scratch": {"init": "none", "freeze": (), "backbone_lr_scale": 1.0, "disp_weight": 0.1,
+                     "ema": 0.0, "object_disp_weight": 1.0},
+    "paper": {"init": "none", "freeze": (), "backbone_lr_scale": 1.0, "disp_weight": 1.0,
+              "ema": 0.0, "object_disp_weight": 1.0},
 }
 
 
