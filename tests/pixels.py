@@ -4,6 +4,7 @@ pixels alone (not from the app's own geometry)."""
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -167,8 +168,6 @@ def screenshot(page) -> np.ndarray:
 def steady_screenshot(page, tries: int = 8, interval: float = 0.5, tol: float = 0.5) -> np.ndarray:
     """The page once two screenshots ``interval`` s apart agree (mean absolute difference <= tol
     grey levels): a view still re-aiming its camera or swapping a texture is not measured half-way."""
-    import time
-
     last = screenshot(page)
     for _ in range(tries):
         time.sleep(interval)
