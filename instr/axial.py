@@ -28,6 +28,16 @@ def _bn_affine(bn: nn.Module) -> tuple[Tensor, Tensor]:
     return a, bn.bias - bn.running_mean * a
 
 
+def _batchnorm_slice_(x: Tensor, bn: nn.Module, channels: slice) -> Tensor:
+    """Eval-mode ``bn`` restricted to ``channels``, written over x (N, C', ...) and returned: the
+    same kernel as the whole BN, so the same bits on those channels."""
+    empty = x.new_empty(0)
+    # Contiguous parameters: with strided ones ATen takes another kernel and rounds differently.
+    w, b, mean, var = (t[channels].contiguous() for t in (bn.weight, bn.bias, bn.running_mean, bn.running_var))
+    torch.ops.aten.native_batch_norm.out(x, w, b, mean, var, False, 0.0, bn.eps, out=x, save_mean=empty, save_invstd=empty)
+    return x
+
+
 class AxialAttention(nn.Module):
     """Position-sensitive self-attention along one axis.
 
@@ -86,6 +96,30 @@ class AxialAttention(nn.Module):
         self.bn_similarity, self.bn_output = nn.Identity(), nn.Identity()
         self.fused = True
 
+    def _published_inference(self, q: Tensor, k: Tensor, v: Tensor, q_emb: Tensor, k_emb: Tensor,
+                             v_emb: Tensor) -> Tensor:
+        """The published arithmetic bit for bit, without its concatenations: each of qk / qr / kr
+        gets its slice of bn_similarity written over it and the three are summed in the published
+        order; sv and sve get the even / odd channels of bn_output and are added. The same kernels
+        on the same values (the chaotic parity weights would show any rounding change), 2-3
+        tensors of the similarity's size fewer. (M, G, gp/2 | gp, L) inputs -> (M, planes, L)."""
+        g = self.groups
+        qk = torch.matmul(q.transpose(2, 3), k)
+        # contiguous: BatchNorm on a strided tensor takes another kernel (other bits); einsum may
+        # return a permuted view
+        qr = torch.einsum("bgci,cij->bgij", q, q_emb).contiguous()
+        kr = torch.einsum("bgci,cij->bgij", k, k_emb).transpose(2, 3).contiguous()
+        sim = _batchnorm_slice_(qk, self.bn_similarity, slice(0, g))
+        sim += _batchnorm_slice_(qr, self.bn_similarity, slice(g, 2 * g))
+        sim += _batchnorm_slice_(kr, self.bn_similarity, slice(2 * g, 3 * g))
+        sim = softmax_without_denormals(sim, 3)
+        m = sim.shape[0]
+        sv = torch.matmul(v, sim.transpose(2, 3)).reshape(m, self.planes, -1)
+        sve = torch.einsum("bgij,cij->bgci", sim, v_emb).contiguous().view(m, self.planes, -1)
+        out = _batchnorm_slice_(sv, self.bn_output, slice(0, None, 2))
+        out += _batchnorm_slice_(sve, self.bn_output, slice(1, None, 2))
+        return out
+
     def forward(self, x: Tensor) -> Tensor:
         n, c, h, w = x.shape
         # Fold the other axis into the batch: (N*W, C, H) for height, (N*H, C, W) for width.
@@ -108,6 +142,8 @@ class AxialAttention(nn.Module):
             sim = softmax_without_denormals(sim, 3)
             out = torch.matmul(v, sim.transpose(2, 3)) + torch.einsum("bgij,cij->bgci", sim, v_emb) * self.sve_scale
             out = out.view(nb, other, self.planes, length) + self.out_bias
+        elif not self.training and torch.is_inference_mode_enabled():
+            out = self._published_inference(q, k, v, q_emb, k_emb, v_emb).view(nb, other, self.planes, length)
         else:
             qk = torch.matmul(q.transpose(2, 3), k)  # (M, G, L, L): sum_c q[c,i] k[c,j]
             qr = torch.einsum("bgci,cij->bgij", q, q_emb)
