@@ -2,7 +2,8 @@
 
 ``fuse_for_inference`` folds every eval-mode BatchNorm into the conv in front of it (ResNet and
 axial stages, the correlation reduction, the EfficientNet levels), lets the axial attention fold
-its similarity and output BatchNorms (``AxialAttention.fuse_batchnorm``), and puts the ResNet
+its similarity and output BatchNorms (``AxialAttention.fuse_batchnorm``), correlates by blending
+integer shifts instead of the published grid_sample, and puts the ResNet
 stages' convs in channels-last layout (oneDNN's native one on CPU). Outputs agree with the unfused
 model up to float rounding (``tests/test_fusion.py``, per module with trained-looking statistics);
 the chaotic parity weights amplify that rounding past the parity tolerance, which is why the
@@ -18,6 +19,7 @@ from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 from .axial import AxialAttention, AxialBlock
 from .backbone import BasicBlock, Bottleneck
+from .correlation import SubpixelCorrelation
 from .disparity import DisparityRefinement
 from .efficientnet import EfficientLevel
 from .model import CorrReduction
@@ -97,6 +99,11 @@ def fuse_for_inference(model: nn.Module) -> nn.Module:
             fold_pairs(m, PAIRS[type(m)])
         elif isinstance(m, nn.Sequential):
             _fold_sequential(m)
+    # The published grid_sample correlation is kept only for bit-parity; blending integer shifts
+    # is the same function (tests/test_correlation.py) at a fraction of the cost.
+    for m in model.modules():
+        if isinstance(m, SubpixelCorrelation):
+            m.method = "shift"
     # oneDNN runs NCHW convs through a layout conversion each call. The EfficientNet levels switch
     # themselves in fuse_batchnorm; measured on the lite preset (interleaved, 25 runs), the
     # few-channel disparity refinement in channels-last takes the forward from 66 to 60 ms median.

@@ -56,7 +56,21 @@ def test_softmax_clamp_leaves_no_denormals_and_changes_nothing_visible():
     assert (p - ref).abs().max() < 1e-30
 
 
+def test_axial_inference_path_is_bit_identical_to_the_published_arithmetic():
+    """Under inference mode the unfolded attention skips its concatenations: not one bit may move
+    (the parity weights amplify any rounding change past their tolerance)."""
+    for att in (AxialAttention(64, 12, width=True), AxialAttention(64, 10), AxialAttention(64, 12, stride=2, width=True)):
+        att = _random_statistics(att)
+        x = torch.randn(2, 64, 10, 12) * 3
+        with torch.no_grad():
+            published = att(x)  # the concatenating path, as in training
+        with torch.inference_mode():
+            assert torch.equal(att(x), published)
+
+
 def test_paper_predictor_keeps_the_exact_path_in_fp32_and_folds_otherwise():
-    model = build_model("paper")
-    assert not Predictor(model, {"preset": "paper", "input_size": [480, 640]}).fused
+    exact = Predictor(build_model("paper"), {"preset": "paper", "input_size": [480, 640]})
+    assert not exact.fused and exact.model.corr_layer1.method == "grid"
+    fused = Predictor(build_model("paper"), {"preset": "paper", "input_size": [480, 640]}, precision="bf16")
+    assert fused.fused and fused.model.corr_layer1.method == fused.model.corr_layer2.method == "shift"
     assert Predictor(build_model("lite_scratch"), {"preset": "lite_scratch", "input_size": [192, 256]}).fused
