@@ -3,7 +3,8 @@
 ``fuse_for_inference`` folds every eval-mode BatchNorm into the conv in front of it (ResNet and
 axial stages, the correlation reduction, the EfficientNet levels), lets the axial attention fold
 its similarity and output BatchNorms (``AxialAttention.fuse_batchnorm``), correlates by blending
-integer shifts instead of the published grid_sample, and puts the ResNet
+integer shifts instead of the published grid_sample, runs each folded block's ReLUs and residual
+add inside its convs (``instr/pointwise.py``), and puts the ResNet
 stages' convs in channels-last layout (oneDNN's native one on CPU). Outputs agree with the unfused
 model up to float rounding (``tests/test_fusion.py``, per module with trained-looking statistics);
 the chaotic parity weights amplify that rounding past the parity tolerance, which is why the
@@ -23,6 +24,7 @@ from .correlation import SubpixelCorrelation
 from .disparity import DisparityRefinement
 from .efficientnet import EfficientLevel
 from .model import CorrReduction
+from .pointwise import fuse_pointwise
 
 # (conv, bn) attribute pairs per module type; BN becomes Identity after folding.
 PAIRS: dict[type, list[tuple[str, str]]] = {
@@ -110,4 +112,4 @@ def fuse_for_inference(model: nn.Module) -> nn.Module:
     for m in model.modules():
         if isinstance(m, (Bottleneck, BasicBlock, DisparityRefinement)):
             m.to(memory_format=torch.channels_last)
-    return model
+    return fuse_pointwise(model)

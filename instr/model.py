@@ -23,6 +23,15 @@ from .position_encoding import PositionEmbeddingSine
 from .transformer import Transformer, expand_attention
 
 
+def _like(t: Tensor, ref: Tensor) -> Tensor:
+    """t in ref's dtype and memory layout. For the skips [features, correlation]: under bf16
+    autocast the correlation comes out fp32 and NCHW beside channels-last bf16 features, and a
+    mixed cat would be converted again by each of the convs that read it (three for l2_cat)."""
+    fmt = torch.channels_last if ref.dim() == 4 and ref.is_contiguous(memory_format=torch.channels_last) \
+        and not ref.is_contiguous() else torch.contiguous_format
+    return t.to(ref.dtype).contiguous(memory_format=fmt)
+
+
 class CorrReduction(nn.Module):
     """1x1 conv (with bias) + BN + ReLU on l2_cat. (B, Cin, H, W) -> (B, Cout, H, W)."""
 
@@ -123,8 +132,8 @@ class INSTR(nn.Module):
         d2 = self.corr_layer2.d_max if ratio is None else ratio * self.corr_layer2.d_max_train
         corr1 = self.corr_layer1.forward_with(l1l, l1r, d1)
         corr2 = self.corr_layer2.forward_with(l2l, l2r, d2)
-        l1_cat = torch.cat([l1l, corr1], 1)
-        l2_cat = torch.cat([l2l, corr2], 1)
+        l1_cat = torch.cat([l1l, _like(corr1, l1l)], 1)
+        l2_cat = torch.cat([l2l, _like(corr2, l2l)], 1)
         x3 = self.layer3(self.corr_reduction(l2_cat))
         src = self.backbone_reduction(self.layer4(x3))
         th, tw = src.shape[-2:]

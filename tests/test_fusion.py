@@ -10,6 +10,7 @@ from torch import nn
 from instr.axial import AxialAttention, AxialBlock, softmax_without_denormals
 from instr.backbone import Bottleneck
 from instr.fusion import fuse_for_inference
+from instr.pointwise import TWINS
 from instr.predictor import Predictor
 from instr.presets import build_model
 
@@ -29,6 +30,8 @@ def _random_statistics(module: nn.Module) -> nn.Module:
 def _agree(module: nn.Module, x: torch.Tensor) -> float:
     module = _random_statistics(module)
     fused = fuse_for_inference(nn.Sequential(copy.deepcopy(module)))
+    if type(module) in TWINS:  # ReLUs and the residual add run as the convs' post-ops
+        assert type(fused[0]) is TWINS[type(module)]
     with torch.no_grad():
         a, b = module(x), fused(x)
     assert not any(isinstance(m, nn.modules.batchnorm._BatchNorm) for m in fused.modules())
