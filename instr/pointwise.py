@@ -19,6 +19,7 @@ from torch import Tensor, nn
 
 from .axial import AxialBlock
 from .backbone import BasicBlock, Bottleneck
+from .efficientnet import MBConv
 
 
 def _fusable(conv: nn.Conv2d, x: Tensor) -> bool:
@@ -26,19 +27,23 @@ def _fusable(conv: nn.Conv2d, x: Tensor) -> bool:
             and not isinstance(conv.padding, str) and not torch.is_grad_enabled())
 
 
-def conv_relu(conv: nn.Conv2d, x: Tensor) -> Tensor:
-    """relu(conv(x)). (B, Cin, H, W) -> (B, Cout, H', W') in x's memory format, conv's dtype."""
+def conv_relu(conv: nn.Conv2d, x: Tensor, cap: float | None = None) -> Tensor:
+    """relu(conv(x)), or relu6 style min(max(conv(x), 0), cap).
+    (B, Cin, H, W) -> (B, Cout, H', W') in x's memory format, conv's dtype."""
     if not _fusable(conv, x):
-        return F.relu_(conv(x))
+        y = conv(x)
+        return F.relu_(y) if cap is None else F.hardtanh_(y, 0.0, cap)
+    attr, scalars = ("relu", []) if cap is None else ("hardtanh", [0.0, cap])
     # The input takes the weights' dtype, as autocast would (bf16 weights run under bf16 autocast).
     return torch.ops.mkldnn._convolution_pointwise(x.to(conv.weight.dtype), conv.weight, conv.bias, conv.padding,
-                                                   conv.stride, conv.dilation, conv.groups, "relu", [], "")
+                                                   conv.stride, conv.dilation, conv.groups, attr, scalars, "")
 
 
-def conv_add_relu(conv: nn.Conv2d, x: Tensor, residual: Tensor) -> Tensor:
-    """relu(conv(x) + residual), residual shaped like the conv's output."""
+def conv_add_relu(conv: nn.Conv2d, x: Tensor, residual: Tensor, relu: bool = True) -> Tensor:
+    """relu(conv(x) + residual) (or without the ReLU), residual shaped like the conv's output."""
     if not _fusable(conv, x):
-        return F.relu_(conv(x) + residual)
+        y = conv(x) + residual
+        return F.relu_(y) if relu else y
     # One layout for both: the residual's, since the conv's input is the narrower tensor in every
     # block here (planes against 2 or 4 x planes), so converting it is the cheaper copy.
     cl = residual.is_contiguous(memory_format=torch.channels_last)
@@ -47,7 +52,7 @@ def conv_add_relu(conv: nn.Conv2d, x: Tensor, residual: Tensor) -> Tensor:
     residual = residual.to(conv.weight.dtype).contiguous(memory_format=fmt)
     return torch.ops.mkldnn._convolution_pointwise.binary(x, residual, conv.weight, conv.bias, conv.padding,
                                                           conv.stride, conv.dilation, conv.groups, "add", 1.0,
-                                                          "relu", [], "")
+                                                          "relu" if relu else None, [], "")
 
 
 class ConvReLU(nn.Module):
@@ -88,15 +93,28 @@ class PointwiseAxialBlock(AxialBlock):
         return conv_add_relu(self.conv_up, out, identity)
 
 
+class PointwiseMBConv(MBConv):
+    """A folded MBConv (its BatchNorms are Identity) with its ReLU6s and skip add fused."""
+
+    def forward(self, x: Tensor) -> Tensor:
+        y = conv_relu(self._expand_conv, x, cap=6.0) if self.has_expand else x
+        y = conv_relu(self._depthwise_conv, y, cap=6.0)
+        if self.residual:
+            return conv_add_relu(self._project_conv, y, x, relu=False)
+        return self._project_conv(y)
+
+
 TWINS: dict[type, type] = {Bottleneck: PointwiseBottleneck, BasicBlock: PointwiseBasicBlock,
-                           AxialBlock: PointwiseAxialBlock}
+                           AxialBlock: PointwiseAxialBlock, MBConv: PointwiseMBConv}
+FOLDED = {Bottleneck: ("bn1", "bn2"), BasicBlock: ("bn1", "bn2"), AxialBlock: ("bn1", "bn2"), MBConv: ("_bn1", "_bn2")}
 
 
 def fuse_pointwise(model: nn.Module) -> nn.Module:
     """Switch every folded block of ``model`` to its pointwise twin, and a folded stem's conv + ReLU
-    to ConvReLU; in place, returns the model. Call after the BatchNorms are folded."""
+    to ConvReLU; in place, returns the model. Call after the BatchNorms are folded. (The
+    EfficientNet stem's conv + ReLU6 stays as it is: 0.7 ms.)"""
     for m in list(model.modules()):
-        if type(m) in TWINS and all(isinstance(getattr(m, n), nn.Identity) for n in ("bn1", "bn2")):
+        if type(m) in TWINS and all(isinstance(getattr(m, n), nn.Identity) for n in FOLDED[type(m)]):
             m.__class__ = TWINS[type(m)]
         elif isinstance(m, nn.Sequential):
             names = list(m._modules)

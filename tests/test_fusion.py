@@ -9,8 +9,9 @@ from torch import nn
 
 from instr.axial import AxialAttention, AxialBlock, softmax_without_denormals
 from instr.backbone import Bottleneck
+from instr.efficientnet import EfficientLevel
 from instr.fusion import fuse_for_inference
-from instr.pointwise import TWINS
+from instr.pointwise import TWINS, PointwiseMBConv
 from instr.predictor import Predictor
 from instr.presets import build_model
 
@@ -49,6 +50,13 @@ def test_folded_blocks_compute_the_same_function():
     assert _agree(AxialBlock(64, 32, (10, 12), 2, down), torch.randn(2, 64, 10, 12)) < 1e-5
     down = nn.Sequential(nn.Conv2d(32, 64, 1, bias=False), nn.BatchNorm2d(64))
     assert _agree(Bottleneck(32, 16, downsample=down), torch.randn(2, 32, 9, 11)) < 1e-5
+
+
+def test_folded_efficientnet_level_computes_the_same_function():
+    level = EfficientLevel(1, 3)  # blocks 1-2: expansion, a stride-2 block and one with a skip
+    assert _agree(level, torch.randn(2, 16, 24, 32)) < 1e-5
+    fused = fuse_for_inference(copy.deepcopy(level))
+    assert all(type(b) is PointwiseMBConv for b in fused._blocks)
 
 
 def test_softmax_clamp_leaves_no_denormals_and_changes_nothing_visible():
