@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -125,7 +126,9 @@ def instances_from_logits(logits: Tensor, size: tuple[int, int], score_threshold
         work = tuple(guide.shape)
         margins = snap_logits(logits[keep], guide) - MASK_THRESHOLD
         scale = work[0] * work[1] / (size[0] * size[1])
-        inst = assign_pixels(margins, keep, scores[keep], work, int(min_area * scale), with_masks=False)
+        # rounded up: each work pixel becomes 1/scale pixels at ``size``, so a kept fragment stays
+        # >= min_area there (int() let a fragment of 38 half-size pixels through as 152 < 154)
+        inst = assign_pixels(margins, keep, scores[keep], work, math.ceil(min_area * scale), with_masks=False)
         return _resized(inst, size, with_masks)
     up = logits[keep]
     if keep.numel() and up.shape[-2:] != tuple(size):

@@ -102,6 +102,9 @@ def test_polygon_brush_undo_in_browser(label_root, page, lite_checkpoint):
         assert after_polygon[240, 320] == iid and (after_polygon == iid).sum() > 1000
         ui.tool.value = "brush"
         ui.size.value = 20
+        # The strokes cross the model's pre-labels (the demo's large disc), which the brush leaves
+        # alone by default: paint over them, so what lands does not depend on the shipped weights.
+        ui.overwrite.value = True
         time.sleep(0.5)
         def painted() -> int:
             return int((cv2.imread(str(gt_path), cv2.IMREAD_UNCHANGED) == iid).sum())
