@@ -105,13 +105,22 @@ def test_polygon_brush_undo_in_browser(label_root, page, lite_checkpoint):
         # The strokes cross the model's pre-labels (the demo's large disc), which the brush leaves
         # alone by default: paint over them, so what lands does not depend on the shipped weights.
         ui.overwrite.value = True
-        time.sleep(0.5)
+        # The commit redrew the image node; a drag that starts before the client has its new drag
+        # binding orbits the camera instead of painting (seen when this test ran first in the suite).
+        time.sleep(2.0)
         def painted() -> int:
             return int((cv2.imread(str(gt_path), cv2.IMREAD_UNCHANGED) == iid).sum())
 
         strokes = 0
+        cam = ui.client.camera
+        pose = (cam.position, cam.wxyz, cam.look_at)
         for row in range(4):  # a loaded machine can drop a stroke begun before the brush is live
             strokes += 1
+            if row:  # a dropped stroke orbits the camera instead: put the view back first
+                with ui.client.atomic():
+                    cam.position, cam.wxyz, cam.look_at = pose
+                time.sleep(1.0)
+            cx, cy = image_center(page, ui)
             page.mouse.move(cx - 150, cy + 120 - 30 * row)
             page.mouse.down()
             for k in range(12):
