@@ -62,6 +62,10 @@ class AnnotateUI:
         self.client, self.ctx, self.s = client, ctx, AnnotateState()
         self.ds = next(iter(ctx.datasets.values()))
         self.lock = threading.Lock()
+        # the drawn image node, kept across redraws: only its texture is replaced, so its drag binding
+        # stays on the client (a re-added node rebinds late and a stroke begun meanwhile orbits the view)
+        self._image: viser.ImageHandle | None = None
+        self._image_plane: ImagePlane | None = None
         gui = client.gui
         self.sensor = gui.add_dropdown("Sensor", self.ds.sensors())
         self.surface = gui.add_dropdown("Surface", self.ds.surfaces(self.sensor.value))
@@ -229,8 +233,13 @@ class AnnotateUI:
 
     def redraw(self) -> None:
         with self.client.atomic():
-            img = self.s.plane.show(self.client.scene, "/annotate/image", self.overlay(), jpeg_quality=90)
-            img.on_drag("left")(annotate_input.on_drag(self))
+            if self._image is not None and self._image_plane == self.s.plane:
+                self._image.image = self.overlay()
+            else:  # first frame, or a frame of another size: a new node with its own drag binding
+                self._image = self.s.plane.show(self.client.scene, "/annotate/image", self.overlay(),
+                                                jpeg_quality=90)
+                self._image.on_drag("left")(annotate_input.on_drag(self))
+                self._image_plane = self.s.plane
             self.draw_pending()
 
     def draw_pending(self) -> None:

@@ -105,9 +105,8 @@ def test_polygon_brush_undo_in_browser(label_root, page, lite_checkpoint):
         # The strokes cross the model's pre-labels (the demo's large disc), which the brush leaves
         # alone by default: paint over them, so what lands does not depend on the shipped weights.
         ui.overwrite.value = True
-        # The commit redrew the image node; a drag that starts before the client has its new drag
-        # binding orbits the camera instead of painting (seen when this test ran first in the suite).
-        time.sleep(2.0)
+        # The commit only replaced the image node's texture: its drag binding is the one the clicks
+        # above used, so the strokes below paint at once (a re-added node used to rebind late).
         def painted() -> int:
             return int((cv2.imread(str(gt_path), cv2.IMREAD_UNCHANGED) == iid).sum())
 
@@ -132,11 +131,7 @@ def test_polygon_brush_undo_in_browser(label_root, page, lite_checkpoint):
                 time.sleep(0.1)
             if painted() > (after_polygon == iid).sum() + 200:
                 break
-        if painted() <= (after_polygon == iid).sum() + 200:
-            # Seen on a quiet machine as the suite's first test: every drag orbited the camera (the
-            # client lacked the redrawn image's drag binding). Brush strokes landing under the
-            # cursor are asserted by test_pixels_annotator; the undo of one cannot be tested here.
-            pytest.skip("the browser client dropped every brush drag (orbited the view instead)")
+        assert painted() > (after_polygon == iid).sum() + 200, "brush strokes after a commit did not paint"
         for _ in range(strokes):  # one undo per stroke that landed (normally one)
             page.get_by_role("button", name="Undo").click()
             t0 = time.time()
