@@ -64,15 +64,13 @@ def cmd_predict(args: argparse.Namespace) -> int:
 
 
 def cmd_render(args: argparse.Namespace) -> int:
-    import numpy as np
-
-    from .synth.generate import random_camera, render_dataset
+    from .synth.generate import render_dataset, training_camera
 
     if args.random_cameras:  # a training set: one folder per random camera, as RenderedStream draws them
         fork = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
         n = 0
         for c in range(args.random_cameras):
-            camera = random_camera(np.random.default_rng((args.seed, c)), args.width, args.height)
+            camera = training_camera((args.seed, c), args.width, args.height, args.near_sensors)
             n += render_dataset(Path(args.out), camera, f"cam_{c:02d}", args.surfaces, args.frames_per_surface,
                                 args.seed * 1000 + c, split=args.split, workers=args.workers, start_method=fork,
                                 resume=args.resume)
@@ -194,6 +192,8 @@ def build_parser() -> argparse.ArgumentParser:
     rd.add_argument("--resume", action="store_true", help="keep the frames an interrupted render completed")
     rd.add_argument("--random-cameras", type=int, default=0, metavar="N",
                     help="training set: N folders cam_NN, each with its own random camera (instead of --sensor)")
+    rd.add_argument("--near-sensors", action="store_true",
+                    help="with --random-cameras: odd cam_NN drawn near rc_visard / ZED, even ones broad")
     rd.set_defaults(func=cmd_render)
 
     tr = sub.add_parser("train", help="train a preset (DDP under torchrun)")

@@ -72,3 +72,17 @@ def test_backprojection_round_trip():
     assert points.dtype == np.float32 and len(points) == (depth > 0).sum()
     uv = cam.project(points)
     assert np.abs(uv[:, 0] - pix[:, 1]).max() < 1e-3 and np.abs(uv[:, 1] - pix[:, 0]).max() < 1e-3
+
+
+def test_training_cameras_near_sensors_keep_the_broad_draw_on_even_folders():
+    from instr.synth.generate import random_camera, training_camera
+
+    for c in range(8):
+        cam = training_camera((33, c), 320, 240, near_sensors=True)
+        if c % 2 == 0:  # unchanged: a set rendered without the flag resumes into these folders
+            assert cam == random_camera(np.random.default_rng((33, c)), 320, 240)
+            continue
+        ref = Camera.preset("rc_visard" if c % 4 == 1 else "zed", 320, 240)
+        assert abs(cam.focal_640 / ref.focal_640 - 1) <= 0.1 + 1e-9
+        assert abs(cam.baseline / ref.baseline - 1) <= 0.1 + 1e-9
+        assert abs((cam.fy / cam.fx) / (ref.fy / ref.fx) - 1) <= 0.03 + 1e-9

@@ -24,6 +24,31 @@ def random_camera(rng: np.random.Generator, width: int, height: int) -> Camera:
     return Camera(fx, fy, cx, cy, float(rng.uniform(0.05, 0.13)), width, height)
 
 
+def sensor_like_camera(rng: np.random.Generator, width: int, height: int, sensor: str) -> Camera:
+    """A camera near a STIOS sensor's calibration (``Camera.preset``) resized to (width, height): focal
+    and baseline each within +-10 %, aspect within +-3 %, principal point jittered as in
+    ``random_camera``. Why: the broad draw covers ZED (f 403 px at 640 width, fy/fx 1.33, baseline
+    12 cm) only at a corner of its ranges, so few training cameras look like the sensor users run."""
+    base = Camera.preset(sensor, width, height)
+    scale = rng.uniform(0.9, 1.1)
+    fx = base.fx * scale
+    fy = base.fy * scale * rng.uniform(0.97, 1.03)
+    cx = width / 2 + rng.normal(0, width * 0.02)
+    cy = height / 2 + rng.normal(0, height * 0.02)
+    return Camera(fx, fy, cx, cy, base.baseline * float(rng.uniform(0.9, 1.1)), width, height)
+
+
+def training_camera(seed: tuple[int, int], width: int, height: int, near_sensors: bool = False) -> Camera:
+    """Camera ``c`` of a training set with seed ``s`` (``seed = (s, c)``): the broad ``random_camera``;
+    with ``near_sensors``, cameras c = 1 and 3 (mod 4) are drawn near rc_visard and ZED instead
+    (half the set; the even ones stay exactly what the broad draw gives)."""
+    rng = np.random.default_rng(seed)
+    c = seed[1]
+    if near_sensors and c % 2:
+        return sensor_like_camera(rng, width, height, "rc_visard" if c % 4 == 1 else "zed")
+    return random_camera(rng, width, height)
+
+
 def render_frame(seed: int, camera: Camera, split: str = "train", kind: str | None = None) -> StereoFrame:
     """One deterministic stereo frame for a seed; kind None alternates simple/difficult by seed."""
     rng = np.random.default_rng(seed)
