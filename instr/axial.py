@@ -28,14 +28,22 @@ def _bn_affine(bn: nn.Module) -> tuple[Tensor, Tensor]:
     return a, bn.bias - bn.running_mean * a
 
 
+def batchnorm_over_(x: Tensor, weight: Tensor, bias: Tensor, mean: Tensor, var: Tensor, eps: float) -> Tensor:
+    """Eval-mode BatchNorm with these (C,) parameters written over x (N, C, ...) and returned: ATen's
+    own kernel (the bits of ``F.batch_norm``) without allocating an output. Only for a temporary
+    input that nobody reads again, under inference mode."""
+    empty = x.new_empty(0)
+    torch.ops.aten.native_batch_norm.out(x, weight, bias, mean, var, False, 0.0, eps, out=x, save_mean=empty,
+                                         save_invstd=empty)
+    return x
+
+
 def _batchnorm_slice_(x: Tensor, bn: nn.Module, channels: slice) -> Tensor:
     """Eval-mode ``bn`` restricted to ``channels``, written over x (N, C', ...) and returned: the
     same kernel as the whole BN, so the same bits on those channels."""
-    empty = x.new_empty(0)
     # Contiguous parameters: with strided ones ATen takes another kernel and rounds differently.
     w, b, mean, var = (t[channels].contiguous() for t in (bn.weight, bn.bias, bn.running_mean, bn.running_var))
-    torch.ops.aten.native_batch_norm.out(x, w, b, mean, var, False, 0.0, bn.eps, out=x, save_mean=empty, save_invstd=empty)
-    return x
+    return batchnorm_over_(x, w, b, mean, var, bn.eps)
 
 
 class AxialAttention(nn.Module):

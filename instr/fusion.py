@@ -18,7 +18,7 @@ import torch
 from torch import nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval
 
-from .axial import AxialAttention, AxialBlock
+from .axial import AxialAttention, AxialBlock, batchnorm_over_
 from .backbone import BasicBlock, Bottleneck
 from .correlation import SubpixelCorrelation
 from .disparity import DisparityRefinement
@@ -63,10 +63,7 @@ class _InplaceBatchNorm:
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if self.training or not torch.is_inference_mode_enabled() or self.running_mean is None:
             return super().forward(x)
-        empty = x.new_empty(0)
-        torch.ops.aten.native_batch_norm.out(x, self.weight, self.bias, self.running_mean, self.running_var,
-                                             False, 0.0, self.eps, out=x, save_mean=empty, save_invstd=empty)
-        return x
+        return batchnorm_over_(x, self.weight, self.bias, self.running_mean, self.running_var, self.eps)
 
 
 class InplaceBatchNorm1d(_InplaceBatchNorm, nn.BatchNorm1d):

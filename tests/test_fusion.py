@@ -82,6 +82,8 @@ def test_axial_inference_path_is_bit_identical_to_the_published_arithmetic():
 def test_paper_predictor_keeps_the_exact_path_in_fp32_and_folds_otherwise():
     exact = Predictor(build_model("paper"), {"preset": "paper", "input_size": [480, 640]})
     assert not exact.fused and exact.model.corr_layer1.method == "grid"
-    fused = Predictor(build_model("paper"), {"preset": "paper", "input_size": [480, 640]}, precision="bf16")
+    bf16 = Predictor(build_model("paper"), {"preset": "paper", "input_size": [480, 640]}, precision="bf16")
+    assert bf16.fused == (bf16.precision == "bf16")  # a CPU without fast bf16 runs fp32, exactly
+    fused = Predictor(build_model("paper"), {"preset": "paper", "input_size": [480, 640]}, fuse=True)
     assert fused.fused and fused.model.corr_layer1.method == fused.model.corr_layer2.method == "shift"
     assert Predictor(build_model("lite_scratch"), {"preset": "lite_scratch", "input_size": [192, 256]}).fused
