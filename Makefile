@@ -21,14 +21,14 @@ bench:
 # Model training in the background (model card, "Training"). Phase 4, the current one: fine-tune the
 # shipped weights at 240x320 (the inference size) on a fresh 320x240 render (new scenes, seed 33, half
 # the cameras drawn near rc_visard / ZED: --near-sensors) in $(CACHE)/runs/lite_p4, short enough
-# (1600 steps, ~55 min on 2 cores) to finish within one session. A run resumes from its own
+# (2600 steps, ~90 min on 2 cores) to finish within one session. A run resumes from its own
 # checkpoint; renders resume too (--resume), so an interrupted `make train` just runs again.
 # Pre-rendered frames with fresh augmentation train 2x faster than rendering on the fly here
 # (benchmarks/bench_training.py). `make train-phase3` / `make train-phase2` are the runs before it.
 CACHE ?= $(HOME)/.cache/instr
 PHASE2_STEPS ?= 12000
 PHASE3_STEPS ?= 8000
-PHASE4_STEPS ?= 1600
+PHASE4_STEPS ?= 2600
 INIT3 = $(if $(wildcard $(CACHE)/runs/lite/last.pt),$(CACHE)/runs/lite/last.pt,assets/instr_lite.pt)
 VAL_SET = test -d $(CACHE)/val/zed || ( $(VENV)/bin/instr render --out $(CACHE)/val --sensor rc_visard --surfaces 2 \
 	--frames-per-surface 12 --seed 900 --split val && $(VENV)/bin/instr render --out $(CACHE)/val --sensor zed \
