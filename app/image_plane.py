@@ -13,6 +13,7 @@ image plane, so the mapping holds for any image size, viewport size, zoom or pan
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -116,39 +117,49 @@ def fit_camera(client: viser.ClientHandle, bounds: tuple[float, float, float, fl
     return (cx, cy, dist), (cx, cy, 0.0)
 
 
+# Aims run on GUI callback threads and on the camera-report thread: one lock, so that the last camera
+# message sent is always computed from the latest requested view (a re-aim on a report that read the
+# previous frame's view and sent it after the new frame's aim left the layout framed for the old one).
+_AIM_LOCK = threading.RLock()
+
+
 def aim_camera(client: viser.ClientHandle, view: Callable[[], tuple[tuple, tuple]], fov_deg: float | None = None,
                ) -> None:
     """Point the viewer's camera at ``view()`` (position, look_at) with +y up. Applied now and again
     when the browser first reports its camera: a freshly connected client overwrites an earlier
     setting with its own initial view, and only then is its canvas size known."""
-    client._instr_view = (view, fov_deg)
-    fresh = not _reported(client)
 
     def apply() -> None:
-        view_fn, fov = client._instr_view
-        with client.atomic():
-            client.camera.up_direction = (0.0, 1.0, 0.0)
-            if fov is not None:
-                client.camera.fov = float(np.deg2rad(fov))
-            position, look_at = view_fn()
-            client.camera.position = position
-            client.camera.look_at = look_at
+        with _AIM_LOCK:
+            view_fn, fov = client._instr_view
+            with client.atomic():
+                client.camera.up_direction = (0.0, 1.0, 0.0)
+                if fov is not None:
+                    client.camera.fov = float(np.deg2rad(fov))
+                position, look_at = view_fn()
+                client.camera.position = position
+                client.camera.look_at = look_at
 
-    apply()
-    if fresh:  # aimed before the canvas size is known (this call or a later one): aim again when it is
-        client._instr_pending = 1
-    if not getattr(client, "_instr_camera_hooked", False):
+    with _AIM_LOCK:
+        client._instr_view = (view, fov_deg)
+        fresh = not _reported(client)
+        apply()
+        if fresh:  # aimed before the canvas size is known (this call or a later one): aim again when it is
+            client._instr_pending = 1
+        hook = not getattr(client, "_instr_camera_hooked", False)
         client._instr_camera_hooked = True
+    if hook:
 
         @client.camera.on_update
         def _(cam) -> None:
             # the first report that carries the canvas size after an aim without it, and any report
             # whose up direction is not +y (the client turned its camera with a change of up
             # direction; orbiting never changes it). A report without the size keeps the aim pending.
-            tilted = not np.allclose(cam.up_direction, (0.0, 1.0, 0.0), atol=1e-3)
-            if (getattr(client, "_instr_pending", 0) > 0 and _reported(client)) or tilted:
-                client._instr_pending = 0
-                apply()
+            with _AIM_LOCK:
+                tilted = not np.allclose(cam.up_direction, (0.0, 1.0, 0.0), atol=1e-3)
+                if (getattr(client, "_instr_pending", 0) > 0 and _reported(client)) or tilted:
+                    client._instr_pending = 0
+                    apply()
 
 
 def screen_from_world(client: viser.ClientHandle, point) -> tuple[float, float]:
