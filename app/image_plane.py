@@ -129,16 +129,15 @@ def aim_camera(client: viser.ClientHandle, view: Callable[[], tuple[tuple, tuple
     when the browser first reports its camera: a freshly connected client overwrites an earlier
     setting with its own initial view, and only then is its canvas size known."""
 
-    def apply() -> None:
-        with _AIM_LOCK:
-            view_fn, fov = client._instr_view
-            with client.atomic():
-                client.camera.up_direction = (0.0, 1.0, 0.0)
-                if fov is not None:
-                    client.camera.fov = float(np.deg2rad(fov))
-                position, look_at = view_fn()
-                client.camera.position = position
-                client.camera.look_at = look_at
+    def apply() -> None:  # callers hold _AIM_LOCK
+        view_fn, fov = client._instr_view
+        with client.atomic():
+            client.camera.up_direction = (0.0, 1.0, 0.0)
+            if fov is not None:
+                client.camera.fov = float(np.deg2rad(fov))
+            position, look_at = view_fn()
+            client.camera.position = position
+            client.camera.look_at = look_at
 
     with _AIM_LOCK:
         client._instr_view = (view, fov_deg)
