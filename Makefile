@@ -2,7 +2,7 @@
 VENV ?= .venv
 PY := $(VENV)/bin/python
 
-.PHONY: app test setup lint bench train train-phase2 train-phase3 eval
+.PHONY: app test setup lint bench train train-phase2 train-phase3 train-phase4 eval
 
 setup:
 	VENV=$(VENV) bash .ci/setup.sh
@@ -18,27 +18,46 @@ test:
 bench:
 	$(PY) benchmarks/bench_inference.py
 
-# Model training in the background (model card, "Training"). Phase 4, the current one: fine-tune the
-# shipped weights at 240x320 (the inference size) on a fresh 320x240 render (new scenes, seed 33, half
-# the cameras drawn near rc_visard / ZED: --near-sensors) in $(CACHE)/runs/lite_p4, short enough
-# (2600 steps, ~90 min on 2 cores) to finish within one session. A run resumes from its own
-# checkpoint; renders resume too (--resume), so an interrupted `make train` just runs again.
-# Pre-rendered frames with fresh augmentation train 2x faster than rendering on the fly here
-# (benchmarks/bench_training.py). `make train-phase3` / `make train-phase2` are the runs before it.
+# Model training in the background (model card, "Training"). Phase 5, the current one: fine-tune the
+# shipped (phase-4) weights at 240x320 (the inference size) on phase 4's render plus a fresh one (24 new
+# random cameras, half near rc_visard / ZED, seed 34), 14400 frames joined by symlinks in
+# $(CACHE)/trainmix5, in $(CACHE)/runs/lite_p5, short enough (3600 steps, ~110 min on 2 cores) to finish
+# within one session. A run resumes from its own checkpoint; renders resume too (--resume), so an
+# interrupted `make train` just runs again. Pre-rendered frames with fresh augmentation train 2x faster
+# than rendering on the fly here (benchmarks/bench_training.py). `make train-phase4` / `-phase3` /
+# `-phase2` are the runs before it.
 CACHE ?= $(HOME)/.cache/instr
 PHASE2_STEPS ?= 12000
 PHASE3_STEPS ?= 8000
 PHASE4_STEPS ?= 2600
+PHASE5_STEPS ?= 3600
 INIT3 = $(if $(wildcard $(CACHE)/runs/lite/last.pt),$(CACHE)/runs/lite/last.pt,assets/instr_lite.pt)
 VAL_SET = test -d $(CACHE)/val/zed || ( $(VENV)/bin/instr render --out $(CACHE)/val --sensor rc_visard --surfaces 2 \
 	--frames-per-surface 12 --seed 900 --split val && $(VENV)/bin/instr render --out $(CACHE)/val --sensor zed \
 	--surfaces 2 --frames-per-surface 12 --seed 901 --split val )
+RENDER_P4 = $(VENV)/bin/instr render --out $(CACHE)/trainset320b --random-cameras 48 --near-sensors --surfaces 1 \
+	--frames-per-surface 200 --width 320 --height 240 --seed 33 --split train --workers 2 --resume
+RENDER_P5 = $(VENV)/bin/instr render --out $(CACHE)/trainset320c --random-cameras 24 --near-sensors --surfaces 1 \
+	--frames-per-surface 200 --width 320 --height 240 --seed 34 --split train --workers 2 --resume
+# Phase 5's set: every cam folder of both renders under one root (b_cam_NN, c_cam_NN).
+MIX5 = mkdir -p $(CACHE)/trainmix5 && for d in b c; do for c in $(CACHE)/trainset320$$d/cam_*; do \
+	ln -sfn $$c $(CACHE)/trainmix5/$${d}_$$(basename $$c); done; done
 train: setup
+	$(VENV)/bin/pip install -q -e .[train]
+	mkdir -p $(CACHE)/runs/lite_p5
+	$(VAL_SET)
+	nohup nice sh -c '$(RENDER_P4) && $(RENDER_P5) && $(MIX5) && \
+		$(VENV)/bin/instr train --preset lite --input-size 240x320 --out $(CACHE)/runs/lite_p5 --init assets/instr_lite.pt \
+		--data $(CACHE)/trainmix5 --steps $(PHASE5_STEPS) --lr 1e-4 --seed 34 --threads 2 --workers 0 \
+		--val-data $(CACHE)/val --val-every 500' >> $(CACHE)/runs/lite_p5/train.log 2>&1 & \
+		echo "rendering, then training in the background: tail -f $(CACHE)/runs/lite_p5/train.log"
+
+# Phase 4 (shipped before phase 5): the phase-3 weights fine-tuned on phase 4's render alone.
+train-phase4: setup
 	$(VENV)/bin/pip install -q -e .[train]
 	mkdir -p $(CACHE)/runs/lite_p4
 	$(VAL_SET)
-	nohup nice sh -c '$(VENV)/bin/instr render --out $(CACHE)/trainset320b --random-cameras 48 --near-sensors \
-		--surfaces 1 --frames-per-surface 200 --width 320 --height 240 --seed 33 --split train --workers 2 --resume && \
+	nohup nice sh -c '$(RENDER_P4) && \
 		$(VENV)/bin/instr train --preset lite --input-size 240x320 --out $(CACHE)/runs/lite_p4 --init assets/instr_lite.pt \
 		--data $(CACHE)/trainset320b --steps $(PHASE4_STEPS) --lr 1.5e-4 --seed 33 --threads 2 --workers 0 \
 		--val-data $(CACHE)/val --val-every 500' >> $(CACHE)/runs/lite_p4/train.log 2>&1 & \

@@ -27,7 +27,8 @@ class PredictionBundle:
     logits: (L, Q, h, w) network-resolution mask logits of every decoder layer;
     attention: (L, heads, Q, th, tw); disparity/depth: (H, W) at the input resolution;
     guide: the predictor's (H/2, W/2) gray edge guide when it snaps masks to edges (the instances
-    shown are then the ones ``Predictor.instances`` gives), else None.
+    shown are then the ones ``Predictor.instances`` gives), else None. mask_layer: the weights'
+    default decoder layer (``Predictor.mask_layer``), what ``layer=None`` reads.
     """
 
     left: np.ndarray
@@ -39,13 +40,17 @@ class PredictionBundle:
     depth: np.ndarray
     latency_ms: float
     guide: np.ndarray | None = None
+    mask_layer: int = -1
     _cache: dict = field(default_factory=dict, compare=False, repr=False)
 
-    def instances(self, score_threshold: float, layer: int = -1, with_masks: bool = False) -> Instances:
+    def _layer(self, layer: int | None) -> int:
+        return (self.mask_layer if layer is None else layer) % len(self.logits)
+
+    def instances(self, score_threshold: float, layer: int | None = None, with_masks: bool = False) -> Instances:
         """Memoised per (threshold, layer): the redraw and the panels share one computation."""
         import torch
 
-        key = (round(float(score_threshold), 4), layer % len(self.logits), with_masks)
+        key = (round(float(score_threshold), 4), self._layer(layer), with_masks)
         if key not in self._cache:
             if len(self._cache) > 16:
                 self._cache.clear()
@@ -55,12 +60,12 @@ class PredictionBundle:
                                                      default_min_area(size), with_masks=with_masks, guide=guide)
         return self._cache[key]
 
-    def frame_scores(self, gt: np.ndarray, layer: int = -1) -> dict[str, float]:
+    def frame_scores(self, gt: np.ndarray, layer: int | None = None) -> dict[str, float]:
         """The STIOS protocol (sigmoid >= 0.5 per query at gt resolution) for one decoder layer,
         memoised per (layer, gt content): threshold and display changes do not recompute it."""
         import cv2
 
-        key = ("stios", layer % len(self.logits), hashlib.blake2b(np.ascontiguousarray(gt)).hexdigest())
+        key = ("stios", self._layer(layer), hashlib.blake2b(np.ascontiguousarray(gt)).hexdigest())
         if key not in self._cache:
             h, w = gt.shape
             probs = 1 / (1 + np.exp(-self.logits[key[1]]))
@@ -68,13 +73,13 @@ class PredictionBundle:
             self._cache[key] = stios_scores(up, gt)
         return self._cache[key]
 
-    def shown_scores(self, gt: np.ndarray, score_threshold: float, layer: int = -1) -> dict[str, float]:
+    def shown_scores(self, gt: np.ndarray, score_threshold: float, layer: int | None = None) -> dict[str, float]:
         """The protocol's figures for what is on screen: the instances kept by the score threshold
         (exclusive masks at the input size; gt resized nearest if it differs), memoised."""
         import cv2
 
         inst = self.instances(score_threshold, layer)
-        key = ("shown", round(float(score_threshold), 4), layer % len(self.logits),
+        key = ("shown", round(float(score_threshold), 4), self._layer(layer),
                hashlib.blake2b(np.ascontiguousarray(gt)).hexdigest())
         if key not in self._cache:
             ids = inst.instances
@@ -83,10 +88,10 @@ class PredictionBundle:
             self._cache[key] = stios_scores(gt_masks(ids), gt)
         return self._cache[key]
 
-    def gallery(self, layer: int, head: int | None, active: frozenset[int]) -> np.ndarray:
+    def gallery(self, layer: int | None, head: int | None, active: frozenset[int]) -> np.ndarray:
         """Every query's attention over the left image (``compose.attention_gallery``) fitted to the
         frame's aspect, memoised: redraws for opacity, maps or the query slider reuse it (~20 ms)."""
-        key = ("gallery", layer % len(self.logits), head, active)
+        key = ("gallery", self._layer(layer), head, active)
         if key not in self._cache:
             g = compose.attention_gallery(self.left, self.attention_maps(layer, head), set(active),
                                           coverage=self.attention_coverage)
@@ -98,9 +103,9 @@ class PredictionBundle:
         """The fraction of the token grid the image covers (``postprocess.token_coverage``)."""
         return token_coverage(self.logits.shape[-2:], self.attention.shape[-2:])
 
-    def attention_maps(self, layer: int, head: int | None) -> np.ndarray:
-        """(Q, th, tw) head mean or one head."""
-        a = self.attention[layer]
+    def attention_maps(self, layer: int | None, head: int | None) -> np.ndarray:
+        """(Q, th, tw) head mean or one head of a decoder layer (None: the mask layer)."""
+        a = self.attention[self._layer(layer)]
         return a.mean(0) if head is None else a[head]
 
 
@@ -115,6 +120,11 @@ class ModelService:
     @property
     def num_layers(self) -> int:
         return len(self.predictor.model.transformer.decoder.layers)
+
+    @property
+    def mask_layer(self) -> int:
+        """The decoder layer these weights read masks from (``Predictor.mask_layer``)."""
+        return self.predictor.mask_layer
 
     @property
     def input_sizes(self) -> list[tuple[int, int]]:
@@ -136,7 +146,7 @@ class ModelService:
                 logits=out.logits[0].numpy().copy(),
                 attention=np.stack([a[0].numpy() for a in out.attention]),
                 disparity=p.disparity(), depth=p.depth(), latency_ms=p.latency_ms,
-                guide=p.guide().numpy() if p.snap_edges else None,
+                guide=p.guide().numpy() if p.snap_edges else None, mask_layer=p.mask_layer,
             )
 
     def shutdown(self) -> None:

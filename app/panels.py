@@ -73,11 +73,13 @@ class TabUI:
 
         with tabs.add_tab("Attention", viser.Icon.FOCUS_2):
             self.layer = gui.add_dropdown("Decoder layer", [str(i) for i in range(n_layers)],
-                                          initial_value=str(n_layers - 1))
+                                          initial_value=str(ctx.service.mask_layer))
             self.head = gui.add_dropdown("Head", ["mean", *[str(i) for i in range(8)]], initial_value="mean")
             self.query = gui.add_slider("Query", 0, q - 1, 1, 0)
             gui.add_markdown("The 2-D view shows the chosen query over the left image (top right) and every "
-                             "query's map (bottom right; framed in its instance colour where it found an object).")
+                             "query's map (bottom right; framed in its instance colour where it found an object). "
+                             f"Masks come from the chosen decoder layer too; these weights read layer "
+                             f"{ctx.service.mask_layer} by default.")
 
         with tabs.add_tab("3D", viser.Icon.CUBE):
             self.mode = gui.add_button_group("View", ["2D", "3D"])

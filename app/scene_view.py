@@ -45,7 +45,7 @@ GRID = (("left", "right", "attention"), ("disparity", "reference", "gallery"))
 class DisplaySettings:
     opacity: float = 0.5
     score_threshold: float = 0.5
-    layer: int = -1
+    layer: int | None = None  # decoder layer of masks and attention; None: the weights' mask layer
     head: int | None = None
     query: int = 0
     show_errors: bool = False
@@ -84,7 +84,8 @@ def layout_bounds(shape: tuple[int, int]) -> tuple[float, float, float, float]:
 def panel_titles(s: DisplaySettings, ref_label: str | None) -> dict[str, str]:
     unit = "m" if s.map_kind == "depth" else "px"
     left = "left: FP / FN vs gt" if s.show_errors else "left + instance masks"
-    return {"left": left, "right": "right", "attention": f"attention: query {s.query} (layer {s.layer})",
+    return {"left": left, "right": "right", "attention": f"attention: query {s.query} "
+            + ("(mask layer)" if s.layer is None else f"(layer {s.layer})"),
             "disparity": f"INSTR {s.map_kind} ({unit})", "reference": f"{ref_label} {s.map_kind} ({unit})"
             if ref_label else "reference: none for this frame", "gallery": "all queries (framed = found an object)"}
 

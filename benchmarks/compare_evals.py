@@ -6,6 +6,12 @@ For each evaluated set and sensor (files TAG_<set>_<sensor>.json): mIoU / F1, th
 baseline's mIoU / F1 from the same run, boundary F, the smallest per-surface margin over the
 baseline, non-object instances per frame, disparity EPE on object pixels beside SGBM's, and the
 table plane's RMS residual. Markdown, so rows can go into the model card as they are.
+
+    python benchmarks/compare_evals.py SHIPPED [PREVIOUS] --detail
+
+prints the model card's detailed tables instead: per set and sensor the shipped weights, the
+previous ones and the classical baseline (precision / recall, instance counts, UOIS overlap and
+boundary F), the per-surface margins over the baseline, and disparity beside SGBM.
 """
 
 from __future__ import annotations
@@ -36,11 +42,64 @@ def row(tag: str, res: dict) -> str:
             f"| {f(d.get('instr_table_rms_mm'), 0)} / {f(d.get('sgbm_table_rms_mm'), 0)} |")
 
 
+def _results(tags: list[str], folder: Path, split: str, sensor: str) -> list[tuple[str, dict]]:
+    return [(tag, json.loads(p.read_text())) for tag in tags if (p := folder / f"{tag}_{split}_{sensor}.json").exists()]
+
+
+def _f(v: float | None, nd: int = 1) -> str:
+    return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{nd}f}"
+
+
+def detail(tags: list[str], folder: Path) -> None:
+    """The model card's tables for ``tags[0]`` (shipped) beside ``tags[1:]`` and the baseline."""
+    names = ["**INSTR lite**"] + [f"previous ({t})" for t in tags[1:]]
+    print("| set | sensor | method | mIoU | F1 | precision / recall | instances (gt) | not an object / frame "
+          "| UOIS overlap F | boundary F |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    margins = []
+    for split, sensor in SETS:
+        found = _results(tags, folder, split, sensor)
+        if not found:
+            continue
+        label = split.replace("domain2", "domain 2")
+        for name, (_, res) in zip(names, found):
+            u = res["uois"]
+            print(f"| {label} | {sensor} | {name} | {_f(res['miou'])} | {_f(res['f1'])} | {_f(res['precision'])} / "
+                  f"{_f(res['recall'])} | {_f(res['num_pred'])} ({_f(res['num_gt'])}) | {_f(res['num_false'], 2)} "
+                  f"| {_f(u['overlap_f'])} | {_f(u['boundary_f'])} |")
+        b = found[0][1]["baseline"]
+        print(f"| {label} | {sensor} | classical baseline | {_f(b['miou'])} | {_f(b['f1'])} | {_f(b['precision'])} / "
+              f"{_f(b['recall'])} | {_f(b['num_pred'])} ({_f(found[0][1]['num_gt'])}) | | {_f(b['uois']['overlap_f'])} "
+              f"| {_f(b['uois']['boundary_f'])} |")
+        surf = found[0][1]["per_surface"]
+        margins.append(f"{label} {sensor} " + ", ".join(
+            f"{_f(v['miou'])} / {_f(b['per_surface'][k]['miou'])} ({v['miou'] - b['per_surface'][k]['miou']:+.1f})"
+            for k, v in surf.items() if k in b["per_surface"]))
+    print("\nPer surface (INSTR / baseline mIoU, margin): " + "; ".join(margins) + ".\n")
+    print("| set | sensor | " + " | ".join(f"{t} EPE / >3 px" for t in tags) + " | OpenCV SGBM (coverage) | table RMS "
+          + " / ".join(tags) + " / SGBM mm |")
+    print("|---|---|" + "---|" * (len(tags) + 2))
+    for split, sensor in SETS:
+        found = _results(tags, folder, split, sensor)
+        if not found:
+            continue
+        ds = [r["disparity"] for _, r in found]
+        d0 = ds[0]
+        print(f"| {split.replace('domain2', 'domain 2')} | {sensor} | "
+              + " | ".join(f"{_f(d['instr_epe'], 2)} / {_f(d['instr_bad3'], 0)}%" for d in ds)
+              + f" | {_f(d0['sgbm_epe'], 2)} / {_f(d0['sgbm_bad3'], 0)}% ({_f(d0['sgbm_coverage'], 0)}%) | "
+              + " / ".join(_f(d["instr_table_rms_mm"], 0) for d in ds) + f" / {_f(d0['sgbm_table_rms_mm'], 0)} |")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("tags", nargs="+")
     ap.add_argument("--dir", type=Path, default=Path.home() / ".cache" / "instr" / "eval")
+    ap.add_argument("--detail", action="store_true", help="the model card's detailed tables (first tag shipped)")
     args = ap.parse_args(argv)
+    if args.detail:
+        detail(args.tags, args.dir)
+        return 0
     for split, sensor in SETS:
         rows = [row(tag, json.loads(p.read_text())) for tag in args.tags
                 if (p := args.dir / f"{tag}_{split}_{sensor}.json").exists()]

@@ -54,7 +54,7 @@ def main() -> None:
         fr = ds.load(ref)
         predictor.set_stereo_pair(fr.left, fr.right, fr.camera)
         h, w = fr.left.shape[:2]
-        logits = torch.from_numpy(predictor.logits(-1))
+        logits = torch.from_numpy(predictor.logits())
         half = F.interpolate(logits[None], size=(h // 2, w // 2), mode="bilinear", align_corners=False)[0]
         frames.append((torch.sigmoid(half), gray_guide(fr.left, (h // 2, w // 2)), fr.gt))
     settings = [None, *itertools.product([int(r) for r in args.radii.split(",")],

@@ -36,6 +36,7 @@ def size_arg(text: str) -> tuple[int, int]:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
+LAYER_HELP = "decoder layer whose masks are read, 0-based (default: the weights' own choice, else the last)"
 INPUT_SIZE_HELP = ("network input HxW, multiples of 16 (default: the weights' own, 240x320 for lite; "
                    "192x256 is lite's fast choice; the paper preset only runs at 480x640)")
 
@@ -49,7 +50,8 @@ def cmd_predict(args: argparse.Namespace) -> int:
     if left.shape != right.shape:
         raise ImageError(f"left is {left.shape[1]}x{left.shape[0]} but right is {right.shape[1]}x{right.shape[0]}")
     camera = camera_arg(args.camera, left.shape[1], left.shape[0])
-    predictor = Predictor.load(args.weights, precision=args.precision, input_size=args.input_size)
+    predictor = Predictor.load(args.weights, precision=args.precision, input_size=args.input_size,
+                               layer=args.layer)
     predictor.set_stereo_pair(left, right, camera)
     pred = predictor.predict(score_threshold=args.score_threshold)
     points, colors = predictor.point_cloud()
@@ -127,7 +129,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from .predictor import Predictor
 
     predictor = Predictor.load(args.weights, precision=args.precision, snap_edges=not args.no_snap,
-                               input_size=args.input_size)
+                               input_size=args.input_size, layer=args.layer)
     from .baseline import PlaneBaseline
 
     res = evaluate(predictor, args.data, args.sensor, with_sgbm=not args.no_sgbm, limit=args.limit,
@@ -157,8 +159,13 @@ def cmd_export(args: argparse.Namespace) -> int:
     if ema is not None:  # the run's moving average of the weights is what it validated
         model.load_state_dict(ema["weights"])
         meta["ema"] = {"decay": float(ema["decay"]), "updates": int(ema["updates"])}
+    if args.mask_layer is not None:
+        from .presets import mask_layer
+
+        config = {**config, "mask_layer": mask_layer(config, len(model.transformer.decoder.layers), args.mask_layer)}
     save_checkpoint(args.out, model, config, meta)
-    print(f"wrote {args.out} ({meta['steps']} steps{', EMA weights' if ema is not None else ''})")
+    layer = f", masks from decoder layer {config['mask_layer']}" if "mask_layer" in config else ""
+    print(f"wrote {args.out} ({meta['steps']} steps{', EMA weights' if ema is not None else ''}{layer})")
     return 0
 
 
@@ -175,6 +182,7 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--score-threshold", type=float, default=0.5)
     pr.add_argument("--precision", default="fp32", choices=["fp32", "bf16", "auto"])
     pr.add_argument("--input-size", type=size_arg, metavar="HxW", help=INPUT_SIZE_HELP)
+    pr.add_argument("--layer", type=int, help=LAYER_HELP)
     pr.add_argument("--rerun", metavar="FILE.rrd", help="also log the prediction to a rerun recording")
     pr.set_defaults(func=cmd_predict)
 
@@ -233,6 +241,8 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("checkpoint")
     ex.add_argument("out")
     ex.add_argument("--raw", action="store_true", help="the last step's weights, not the run's moving average")
+    ex.add_argument("--mask-layer", type=int, metavar="K",
+                    help="store K as the decoder layer predictors read masks from (benchmarks/tune_layer.py)")
     ex.set_defaults(func=cmd_export)
 
     ev = sub.add_parser("eval", help="STIOS protocol on a STIOS-layout folder")
@@ -246,6 +256,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--no-snap", action="store_true", help="masks as the network gives them, not snapped to image edges")
     ev.add_argument("--precision", default="fp32", choices=["fp32", "bf16", "auto"])
     ev.add_argument("--input-size", type=size_arg, metavar="HxW", help=INPUT_SIZE_HELP)
+    ev.add_argument("--layer", type=int, help=LAYER_HELP)
     ev.add_argument("--rerun", metavar="FILE.rrd")
     ev.set_defaults(func=cmd_eval)
     return p

@@ -37,7 +37,7 @@ def evaluate(predictor: Predictor, root: str | Path, sensor: str, with_sgbm: boo
         t0 = time.perf_counter()
         predictor.set_stereo_pair(fr.left, fr.right, fr.camera)
         latency = (time.perf_counter() - t0) * 1000
-        probs = predictor.probabilities(-1)
+        probs = predictor.probabilities()  # the weights' mask layer, as instances below
         gt = fr.gt
         if gt.shape != PROTOCOL_SIZE:
             probs = F.interpolate(probs[None], size=PROTOCOL_SIZE, mode="bilinear", align_corners=False)[0]
@@ -65,7 +65,8 @@ def evaluate(predictor: Predictor, root: str | Path, sensor: str, with_sgbm: boo
         per_frame.append(rec)
         if on_frame:
             on_frame(rec)
-    return {**summarize(per_frame, sensor), "input_size": list(predictor.input_size)}
+    return {**summarize(per_frame, sensor), "input_size": list(predictor.input_size),
+            "mask_layer": predictor.mask_layer}
 
 
 def score_baseline(instances: np.ndarray, gt: np.ndarray) -> dict[str, float]:
@@ -152,5 +153,6 @@ def format_table(res: dict) -> str:
                  f"{d.get('sgbm_table_rms_mm', float('nan')):.1f} mm  |  instances {res['num_pred']:.1f} for "
                  f"{res['num_gt']:.1f} objects, not an object {res.get('num_false', float('nan')):.2f} per frame")
     if "input_size" in res:
-        lines.append(f"network input {format_size(res['input_size'])}")
+        layer = f", masks from decoder layer {res['mask_layer']}" if "mask_layer" in res else ""
+        lines.append(f"network input {format_size(res['input_size'])}{layer}")
     return "\n".join(lines)

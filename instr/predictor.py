@@ -25,7 +25,7 @@ from .model import INSTR, INSTROutput
 from .palette import instance_colors
 from .postprocess import Instances, default_min_area, instances_from_logits
 from .precision import autocast, cast_weights_bf16, resolve_precision
-from .presets import inference_size
+from .presets import inference_size, mask_layer
 from .weights import load_model
 
 MEAN = torch.tensor([0.485, 0.456, 0.406]).view(3, 1, 1)
@@ -62,7 +62,7 @@ class Predictor:
 
     def __init__(self, model: INSTR, config: dict[str, Any], device: str = "cpu", precision: str = "fp32",
                  name: str = "", fuse: bool | None = None, snap_edges: bool = True,
-                 input_size: tuple[int, int] | None = None) -> None:
+                 input_size: tuple[int, int] | None = None, layer: int | None = None) -> None:
         """fuse: fold BatchNorm into the convs and the axial attention (``instr/fusion.py``; the same
         function up to float rounding, faster; the model is then for inference only). None (default)
         fuses except for the paper preset in fp32, which stays bit-close to the published arithmetic
@@ -70,7 +70,9 @@ class Predictor:
         snap_edges: masks and probabilities at the input resolution follow the left image's edges
         (``instr/edges.py``); False gives the network's upsampled maps as they are.
         input_size: (H, W) the pairs are resized to for the network; None: the weights' default
-        (``presets.inference_size``). ValueError for a size the network cannot take."""
+        (``presets.inference_size``). ValueError for a size the network cannot take.
+        layer: the decoder layer whose masks are read by default (``mask_layer``); None: the weights'
+        own choice (``presets.mask_layer``: the config's ``mask_layer``, else the last layer)."""
         self.snap_edges = snap_edges
         self.model = model.eval().to(device)
         self.config = config
@@ -87,6 +89,7 @@ class Predictor:
         self.fused = fuse
         self.name = name
         self.set_input_size(input_size)
+        self.mask_layer = mask_layer(config, len(self.model.transformer.decoder.layers), layer)
         self.lock = threading.Lock()
         self._out: INSTROutput | None = None
         self._left: np.ndarray | None = None
@@ -106,19 +109,20 @@ class Predictor:
     @classmethod
     def load(cls, weights: str | Path = "lite", device: str = "cpu", precision: str = "fp32",
              fuse: bool | None = None, snap_edges: bool = True,
-             input_size: tuple[int, int] | None = None) -> Predictor:
+             input_size: tuple[int, int] | None = None, layer: int | None = None) -> Predictor:
         """Shipped weights by name ("lite"), our checkpoint, or the released .pth (raw or Lightning)."""
         model, config, _ = load_model(weights)
         return cls(model, config, device=device, precision=precision, name=str(weights), fuse=fuse,
-                   snap_edges=snap_edges, input_size=input_size)
+                   snap_edges=snap_edges, input_size=input_size, layer=layer)
 
     # ----------------------------------------------------------------------------------- input
     def set_stereo_pair(self, left: np.ndarray, right: np.ndarray, camera: Camera | None = None,
-                        decode: str = "last") -> None:
+                        decode: str = "mask") -> None:
         """Run the network on a rectified pair (HxWx3 uint8 RGB each, any size, same size).
 
         camera: the left camera at this image size (or any size: it is rescaled); default the
-        training camera scaled to the image. decode: "last" or "all" decoder layers.
+        training camera scaled to the image. decode: "mask" (the ``mask_layer`` only) or "all" decoder
+        layers (any layer asked for later that was not decoded runs the pair again).
         """
         left = to_rgb_uint8(left, "left image")
         right = to_rgb_uint8(right, "right image")
@@ -140,7 +144,7 @@ class Predictor:
             raise RuntimeError("set_stereo_pair first")
         h, w = self._left.shape[:2]
         self._camera = camera.scaled(w, h)
-        self._run("all" if self._out is not None and len(self._out.layers) > 1 else "last")
+        self._run("all" if self._out is not None and len(self._out.layers) > 1 else "mask")
 
     def _run(self, decode: str) -> None:
         assert self._pair is not None and self._camera is not None
@@ -150,7 +154,7 @@ class Predictor:
         t0 = time.perf_counter()
         with self.lock, torch.inference_mode(), autocast(self.precision, self.device):
             self.model.adapt_to_intrinsics(self._camera.focal_640, self._camera.baseline)
-            out = self.model(left, right, decode=decode)
+            out = self.model(left, right, decode=[self.mask_layer] if decode == "mask" else decode)
         self._out = INSTROutput(out.logits.float(), out.layers, out.disparity.float(),
                                 [a.float() for a in out.attention])
         self._probs_cache = {}
@@ -184,8 +188,10 @@ class Predictor:
             raise RuntimeError("set_stereo_pair first")
         return self._out
 
-    def _layer_index(self, layer: int) -> int:
+    def _layer_index(self, layer: int | None) -> int:
         out = self._require()
+        if layer is None:
+            layer = self.mask_layer
         n = len(out.attention)
         if not -n <= layer < n:
             raise IndexError(f"decoder layer {layer} out of range for {n} layers")
@@ -194,8 +200,8 @@ class Predictor:
             self._run("all")
         return idx
 
-    def probabilities(self, layer: int = -1) -> torch.Tensor:
-        """(Q, H, W) mask probabilities of one decoder layer at the input resolution."""
+    def probabilities(self, layer: int | None = None) -> torch.Tensor:
+        """(Q, H, W) mask probabilities of one decoder layer (None: ``mask_layer``) at the input resolution."""
         idx = self._layer_index(layer)
         if idx not in self._probs_cache:
             out = self._require()
@@ -218,15 +224,17 @@ class Predictor:
             self._guide = gray_guide(self.left_image, (max(1, h // 2), max(1, w // 2)))
         return self._guide
 
-    def logits(self, layer: int = -1) -> np.ndarray:
+    def logits(self, layer: int | None = None) -> np.ndarray:
         """(Q, h, w) raw mask logits at the network resolution."""
         idx = self._layer_index(layer)  # may re-run with all layers decoded
         out = self._require()
         return out.logits[0, out.layers.index(idx)].numpy()
 
-    def instances(self, score_threshold: float = 0.5, min_area: int | None = None, layer: int = -1) -> Instances:
-        """Scored, exclusive instances at the input resolution (ids 1..K in score order). min_area in
-        pixels; None: ``postprocess.default_min_area`` of the image, 0: keep every fragment."""
+    def instances(self, score_threshold: float = 0.5, min_area: int | None = None,
+                  layer: int | None = None) -> Instances:
+        """Scored, exclusive instances at the input resolution (ids 1..K in score order) from one
+        decoder layer (None: ``mask_layer``). min_area in pixels; None: ``postprocess.default_min_area``
+        of the image, 0: keep every fragment."""
         idx = self._layer_index(layer)  # may re-run with all layers decoded
         out = self._require()
         logits = out.logits[0, out.layers.index(idx)]
@@ -251,15 +259,18 @@ class Predictor:
         """(H, W) float32 depth in metres; 0 where the disparity is zero or negative."""
         return self.camera.disparity_to_depth(self.disparity())
 
-    def predict(self, score_threshold: float = 0.5, min_area: int | None = None, layer: int = -1) -> Prediction:
+    def predict(self, score_threshold: float = 0.5, min_area: int | None = None,
+                layer: int | None = None) -> Prediction:
         inst = self.instances(score_threshold, min_area, layer)
         disp = self.disparity()
         return Prediction(inst.instances, inst.masks, inst.scores, inst.query_ids, disp,
                           self.camera.disparity_to_depth(disp), self.camera, self.latency_ms)
 
-    def attention(self, layer: int = -1, head: int | None = None) -> np.ndarray:
-        """(Q, h, w) cross-attention of a decoder layer on the token grid: one head or the head mean."""
+    def attention(self, layer: int | None = None, head: int | None = None) -> np.ndarray:
+        """(Q, h, w) cross-attention of a decoder layer (None: ``mask_layer``) on the token grid: one
+        head or the head mean."""
         att = self._require().attention
+        layer = self.mask_layer if layer is None else layer
         if not -len(att) <= layer < len(att):
             raise IndexError(f"decoder layer {layer} out of range for {len(att)} layers")
         a = att[layer][0]  # (heads, Q, h, w)

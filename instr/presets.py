@@ -137,6 +137,16 @@ def inference_size(config: dict[str, Any], requested: tuple[int, int] | None = N
     return h, w
 
 
+def mask_layer(config: dict[str, Any], n_layers: int, requested: int | None = None) -> int:
+    """The decoder layer (0-based) whose masks a predictor reads: ``requested``, else the config's
+    ``mask_layer`` (chosen per weights on training-split frames, ``benchmarks/tune_layer.py``), else
+    the last one, as published. Raises ValueError for a layer the network does not have."""
+    layer = requested if requested is not None else config.get("mask_layer", n_layers - 1)
+    if not -n_layers <= int(layer) < n_layers:
+        raise ValueError(f"decoder layer {layer} out of range: this network has {n_layers} (0-{n_layers - 1})")
+    return int(layer) % n_layers
+
+
 # Network inputs offered for a lite-family model (the app's "Network input"): fast, default, fine.
 INPUT_SIZE_CHOICES = [(192, 256), (240, 320), (288, 384)]
 

@@ -127,3 +127,33 @@ def test_bf16_stores_weights_in_bf16_and_gives_what_autocast_alone_gives_up_to_r
     a, b = out.logits.float(), p._require().logits
     diff = (a - b).abs()
     assert float(((a >= 0) == (b >= 0)).float().mean()) > 0.999 and float(diff.mean()) < 0.05
+
+
+def test_mask_layer_from_the_weights_decodes_and_reads_that_layer(lite_checkpoint, stereo_pair, tmp_path):
+    """export-weights --mask-layer stores the layer; predictors then decode and read it by default."""
+    from instr.cli import main as cli_main
+    from instr.presets import mask_layer
+
+    left, right = stereo_pair
+    plain = Predictor.load(lite_checkpoint)
+    n = len(plain.model.transformer.decoder.layers)
+    assert n > 1 and plain.mask_layer == n - 1  # no key: the last layer, as published
+    plain.set_stereo_pair(left, right, decode="all")
+    by_layer = [plain.instances(0.0, layer=k).instances for k in range(n)]
+
+    out = tmp_path / "layer0.pt"
+    assert cli_main(["export-weights", str(lite_checkpoint), str(out), "--mask-layer", "0"]) == 0
+    p = Predictor.load(out)
+    assert p.mask_layer == 0 and p.config["mask_layer"] == 0
+    p.set_stereo_pair(left, right)
+    assert p._require().layers == [0]  # only the layer that is read is decoded
+    assert np.array_equal(p.instances(0.0).instances, by_layer[0])
+    assert np.array_equal(p.predict(score_threshold=0.0).instances, by_layer[0])
+    assert np.array_equal(p.attention(), p.attention(layer=0))
+    assert np.array_equal(p.instances(0.0, layer=n - 1).instances, by_layer[-1])  # any layer on request
+    assert Predictor.load(out, layer=-1).mask_layer == n - 1  # an explicit choice wins over the weights'
+    with pytest.raises(ValueError, match="out of range"):
+        Predictor.load(lite_checkpoint, layer=n)
+    with pytest.raises(ValueError, match="out of range"):
+        mask_layer({"mask_layer": 7}, n)
+    assert cli_main(["export-weights", str(lite_checkpoint), str(tmp_path / "bad.pt"), "--mask-layer", "9"]) == 2

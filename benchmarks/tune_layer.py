@@ -1,0 +1,73 @@
+"""Choose the decoder layer whose masks a predictor reads, on rendered TRAINING-split frames.
+
+    python benchmarks/tune_layer.py ~/.cache/instr/tune [~/.cache/instr/tune2 ...] [--weights lite]
+        [--threads 2]
+
+Every decoder layer predicts the full set of masks (each is trained with its own Hungarian matching),
+so any of them can be read. For each layer, on every sensor folder of every root: the published
+protocol's mIoU / F1, UOIS boundary F of the exclusive instances, and instances that are not an object
+(``metrics.false_instances``), frame means. The layer with the best mIoU averaged over the sensors
+(every frame of a sensor weighing the same) is printed last; store it in the weights with
+``instr export-weights CKPT OUT --mask-layer K``. Never run on validation or held-out frames.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from instr.metrics import false_instances, stios_scores, xie_scores  # noqa: E402
+from instr.predictor import Predictor  # noqa: E402
+from instr.stios import StiosDataset  # noqa: E402
+
+
+def layer_scores(predictor: Predictor, roots: list[Path]) -> dict[tuple[str, int], np.ndarray]:
+    """(sensor, layer) -> (frames, 4) rows of mIoU, F1, boundary F (fractions) and non-object instances."""
+    rows: dict[tuple[str, int], list[tuple[float, float, float, int]]] = {}
+    for root in roots:
+        for sensor in StiosDataset(root).sensors():
+            ds = StiosDataset(root, sensor)
+            for ref in (f for f in ds.frames if f.gt is not None):
+                fr = ds.load(ref)
+                predictor.set_stereo_pair(fr.left, fr.right, fr.camera, decode="all")
+                for layer in range(predictor.num_layers):
+                    s = stios_scores((predictor.probabilities(layer) >= 0.5).numpy(), fr.gt)
+                    inst = predictor.instances(0.5, layer=layer).instances
+                    rows.setdefault((sensor, layer), []).append(
+                        (s["iou"], s["f1"], xie_scores(inst, fr.gt)["boundary_f"], false_instances(inst, fr.gt)))
+    return {k: np.array(v, dtype=np.float64) for k, v in rows.items()}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("roots", nargs="+", type=Path, help="rendered TRAINING-split frames (never validation)")
+    ap.add_argument("--weights", default="lite")
+    ap.add_argument("--threads", type=int, default=2)
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    predictor = Predictor.load(args.weights)
+    scores = layer_scores(predictor, args.roots)
+    sensors = sorted({s for s, _ in scores})
+    print(f"weights {args.weights}, stored mask layer {predictor.mask_layer}; frames per sensor: "
+          + ", ".join(f"{s} {len(scores[(s, 0)])}" for s in sensors))
+    print("| layer | " + " | ".join(f"{s} mIoU / F1 / boundary F / false" for s in sensors) + " | mean mIoU |")
+    print("|---|" + "---|" * (len(sensors) + 1))
+    means = []
+    for layer in range(predictor.num_layers):
+        cells = []
+        for s in sensors:
+            m = scores[(s, layer)].mean(0)
+            cells.append(f"{100 * m[0]:.1f} / {100 * m[1]:.1f} / {100 * m[2]:.1f} / {m[3]:.2f}")
+        means.append(float(np.mean([scores[(s, layer)][:, 0].mean() for s in sensors])))
+        print(f"| {layer} | " + " | ".join(cells) + f" | {100 * means[-1]:.1f} |")
+    print(f"best mean mIoU: decoder layer {int(np.argmax(means))}")
+
+
+if __name__ == "__main__":
+    main()
