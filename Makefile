@@ -21,7 +21,7 @@ bench:
 # Model training in the background (model card, "Training"). Phase 5, the current one: fine-tune the
 # shipped (phase-4) weights at 240x320 (the inference size) on phase 4's render plus a fresh one (24 new
 # random cameras, half near rc_visard / ZED, seed 34), 14400 frames joined by symlinks in
-# $(CACHE)/trainmix5, in $(CACHE)/runs/lite_p5, short enough (3600 steps, ~110 min on 2 cores) to finish
+# $(CACHE)/trainmix5, in $(CACHE)/runs/lite_p5, short enough (3200 steps, ~100 min on 2 cores) to finish
 # within one session. A run resumes from its own checkpoint; renders resume too (--resume), so an
 # interrupted `make train` just runs again. Pre-rendered frames with fresh augmentation train 2x faster
 # than rendering on the fly here (benchmarks/bench_training.py). `make train-phase4` / `-phase3` /
@@ -30,7 +30,7 @@ CACHE ?= $(HOME)/.cache/instr
 PHASE2_STEPS ?= 12000
 PHASE3_STEPS ?= 8000
 PHASE4_STEPS ?= 2600
-PHASE5_STEPS ?= 3600
+PHASE5_STEPS ?= 3200
 INIT3 = $(if $(wildcard $(CACHE)/runs/lite/last.pt),$(CACHE)/runs/lite/last.pt,assets/instr_lite.pt)
 VAL_SET = test -d $(CACHE)/val/zed || ( $(VENV)/bin/instr render --out $(CACHE)/val --sensor rc_visard --surfaces 2 \
 	--frames-per-surface 12 --seed 900 --split val && $(VENV)/bin/instr render --out $(CACHE)/val --sensor zed \

@@ -6,9 +6,12 @@
 Every decoder layer predicts the full set of masks (each is trained with its own Hungarian matching),
 so any of them can be read. For each layer, on every sensor folder of every root: the published
 protocol's mIoU / F1, UOIS boundary F of the exclusive instances, and instances that are not an object
-(``metrics.false_instances``), frame means. The layer with the best mIoU averaged over the sensors
-(every frame of a sensor weighing the same) is printed last; store it in the weights with
-``instr export-weights CKPT OUT --mask-layer K``. Never run on validation or held-out frames.
+(``metrics.false_instances``), frame means. The recommendation printed last is the last layer (the
+published choice) unless another beats it by at least ``--margin`` mIoU on every sensor without more
+non-object instances on any; of those, the best mean mIoU. The margin is there because these frames
+are the training distribution: on the phase-4 weights layer 0 was 4 mIoU better on ZED here and 1.9
+worse on ZED validation. Store the choice with ``instr export-weights CKPT OUT --mask-layer K``. Never
+run on validation or held-out frames.
 """
 
 from __future__ import annotations
@@ -44,11 +47,25 @@ def layer_scores(predictor: Predictor, roots: list[Path]) -> dict[tuple[str, int
     return {k: np.array(v, dtype=np.float64) for k, v in rows.items()}
 
 
+def recommend(scores: dict[tuple[str, int], np.ndarray], sensors: list[str], n_layers: int, margin: float) -> int:
+    """The last layer, unless others gain ``margin`` (fraction) mIoU on every sensor with no more
+    non-object instances on any: then the best of those by mean mIoU."""
+    last = n_layers - 1
+
+    def m(s: str, k: int, col: int) -> float:
+        return float(scores[(s, k)][:, col].mean())
+
+    better = [k for k in range(last) if all(m(s, k, 0) >= m(s, last, 0) + margin and m(s, k, 3) <= m(s, last, 3)
+                                            for s in sensors)]
+    return max(better, key=lambda k: np.mean([m(s, k, 0) for s in sensors])) if better else last
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("roots", nargs="+", type=Path, help="rendered TRAINING-split frames (never validation)")
     ap.add_argument("--weights", default="lite")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--margin", type=float, default=1.0, help="mIoU points a layer must gain on every sensor")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     predictor = Predictor.load(args.weights)
@@ -66,7 +83,7 @@ def main() -> None:
             cells.append(f"{100 * m[0]:.1f} / {100 * m[1]:.1f} / {100 * m[2]:.1f} / {m[3]:.2f}")
         means.append(float(np.mean([scores[(s, layer)][:, 0].mean() for s in sensors])))
         print(f"| {layer} | " + " | ".join(cells) + f" | {100 * means[-1]:.1f} |")
-    print(f"best mean mIoU: decoder layer {int(np.argmax(means))}")
+    print(f"recommended mask layer: {recommend(scores, sensors, predictor.num_layers, args.margin / 100)}")
 
 
 if __name__ == "__main__":
