@@ -18,7 +18,8 @@ test:
 bench:
 	$(PY) benchmarks/bench_inference.py
 
-# Model training in the background (model card, "Training"). Phase 5, the current one: fine-tune the
+# Model training in the background (model card, "Training"). Phase 5, the last run (scored and not
+# shipped: validation fell and the training loss stayed flat, so a next run needs another lever): fine-tune the
 # shipped (phase-4) weights at 240x320 (the inference size) on phase 4's render plus a fresh one (24 new
 # random cameras, half near rc_visard / ZED, seed 34), 14400 frames joined by symlinks in
 # $(CACHE)/trainmix5, in $(CACHE)/runs/lite_p5, short enough (3200 steps, ~100 min on 2 cores) to finish
@@ -52,7 +53,7 @@ train: setup
 		--val-data $(CACHE)/val --val-every 500' >> $(CACHE)/runs/lite_p5/train.log 2>&1 & \
 		echo "rendering, then training in the background: tail -f $(CACHE)/runs/lite_p5/train.log"
 
-# Phase 4 (shipped before phase 5): the phase-3 weights fine-tuned on phase 4's render alone.
+# Phase 4 (the shipped weights' run): the phase-3 weights fine-tuned on phase 4's render alone.
 train-phase4: setup
 	$(VENV)/bin/pip install -q -e .[train]
 	mkdir -p $(CACHE)/runs/lite_p4
