@@ -25,6 +25,14 @@ SETS = [("val", "rc_visard"), ("val", "zed"), ("domain2", "rc_visard"), ("domain
         ("demo", "rc_visard"), ("demo", "zed")]
 
 
+def _results(tags: list[str], folder: Path, split: str, sensor: str) -> list[tuple[str, dict]]:
+    return [(tag, json.loads(p.read_text())) for tag in tags if (p := folder / f"{tag}_{split}_{sensor}.json").exists()]
+
+
+def _f(v: float | None, nd: int = 1) -> str:
+    return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{nd}f}"
+
+
 def row(tag: str, res: dict) -> str:
     """One markdown table row for one tag's result on one set and sensor."""
     base = res.get("baseline", {})
@@ -32,22 +40,10 @@ def row(tag: str, res: dict) -> str:
                if k in base.get("per_surface", {})]
     d = res.get("disparity", {})
     size = "x".join(str(v) for v in res.get("input_size", [])) or "?"
-
-    def f(v: float | None, nd: int = 1) -> str:
-        return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{nd}f}"
-
-    return (f"| {tag} | {size} | {f(res['miou'])} / {f(res['f1'])} | {f(base.get('miou'))} / {f(base.get('f1'))} "
-            f"| {f(res['uois']['boundary_f'])} | {f(min(margins) if margins else None)} "
-            f"| {f(res.get('num_false'), 2)} | {f(d.get('instr_epe'), 2)} / {f(d.get('sgbm_epe'), 2)} "
-            f"| {f(d.get('instr_table_rms_mm'), 0)} / {f(d.get('sgbm_table_rms_mm'), 0)} |")
-
-
-def _results(tags: list[str], folder: Path, split: str, sensor: str) -> list[tuple[str, dict]]:
-    return [(tag, json.loads(p.read_text())) for tag in tags if (p := folder / f"{tag}_{split}_{sensor}.json").exists()]
-
-
-def _f(v: float | None, nd: int = 1) -> str:
-    return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{nd}f}"
+    return (f"| {tag} | {size} | {_f(res['miou'])} / {_f(res['f1'])} | {_f(base.get('miou'))} / {_f(base.get('f1'))} "
+            f"| {_f(res['uois']['boundary_f'])} | {_f(min(margins) if margins else None)} "
+            f"| {_f(res.get('num_false'), 2)} | {_f(d.get('instr_epe'), 2)} / {_f(d.get('sgbm_epe'), 2)} "
+            f"| {_f(d.get('instr_table_rms_mm'), 0)} / {_f(d.get('sgbm_table_rms_mm'), 0)} |")
 
 
 def detail(tags: list[str], folder: Path) -> None:
@@ -101,8 +97,7 @@ def main(argv: list[str] | None = None) -> int:
         detail(args.tags, args.dir)
         return 0
     for split, sensor in SETS:
-        rows = [row(tag, json.loads(p.read_text())) for tag in args.tags
-                if (p := args.dir / f"{tag}_{split}_{sensor}.json").exists()]
+        rows = [row(tag, res) for tag, res in _results(args.tags, args.dir, split, sensor)]
         if not rows:
             continue
         print(f"\n{split} / {sensor}\n")
