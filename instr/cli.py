@@ -194,8 +194,9 @@ def build_parser() -> argparse.ArgumentParser:
     rd.add_argument("--seed", type=int, default=0)
     rd.add_argument("--width", type=int, default=640)
     rd.add_argument("--height", type=int, default=480)
-    rd.add_argument("--split", default="train", choices=["train", "val", "domain2"],
-                    help="val draws held-out families; domain2 is the second held-out domain (model card)")
+    rd.add_argument("--split", default="train", choices=["train", "val", "domain2", "train2"],
+                    help="val draws held-out families; domain2 is the second held-out domain; train2 is "
+                    "train with more shape and texture variety (model card)")
     rd.add_argument("--workers", type=int, default=2)
     rd.add_argument("--resume", action="store_true", help="keep the frames an interrupted render completed")
     rd.add_argument("--random-cameras", type=int, default=0, metavar="N",

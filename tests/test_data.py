@@ -130,3 +130,46 @@ def test_second_held_out_domain_is_disjoint_from_training_and_validation():
     assert max(elevations["domain2"]) <= 40 < min(elevations["train"]) + 10
     with pytest.raises(ValueError, match="unknown split"):
         make_scene(np.random.default_rng(0), "simple", "test")
+
+
+def test_broader_training_split_adds_families_no_other_split_draws(monkeypatch):
+    """split train2 draws the TRAIN2 shapes and textures; train, val and domain2 never do."""
+    import numpy as np
+
+    from instr.synth import scene as scene_mod
+    from instr.synth import shapes, textures
+
+    drawn: list[str] = []
+    make_texture = textures.make_texture
+    monkeypatch.setattr(textures, "make_texture", lambda rng, family: drawn.append(family) or make_texture(rng, family))
+    seen: dict[str, tuple[set[str], set[str]]] = {}
+    for split in ("train", "val", "domain2", "train2"):
+        families: set[str] = set()
+        drawn.clear()
+        for seed in range(30):
+            families |= {o.family for o in scene_mod.make_scene(np.random.default_rng(seed), "simple", split).objects}
+        seen[split] = (families, set(drawn))
+    for split in ("train", "val", "domain2"):
+        assert not seen[split][0] & set(shapes.TRAIN2_SHAPES), split
+        assert not seen[split][1] & set(textures.TRAIN2_TEXTURES), split
+    assert set(shapes.TRAIN2_SHAPES) <= seen["train2"][0] and set(textures.TRAIN2_TEXTURES) <= seen["train2"][1]
+    assert seen["train"][0] <= seen["train2"][0] | set(shapes.TRAIN2_SHAPES)
+    assert not seen["train2"][0] & (set(shapes.HELD_OUT_SHAPES) | set(shapes.DOMAIN2_SHAPES))
+    assert not seen["train2"][1] & (set(textures.HELD_OUT_TEXTURES) | set(textures.DOMAIN2_TEXTURES))
+
+
+def test_new_shape_families_are_closed_meshes_resting_on_the_table():
+    import numpy as np
+
+    from instr.synth import shapes
+
+    rng = np.random.default_rng(5)
+    for make in (shapes.superquadric, shapes.extrusion, lambda r: shapes.deform(shapes.box(r), r)):
+        for _ in range(5):
+            v, t = make(rng)
+            assert np.isfinite(v).all() and abs(float(v[:, 2].min())) < 1e-6 and 0.005 < float(v[:, 2].max()) < 0.3
+            assert t.min() >= 0 and t.max() < len(v)
+            # closed: every edge is shared by exactly two triangles
+            edges = np.sort(np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]]), axis=1)
+            _, counts = np.unique(edges, axis=0, return_counts=True)
+            assert (counts == 2).all()

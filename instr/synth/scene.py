@@ -55,7 +55,11 @@ def look_at(eye: np.ndarray, target: np.ndarray, roll: float) -> np.ndarray:
     return r @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
 
 
-SPLITS = ("train", "val", "domain2")
+SPLITS = ("train", "val", "domain2", "train2")
+# "train2" is the training split with more variety: the families and textures of TRAIN2_SHAPES /
+# TRAIN2_TEXTURES on top of the training ones, and a random taper / twist / lean on half the objects.
+# It consumes random numbers differently, so it is a split of its own: "train" renders what it always
+# rendered (phases 1-5), and the validation and domain-2 sets are untouched.
 
 
 def _texture(rng: np.random.Generator, split: str) -> np.ndarray:
@@ -63,7 +67,8 @@ def _texture(rng: np.random.Generator, split: str) -> np.ndarray:
         names = list(textures.DOMAIN2_TEXTURES) if rng.random() < 0.6 else ["solid", "noise", "stripes", "dots"]
         return textures.make_texture(rng, str(rng.choice(names)))
     names = [n for n in textures.FAMILIES if n not in textures.DOMAIN2_TEXTURES
-             and (split == "val" or n not in textures.HELD_OUT_TEXTURES)]
+             and (split == "val" or n not in textures.HELD_OUT_TEXTURES)
+             and (split == "train2" or n not in textures.TRAIN2_TEXTURES)]
     if split == "val" and rng.random() < 0.5:
         names = list(textures.HELD_OUT_TEXTURES)
     return textures.make_texture(rng, str(rng.choice(names)))
@@ -74,7 +79,8 @@ def _shape_family(rng: np.random.Generator, split: str) -> str:
         r = rng.random()
         names = shapes.DOMAIN2_SHAPES if r < 0.6 else shapes.HELD_OUT_SHAPES if r < 0.75 else ("box", "cylinder", "bottle")
         return str(rng.choice(names))
-    names = [n for n in shapes.FAMILIES if n not in shapes.HELD_OUT_SHAPES and n not in shapes.DOMAIN2_SHAPES]
+    names = [n for n in shapes.FAMILIES if n not in shapes.HELD_OUT_SHAPES and n not in shapes.DOMAIN2_SHAPES
+             and (split == "train2" or n not in shapes.TRAIN2_SHAPES)]
     if split == "val" and rng.random() < 0.4:
         names = list(shapes.HELD_OUT_SHAPES)
     return str(rng.choice(names))
@@ -106,6 +112,8 @@ def make_scene(rng: np.random.Generator, kind: str = "simple", split: str = "tra
     for _ in range(n):
         family = _shape_family(rng, split)
         v, t = shapes.FAMILIES[family](rng)
+        if split == "train2" and rng.random() < 0.5:
+            v, t = shapes.deform((v, t), rng)
         rot = rot_z(rng.uniform(0, 2 * np.pi))
         radius = float(np.linalg.norm(v[:, :2], axis=1).max())
         height = float(v[:, 2].max())

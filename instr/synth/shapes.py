@@ -67,12 +67,13 @@ def hull(rng: np.random.Generator) -> Mesh:
     return _rest_on_ground(_from_o3d(mesh))
 
 
-def lathe(profile_r: np.ndarray, profile_z: np.ndarray, segments: int = 32) -> Mesh:
-    """Revolve a (radius, height) profile about z; caps at both ends."""
-    n = len(profile_r)
-    ang = np.linspace(0, 2 * np.pi, segments, endpoint=False)
-    ring = np.stack([np.cos(ang), np.sin(ang)], axis=1)
-    verts = [np.concatenate([ring * r, np.full((segments, 1), z)], axis=1) for r, z in zip(profile_r, profile_z)]
+def sweep(outline: np.ndarray, profile_r: np.ndarray, profile_z: np.ndarray) -> Mesh:
+    """Stack an (S, 2) outline, scaled by profile_r at heights profile_z; caps at both ends.
+
+    The outline must be star-shaped about the origin (the caps are fans from the axis).
+    """
+    n, segments = len(profile_r), len(outline)
+    verts = [np.concatenate([outline * r, np.full((segments, 1), z)], axis=1) for r, z in zip(profile_r, profile_z)]
     v = np.concatenate(verts + [np.array([[0, 0, profile_z[0]], [0, 0, profile_z[-1]]])]).astype(np.float32)
     tris = []
     for i in range(n - 1):
@@ -85,6 +86,12 @@ def lathe(profile_r: np.ndarray, profile_z: np.ndarray, segments: int = 32) -> M
         tris.append([bottom, (j + 1) % segments, j])
         tris.append([top, (n - 1) * segments + j, (n - 1) * segments + (j + 1) % segments])
     return v, np.asarray(tris, dtype=np.int32)
+
+
+def lathe(profile_r: np.ndarray, profile_z: np.ndarray, segments: int = 32) -> Mesh:
+    """Revolve a (radius, height) profile about z; caps at both ends."""
+    ang = np.linspace(0, 2 * np.pi, segments, endpoint=False)
+    return sweep(np.stack([np.cos(ang), np.sin(ang)], axis=1), profile_r, profile_z)
 
 
 def bottle(rng: np.random.Generator) -> Mesh:
@@ -150,12 +157,47 @@ def mug(rng: np.random.Generator) -> Mesh:
     return _rest_on_ground((np.concatenate([v1, v2]).astype(np.float32), np.concatenate([t1, t2 + len(v1)])))
 
 
+def superquadric(rng: np.random.Generator) -> Mesh:
+    """A superellipsoid: exponents below 1 round a box's corners, above 1 pinch a diamond or a star."""
+    v, t = _from_o3d(o3d.geometry.TriangleMesh.create_sphere(1.0, resolution=20))
+    e = np.array([rng.uniform(0.3, 1.8)] * 2 + [rng.uniform(0.3, 1.8)], np.float32)
+    v = np.sign(v) * np.abs(v) ** e * np.array([_size(rng), _size(rng), _size(rng, 0.02, 0.08)], np.float32)
+    return _rest_on_ground((v.astype(np.float32), t))
+
+
+def extrusion(rng: np.random.Generator) -> Mesh:
+    """A flat-topped solid over a random star-shaped outline (stars, gears, crescents' cousins)."""
+    k = int(rng.integers(5, 14))
+    ang = np.sort(rng.uniform(0, 2 * np.pi, k))
+    radius = rng.uniform(0.35, 1.0, k)
+    outline = np.stack([np.cos(ang), np.sin(ang)], axis=1) * radius[:, None]
+    r, h = _size(rng, 0.03, 0.08), _size(rng, 0.015, 0.12)
+    taper = rng.uniform(0.6, 1.0)
+    return _rest_on_ground(sweep(outline, np.array([r, r * taper]), np.array([0.0, h])))
+
+
+def deform(mesh: Mesh, rng: np.random.Generator) -> Mesh:
+    """Taper, twist and lean a mesh about its vertical axis (training variety for any family)."""
+    v, t = mesh
+    h = max(float(v[:, 2].max()), 1e-4)
+    u = v[:, 2:3] / h  # 0 at the table, 1 at the top
+    a = rng.uniform(-0.8, 0.8) * u[:, 0]
+    c, s = np.cos(a), np.sin(a)
+    xy = v[:, :2] * (1 + rng.uniform(-0.5, 0.4) * u)
+    xy = np.stack([c * xy[:, 0] - s * xy[:, 1], s * xy[:, 0] + c * xy[:, 1]], axis=1)
+    xy = xy + rng.uniform(-0.25, 0.25, 2) * h * u
+    return _rest_on_ground((np.concatenate([xy, v[:, 2:3]], axis=1).astype(np.float32), t))
+
+
 FAMILIES: dict[str, Callable[[np.random.Generator], Mesh]] = {
     "box": box, "ellipsoid": ellipsoid, "cylinder": cylinder, "cone": cone, "torus": torus,
     "hull": hull, "bottle": bottle, "bowl": bowl, "blob": blob, "composite": composite,
-    "capsule": capsule, "prism": prism, "mug": mug,
+    "capsule": capsule, "prism": prism, "mug": mug, "superquadric": superquadric, "extrusion": extrusion,
 }
 # Whole families kept out of training so validation measures generalisation to unseen shapes.
 HELD_OUT_SHAPES = ("torus", "bowl")
 # Families only the second held-out domain (split "domain2") draws: neither training nor validation.
 DOMAIN2_SHAPES = ("capsule", "prism", "mug")
+# Families only the broader training generator (split "train2") draws; added after the validation and
+# domain-2 sets were fixed, so neither of those draws them.
+TRAIN2_SHAPES = ("superquadric", "extrusion")

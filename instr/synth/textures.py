@@ -87,12 +87,56 @@ def photo_domain2(rng: np.random.Generator) -> np.ndarray:
     return _photo_crop(rng, PHOTOS_DOMAIN2)
 
 
+def voronoi(rng: np.random.Generator) -> np.ndarray:
+    """Flat-coloured cells (pebbles, crackle glaze, a patchwork)."""
+    pts = rng.uniform(0, SIZE, (int(rng.integers(6, 48)), 2))
+    y, x = np.mgrid[0:SIZE, 0:SIZE]
+    nearest = np.argmin((x[..., None] - pts[:, 0]) ** 2 + (y[..., None] - pts[:, 1]) ** 2, axis=2)
+    palette = np.stack([_color(rng) for _ in range(len(pts))])
+    return palette[nearest]
+
+
+def marble(rng: np.random.Generator) -> np.ndarray:
+    """Veins: a sine wave along a random direction, warped by smooth noise (marble, wood grain)."""
+    y, x = np.mgrid[0:SIZE, 0:SIZE].astype(np.float32)
+    warp = cv2.GaussianBlur(rng.normal(size=(SIZE, SIZE)).astype(np.float32), (0, 0), rng.uniform(6, 20))
+    warp = warp / (np.abs(warp).max() + 1e-6)
+    a = rng.uniform(0, np.pi)
+    v = 0.5 + 0.5 * np.sin((x * np.cos(a) + y * np.sin(a)) * rng.uniform(0.03, 0.2) + warp * rng.uniform(2, 8))
+    v = v[..., None] ** rng.uniform(0.5, 3)
+    return _color(rng) * v + _color(rng) * (1 - v)
+
+
+def gradient(rng: np.random.Generator) -> np.ndarray:
+    """A smooth two-colour ramp with little texture (the hard case for matching)."""
+    y, x = np.mgrid[0:SIZE, 0:SIZE].astype(np.float32) / SIZE
+    a = rng.uniform(0, 2 * np.pi)
+    v = np.clip((x - 0.5) * np.cos(a) + (y - 0.5) * np.sin(a) + 0.5, 0, 1)[..., None]
+    return _color(rng) * v + _color(rng) * (1 - v) + rng.normal(0, 3, (SIZE, SIZE, 1))
+
+
+def polygons(rng: np.random.Generator) -> np.ndarray:
+    """Overlapping filled polygons (labels, prints, packaging)."""
+    img = np.broadcast_to(_color(rng), (SIZE, SIZE, 3)).copy()
+    for _ in range(int(rng.integers(3, 25))):
+        c = rng.uniform(0, SIZE, 2)
+        k = int(rng.integers(3, 7))
+        ang = np.sort(rng.uniform(0, 2 * np.pi, k))
+        r = rng.uniform(8, 70)
+        pts = (c + np.stack([np.cos(ang), np.sin(ang)], axis=1) * r * rng.uniform(0.5, 1, (k, 1))).astype(np.int32)
+        cv2.fillPoly(img, [pts], tuple(float(v) for v in _color(rng)))
+    return img
+
+
 FAMILIES: dict[str, Callable[[np.random.Generator], np.ndarray]] = {
     "solid": solid, "noise": noise, "stripes": stripes, "checker": checker, "dots": dots, "photo": photo,
-    "photo_val": photo_val, "photo_domain2": photo_domain2,
+    "photo_val": photo_val, "photo_domain2": photo_domain2, "voronoi": voronoi, "marble": marble,
+    "gradient": gradient, "polygons": polygons,
 }
 HELD_OUT_TEXTURES = ("checker", "photo_val")
 DOMAIN2_TEXTURES = ("photo_domain2",)
+# Only the broader training generator (split "train2") draws these (see shapes.TRAIN2_SHAPES).
+TRAIN2_TEXTURES = ("voronoi", "marble", "gradient", "polygons")
 
 
 def make_texture(rng: np.random.Generator, family: str) -> np.ndarray:
