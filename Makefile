@@ -20,20 +20,21 @@ bench:
 
 # Model training in the background (model card, "Training"). Phase 6, the current run: fine-tune the
 # shipped (phase-4) weights at 240x320 (the inference size) with the backbone's first two levels no longer
-# frozen (--freeze '', their lr 0.3x) and a higher peak lr (2e-4), on phase 5's 14400 frames (phase 4's
-# render plus a fresh one: 24 new random cameras, half near rc_visard / ZED, seed 34, joined by symlinks
-# in $(CACHE)/trainmix5), in $(CACHE)/runs/lite_p6, 2600 steps (~2 h on 2 cores). Why: phase 5's loss
-# stayed flat with layer1/layer2 frozen at lr 1e-4, so the lever is capacity where the matching features
-# start, not more frames. A run resumes from its own checkpoint; renders resume too (--resume), so an
-# interrupted `make train` just runs again. Pre-rendered frames with fresh augmentation train 2x faster
-# than rendering on the fly here (benchmarks/bench_training.py). `make train-phase5` / `-phase4` /
-# `-phase3` / `-phase2` are the runs before it.
+# frozen (--freeze '', their lr 0.3x; their BatchNorm statistics stay fixed, --freeze-bn) and a higher
+# peak lr (2e-4), on phase 5's 14400 frames (phase 4's render plus a fresh one: 24 new random cameras,
+# half near rc_visard / ZED, seed 34, joined by symlinks in $(CACHE)/trainmix5), in
+# $(CACHE)/runs/lite_p6, 2200 steps (~100 min on 2 cores). Why: phase 5's loss stayed flat with
+# layer1/layer2 frozen at lr 1e-4, so the lever is capacity where the matching features start, not more
+# frames. A run resumes from its own checkpoint; renders resume too (--resume), so an interrupted
+# `make train` just runs again. Pre-rendered frames with fresh augmentation train 2x faster than
+# rendering on the fly here (benchmarks/bench_training.py). `make train-phase5` / `-phase4` / `-phase3` /
+# `-phase2` are the runs before it.
 CACHE ?= $(HOME)/.cache/instr
 PHASE2_STEPS ?= 12000
 PHASE3_STEPS ?= 8000
 PHASE4_STEPS ?= 2600
 PHASE5_STEPS ?= 3200
-PHASE6_STEPS ?= 2600
+PHASE6_STEPS ?= 2200
 INIT3 = $(if $(wildcard $(CACHE)/runs/lite/last.pt),$(CACHE)/runs/lite/last.pt,assets/instr_lite.pt)
 VAL_SET = test -d $(CACHE)/val/zed || ( $(VENV)/bin/instr render --out $(CACHE)/val --sensor rc_visard --surfaces 2 \
 	--frames-per-surface 12 --seed 900 --split val && $(VENV)/bin/instr render --out $(CACHE)/val --sensor zed \
@@ -51,7 +52,7 @@ train: setup
 	$(VAL_SET)
 	nohup nice sh -c '$(RENDER_P4) && $(RENDER_P5) && $(MIX5) && \
 		$(VENV)/bin/instr train --preset lite --input-size 240x320 --out $(CACHE)/runs/lite_p6 --init assets/instr_lite.pt \
-		--data $(CACHE)/trainmix5 --steps $(PHASE6_STEPS) --lr 2e-4 --freeze "" --seed 34 --threads 2 --workers 0 \
+		--data $(CACHE)/trainmix5 --steps $(PHASE6_STEPS) --lr 2e-4 --freeze "" --freeze-bn layer1,layer2 --seed 34 --threads 2 --workers 0 \
 		--val-data $(CACHE)/val --val-every 500' >> $(CACHE)/runs/lite_p6/train.log 2>&1 & \
 		echo "rendering, then training in the background: tail -f $(CACHE)/runs/lite_p6/train.log"
 

@@ -106,6 +106,7 @@ def cmd_train(args: argparse.Namespace) -> int:
                         seed=args.seed, val_data=Path(args.val_data) if args.val_data else None,
                         val_every=args.val_every, save_every=args.save_every, save_minutes=args.save_minutes,
                         init=None if init == "none" else init if init == "imagenet" else Path(init), freeze=freeze,
+                        freeze_bn=tuple(n for n in (args.freeze_bn or "").split(",") if n),
                         backbone_lr_scale=recipe["backbone_lr_scale"] if args.backbone_lr_scale is None
                         else args.backbone_lr_scale,
                         ema=recipe["ema"] if args.ema is None else args.ema,
@@ -223,6 +224,8 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--save-minutes", type=float, default=15.0, help="... and at least every M minutes")
     tr.add_argument("--init", help="a checkpoint to fine-tune, 'imagenet' or 'none' (recipe: imagenet for lite)")
     tr.add_argument("--freeze", help="comma-separated modules kept fixed ('' for none; recipe: layer1,layer2 for lite)")
+    tr.add_argument("--freeze-bn", help="comma-separated modules whose BatchNorm statistics stay fixed while "
+                    "their weights train (e.g. layer1,layer2 after --freeze '')")
     tr.add_argument("--backbone-lr-scale", type=float, help="lr multiplier of layer1-4 (recipe: 0.3 for lite)")
     tr.add_argument("--object-disp-weight", type=float, metavar="W",
                     help="weight of object pixels in the disparity loss, background 1 (recipe: 4 lite, 1 paper)")

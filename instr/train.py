@@ -51,6 +51,7 @@ class TrainOptions:
     save_minutes: float = 15.0  # also save when this long has passed since the last save
     init: Path | str | None = None  # start from these weights (fine-tuning), or "imagenet" (lite preset)
     freeze: tuple[str, ...] = ()  # top-level modules kept fixed, BN included (e.g. layer1, layer2)
+    freeze_bn: tuple[str, ...] = ()  # top-level modules whose BatchNorm statistics stay fixed (weights train)
     backbone_lr_scale: float = 1.0  # lr multiplier of the trainable layer1-4 parameters
     object_disp_weight: float = 1.0  # an object pixel's weight in the disparity loss (background: 1)
     ema: float = 0.0  # decay of a moving average of the weights (instr/ema.py) that validation scores; 0: none
@@ -163,11 +164,17 @@ def disparity_reach(model: torch.nn.Module, input_width: int) -> float | None:
 BACKBONE = ("layer1", "layer2", "layer3", "layer4")
 
 
-def set_train_mode(model: torch.nn.Module, frozen: tuple[str, ...]) -> None:
-    """model.train(), except that frozen modules keep eval-mode BatchNorm (their statistics are fixed)."""
+def set_train_mode(model: torch.nn.Module, frozen: tuple[str, ...], frozen_bn: tuple[str, ...] = ()) -> None:
+    """model.train(), except that frozen modules stay in eval mode and the BatchNorm layers of
+    ``frozen_bn`` modules keep their running statistics (DETR's frozen BN): unfreezing a level then
+    starts from exactly the function it had, where batch statistics would shift its features at step 0."""
     model.train()
     for name in frozen:
         getattr(model, name).eval()
+    for name in frozen_bn:
+        for m in getattr(model, name).modules():
+            if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
+                m.eval()
 
 
 def make_optimizer(model: torch.nn.Module, opts: TrainOptions) -> torch.optim.Optimizer:
@@ -265,7 +272,7 @@ def train(opts: TrainOptions) -> Path:
     t0, seen = time.time(), 0
     saved_at = t0
     unlogged: list[dict] = []
-    set_train_mode(model, opts.freeze)
+    set_train_mode(model, opts.freeze, opts.freeze_bn)
     for batch in batches():
         if step >= opts.steps:
             break

@@ -149,3 +149,25 @@ def test_inference_predictor_folds_batchnorm_exactly(lite_checkpoint, stereo_pai
         outs.append((p._require().logits.clone(), p.disparity()))
     assert (outs[0][0] - outs[1][0]).abs().max() < 1e-3
     assert np.abs(outs[0][1] - outs[1][1]).max() < 1e-3
+
+
+def test_frozen_batchnorm_statistics_stay_while_the_weights_train():
+    """--freeze '' --freeze-bn layer1,layer2: the levels' convs learn, their BN running statistics do not move."""
+    from instr.train import TrainOptions, make_optimizer, set_train_mode
+
+    model = build_model(TINY_ENET)
+    opts = TrainOptions(out=None, freeze=(), freeze_bn=("layer1", "layer2"), lr=1e-2)
+    set_train_mode(model, opts.freeze, opts.freeze_bn)
+    optim = make_optimizer(model, opts)
+    bn = next(m for m in model.layer1.modules() if isinstance(m, torch.nn.BatchNorm2d))
+    conv = next(m for m in model.layer1.modules() if isinstance(m, torch.nn.Conv2d))
+    stats, weight = bn.running_mean.clone(), conv.weight.detach().clone()
+    later = next(m for m in model.layer3.modules() if isinstance(m, torch.nn.BatchNorm2d))
+    later_stats = later.running_mean.clone()
+    out = model.layer1(torch.randn(2, 3, 32, 48) * 3 + 1)
+    out.square().mean().backward()
+    optim.step()
+    model.layer3(model.layer2(model.layer1(torch.randn(2, 3, 32, 48))))
+    assert torch.equal(bn.running_mean, stats) and not bn.training
+    assert not torch.equal(conv.weight, weight) and model.layer1.training
+    assert not torch.equal(later.running_mean, later_stats) and later.training
