@@ -2,7 +2,7 @@
 VENV ?= .venv
 PY := $(VENV)/bin/python
 
-.PHONY: app test setup lint bench train train-phase2 train-phase3 train-phase4 train-phase5 eval
+.PHONY: app test setup lint bench train train-phase2 train-phase3 train-phase4 train-phase5 train-phase6 eval
 
 setup:
 	VENV=$(VENV) bash .ci/setup.sh
@@ -18,76 +18,72 @@ test:
 bench:
 	$(PY) benchmarks/bench_inference.py
 
-# Model training in the background (model card, "Training"). Phase 6, the current run: fine-tune the
-# shipped (phase-4) weights at 240x320 (the inference size) with the backbone's first two levels no longer
-# frozen (--freeze '', their lr 0.3x; their BatchNorm statistics stay fixed, --freeze-bn) and a higher
-# peak lr (2e-4), on phase 5's 14400 frames (phase 4's render plus a fresh one: 24 new random cameras,
-# half near rc_visard / ZED, seed 34, joined by symlinks in $(CACHE)/trainmix5), in
-# $(CACHE)/runs/lite_p6, 2200 steps (~100 min on 2 cores). Why: phase 5's loss stayed flat with
-# layer1/layer2 frozen at lr 1e-4, so the lever is capacity where the matching features start, not more
-# frames. A run resumes from its own checkpoint; renders resume too (--resume), so an interrupted
-# `make train` just runs again. Pre-rendered frames with fresh augmentation train 2x faster than
-# rendering on the fly here (benchmarks/bench_training.py). `make train-phase5` / `-phase4` / `-phase3` /
-# `-phase2` are the runs before it.
+# Model training in the background (model card, "Training"). Phase 7, the current run: fine-tune the
+# shipped (phase-4) weights at 240x320 (the inference size) with phase 4's recipe (layer1/layer2 frozen,
+# peak lr 1.5e-4, cosine over 2600 steps, ~2.5 h on 2 cores, so it spans sessions) on a mix of phase 4's
+# 9600 frames and 7200 new ones from the broader training generator (--split train2: two more shape
+# families, four more textures, tapered / twisted / leaning objects; 48 random cameras, half near
+# rc_visard / ZED, seed 35), joined by symlinks in $(CACHE)/trainmix7, in $(CACHE)/runs/lite_p7. Why:
+# phases 5 and 6 showed that more frames of the same generator, a higher lr and unfrozen early levels
+# no longer lower the training loss; validation differs from training by held-out shapes and textures.
+# A run resumes from its own checkpoint; renders resume too (--resume), so an interrupted `make train`
+# just runs again. Pre-rendered frames with fresh augmentation train 2x faster than rendering on the
+# fly here (benchmarks/bench_training.py). `make train-phase6` ... `-phase2` are the runs before it.
 CACHE ?= $(HOME)/.cache/instr
+comma := ,
 PHASE2_STEPS ?= 12000
 PHASE3_STEPS ?= 8000
 PHASE4_STEPS ?= 2600
 PHASE5_STEPS ?= 3200
 PHASE6_STEPS ?= 2200
+PHASE7_STEPS ?= 2600
 INIT3 = $(if $(wildcard $(CACHE)/runs/lite/last.pt),$(CACHE)/runs/lite/last.pt,assets/instr_lite.pt)
 VAL_SET = test -d $(CACHE)/val/zed || ( $(VENV)/bin/instr render --out $(CACHE)/val --sensor rc_visard --surfaces 2 \
 	--frames-per-surface 12 --seed 900 --split val && $(VENV)/bin/instr render --out $(CACHE)/val --sensor zed \
 	--surfaces 2 --frames-per-surface 12 --seed 901 --split val )
-RENDER_P4 = $(VENV)/bin/instr render --out $(CACHE)/trainset320b --random-cameras 48 --near-sensors --surfaces 1 \
-	--frames-per-surface 200 --width 320 --height 240 --seed 33 --split train --workers 2 --resume
-RENDER_P5 = $(VENV)/bin/instr render --out $(CACHE)/trainset320c --random-cameras 24 --near-sensors --surfaces 1 \
-	--frames-per-surface 200 --width 320 --height 240 --seed 34 --split train --workers 2 --resume
-# Phase 5's set: every cam folder of both renders under one root (b_cam_NN, c_cam_NN).
-MIX5 = mkdir -p $(CACHE)/trainmix5 && for d in b c; do for c in $(CACHE)/trainset320$$d/cam_*; do \
-	ln -sfn $$c $(CACHE)/trainmix5/$${d}_$$(basename $$c); done; done
-train: setup
+# A training set at 320x240, one random camera per folder: $(call render320,NAME,CAMERAS,FRAMES,SEED,SPLIT).
+render320 = $(VENV)/bin/instr render --out $(CACHE)/$(1) --random-cameras $(2) --surfaces 1 --frames-per-surface $(3) \
+	--width 320 --height 240 --seed $(4) --split $(5) --workers 2 --resume
+RENDER_P3 = $(subst --workers 2,--workers 1,$(call render320,trainset320,48,200,32,train))
+RENDER_P4 = $(call render320,trainset320b,48,200,33,train) --near-sensors
+RENDER_P5 = $(call render320,trainset320c,24,200,34,train) --near-sensors
+RENDER_P7 = $(call render320,trainset320d,48,150,35,train2) --near-sensors
+# Renders joined under one root by symlinks (b_cam_NN, c_cam_NN, ...): $(call mix,ROOT,b c).
+mix = mkdir -p $(CACHE)/$(1) && for d in $(2); do for c in $(CACHE)/trainset320$$d/cam_*; do \
+	ln -sfn $$c $(CACHE)/$(1)/$${d}_$$(basename $$c); done; done
+# One background run at 240x320: $(call bg_train,RUN,DATA PREPARATION,TRAIN OPTIONS).
+define bg_train
 	$(VENV)/bin/pip install -q -e .[train]
-	mkdir -p $(CACHE)/runs/lite_p6
+	mkdir -p $(CACHE)/runs/$(1)
 	$(VAL_SET)
-	nohup nice sh -c '$(RENDER_P4) && $(RENDER_P5) && $(MIX5) && \
-		$(VENV)/bin/instr train --preset lite --input-size 240x320 --out $(CACHE)/runs/lite_p6 --init assets/instr_lite.pt \
-		--data $(CACHE)/trainmix5 --steps $(PHASE6_STEPS) --lr 2e-4 --freeze "" --freeze-bn layer1,layer2 --seed 34 --threads 2 --workers 0 \
-		--val-data $(CACHE)/val --val-every 500' >> $(CACHE)/runs/lite_p6/train.log 2>&1 & \
-		echo "rendering, then training in the background: tail -f $(CACHE)/runs/lite_p6/train.log"
+	nohup nice sh -c '$(2) && $(VENV)/bin/instr train --preset lite --input-size 240x320 --out $(CACHE)/runs/$(1) \
+		$(3) --threads 2 --workers 0 --val-data $(CACHE)/val --val-every 500' >> $(CACHE)/runs/$(1)/train.log 2>&1 & \
+		echo "rendering, then training in the background: tail -f $(CACHE)/runs/$(1)/train.log"
+endef
+
+train: setup
+	$(call bg_train,lite_p7,$(RENDER_P4) && $(RENDER_P7) && $(call mix,trainmix7,b d),--init assets/instr_lite.pt \
+		--data $(CACHE)/trainmix7 --steps $(PHASE7_STEPS) --lr 1.5e-4 --seed 35)
+
+# Phase 6 (stopped at step 627, not scored): the shipped weights on trainmix5 with layer1/layer2 training
+# (their BN statistics fixed), peak lr 2e-4.
+train-phase6: setup
+	$(call bg_train,lite_p6,$(RENDER_P4) && $(RENDER_P5) && $(call mix,trainmix5,b c),--init assets/instr_lite.pt \
+		--data $(CACHE)/trainmix5 --steps $(PHASE6_STEPS) --lr 2e-4 --freeze "" --freeze-bn layer1$(comma)layer2 --seed 34)
 
 # Phase 5 (tried, not shipped): the shipped weights on trainmix5, layer1/layer2 frozen, lr 1e-4.
 train-phase5: setup
-	$(VENV)/bin/pip install -q -e .[train]
-	mkdir -p $(CACHE)/runs/lite_p5
-	$(VAL_SET)
-	nohup nice sh -c '$(RENDER_P4) && $(RENDER_P5) && $(MIX5) && \
-		$(VENV)/bin/instr train --preset lite --input-size 240x320 --out $(CACHE)/runs/lite_p5 --init assets/instr_lite.pt \
-		--data $(CACHE)/trainmix5 --steps $(PHASE5_STEPS) --lr 1e-4 --seed 34 --threads 2 --workers 0 \
-		--val-data $(CACHE)/val --val-every 500' >> $(CACHE)/runs/lite_p5/train.log 2>&1 & \
-		echo "rendering, then training in the background: tail -f $(CACHE)/runs/lite_p5/train.log"
+	$(call bg_train,lite_p5,$(RENDER_P4) && $(RENDER_P5) && $(call mix,trainmix5,b c),--init assets/instr_lite.pt \
+		--data $(CACHE)/trainmix5 --steps $(PHASE5_STEPS) --lr 1e-4 --seed 34)
 
 # Phase 4 (the shipped weights' run): the phase-3 weights fine-tuned on phase 4's render alone.
 train-phase4: setup
-	$(VENV)/bin/pip install -q -e .[train]
-	mkdir -p $(CACHE)/runs/lite_p4
-	$(VAL_SET)
-	nohup nice sh -c '$(RENDER_P4) && \
-		$(VENV)/bin/instr train --preset lite --input-size 240x320 --out $(CACHE)/runs/lite_p4 --init assets/instr_lite.pt \
-		--data $(CACHE)/trainset320b --steps $(PHASE4_STEPS) --lr 1.5e-4 --seed 33 --threads 2 --workers 0 \
-		--val-data $(CACHE)/val --val-every 500' >> $(CACHE)/runs/lite_p4/train.log 2>&1 & \
-		echo "rendering, then training in the background: tail -f $(CACHE)/runs/lite_p4/train.log"
+	$(call bg_train,lite_p4,$(RENDER_P4),--init assets/instr_lite.pt --data $(CACHE)/trainset320b \
+		--steps $(PHASE4_STEPS) --lr 1.5e-4 --seed 33)
 
 train-phase3: setup
-	$(VENV)/bin/pip install -q -e .[train]
-	mkdir -p $(CACHE)/runs/lite320
-	$(VAL_SET)
-	nohup nice sh -c '$(VENV)/bin/instr render --out $(CACHE)/trainset320 --random-cameras 48 --surfaces 1 \
-		--frames-per-surface 200 --width 320 --height 240 --seed 32 --split train --workers 1 --resume && \
-		$(VENV)/bin/instr train --preset lite --input-size 240x320 --out $(CACHE)/runs/lite320 --init $(INIT3) \
-		--data $(CACHE)/trainset320 --steps $(PHASE3_STEPS) --lr 2e-4 --seed 32 --threads 2 --workers 0 \
-		--val-data $(CACHE)/val --val-every 500' >> $(CACHE)/runs/lite320/train.log 2>&1 & \
-		echo "rendering, then training in the background: tail -f $(CACHE)/runs/lite320/train.log"
+	$(call bg_train,lite320,$(RENDER_P3),--init $(INIT3) --data $(CACHE)/trainset320 --steps $(PHASE3_STEPS) \
+		--lr 2e-4 --seed 32)
 
 train-phase2: setup
 	$(VENV)/bin/pip install -q -e .[train]
