@@ -20,7 +20,7 @@ bench:
 
 # Model training in the background (model card, "Training"). Phase 7, the current run: fine-tune the
 # shipped (phase-4) weights at 240x320 (the inference size) with phase 4's recipe (layer1/layer2 frozen,
-# peak lr 1.5e-4, cosine over 2600 steps, ~2.5 h on 2 cores, so it spans sessions) on a mix of phase 4's
+# peak lr 1.5e-4, cosine over 1800 steps, ~80 min on 2 cores) on a mix of phase 4's
 # 9600 frames and 7200 new ones from the broader training generator (--split train2: two more shape
 # families, four more textures, tapered / twisted / leaning objects; 48 random cameras, half near
 # rc_visard / ZED, seed 35), joined by symlinks in $(CACHE)/trainmix7, in $(CACHE)/runs/lite_p7. Why:
@@ -36,7 +36,7 @@ PHASE3_STEPS ?= 8000
 PHASE4_STEPS ?= 2600
 PHASE5_STEPS ?= 3200
 PHASE6_STEPS ?= 2200
-PHASE7_STEPS ?= 2600
+PHASE7_STEPS ?= 1800
 INIT3 = $(if $(wildcard $(CACHE)/runs/lite/last.pt),$(CACHE)/runs/lite/last.pt,assets/instr_lite.pt)
 VAL_SET = test -d $(CACHE)/val/zed || ( $(VENV)/bin/instr render --out $(CACHE)/val --sensor rc_visard --surfaces 2 \
 	--frames-per-surface 12 --seed 900 --split val && $(VENV)/bin/instr render --out $(CACHE)/val --sensor zed \
