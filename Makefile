@@ -18,17 +18,18 @@ test:
 bench:
 	$(PY) benchmarks/bench_inference.py
 
-# Model training in the background (model card, "Training"). Phase 7, the current run: fine-tune the
-# shipped (phase-4) weights at 240x320 (the inference size) with phase 4's recipe (layer1/layer2 frozen,
-# peak lr 1.5e-4, cosine over 1800 steps, ~80 min on 2 cores) on a mix of phase 4's
-# 9600 frames and 7200 new ones from the broader training generator (--split train2: two more shape
-# families, four more textures, tapered / twisted / leaning objects; 48 random cameras, half near
-# rc_visard / ZED, seed 35), joined by symlinks in $(CACHE)/trainmix7, in $(CACHE)/runs/lite_p7. Why:
-# phases 5 and 6 showed that more frames of the same generator, a higher lr and unfrozen early levels
-# no longer lower the training loss; validation differs from training by held-out shapes and textures.
-# A run resumes from its own checkpoint; renders resume too (--resume), so an interrupted `make train`
-# just runs again. Pre-rendered frames with fresh augmentation train 2x faster than rendering on the
-# fly here (benchmarks/bench_training.py). `make train-phase6` ... `-phase2` are the runs before it.
+# Model training in the background (model card, "Training"). Phase 7, the last run (scored at step
+# 1600 and not shipped: domain 2 gained 2-4 mIoU, validation fell 1-3): fine-tune the shipped (phase-4)
+# weights at 240x320 (the inference size) with phase 4's recipe (layer1/layer2 frozen, peak lr 1.5e-4,
+# cosine over 1800 steps, ~80 min on 2 cores) on a mix of phase 4's 9600 frames and 7200 new ones from
+# the broader training generator (--split train2: two more shape families, four more textures,
+# tapered / twisted / leaning objects; 48 random cameras, half near rc_visard / ZED, seed 35), joined
+# by symlinks in $(CACHE)/trainmix7, in $(CACHE)/runs/lite_p7. Phases 5-7 showed that more frames of
+# the same generator, a higher lr, unfrozen early levels and a broader generator no longer lift both
+# held-out sets; the next run needs more model (model card). A run resumes from its own checkpoint;
+# renders resume too (--resume), so an interrupted `make train` just runs again. Pre-rendered frames
+# with fresh augmentation train 2x faster than rendering on the fly here (benchmarks/bench_training.py).
+# `make train-phase6` ... `-phase2` are the runs before it.
 CACHE ?= $(HOME)/.cache/instr
 comma := ,
 PHASE2_STEPS ?= 12000
