@@ -92,12 +92,17 @@ def cmd_render(args: argparse.Namespace) -> int:
     return 0
 
 
+def module_list(text: str) -> tuple[str, ...]:
+    """"layer1,layer2" -> ("layer1", "layer2"); "" -> ()."""
+    return tuple(n for n in text.split(",") if n)
+
+
 def cmd_train(args: argparse.Namespace) -> int:
     from .train import RECIPES, TrainOptions, train
 
     recipe = RECIPES.get(args.preset, RECIPES["paper"])  # explicit options win over the preset's recipe
     init = args.init or recipe["init"]
-    freeze = recipe["freeze"] if args.freeze is None else tuple(n for n in args.freeze.split(",") if n)
+    freeze = recipe["freeze"] if args.freeze is None else module_list(args.freeze)
     opts = TrainOptions(out=Path(args.out), data=Path(args.data) if args.data else None, preset=args.preset,
                         input_size=args.input_size,
                         steps=args.steps, batch_size=args.batch_size, lr=args.lr,
@@ -106,7 +111,7 @@ def cmd_train(args: argparse.Namespace) -> int:
                         seed=args.seed, val_data=Path(args.val_data) if args.val_data else None,
                         val_every=args.val_every, save_every=args.save_every, save_minutes=args.save_minutes,
                         init=None if init == "none" else init if init == "imagenet" else Path(init), freeze=freeze,
-                        freeze_bn=tuple(n for n in (args.freeze_bn or "").split(",") if n),
+                        freeze_bn=module_list(args.freeze_bn or ""),
                         backbone_lr_scale=recipe["backbone_lr_scale"] if args.backbone_lr_scale is None
                         else args.backbone_lr_scale,
                         ema=recipe["ema"] if args.ema is None else args.ema,

@@ -164,6 +164,14 @@ def disparity_reach(model: torch.nn.Module, input_width: int) -> float | None:
 BACKBONE = ("layer1", "layer2", "layer3", "layer4")
 
 
+def _child(model: torch.nn.Module, name: str, option: str) -> torch.nn.Module:
+    """The top-level module ``name``, or a ValueError that names the option and the choices."""
+    children = dict(model.named_children())
+    if name not in children:
+        raise ValueError(f"{option}: no module {name!r}; choose from {', '.join(children)}")
+    return children[name]
+
+
 def set_train_mode(model: torch.nn.Module, frozen: tuple[str, ...], frozen_bn: tuple[str, ...] = ()) -> None:
     """model.train(), except that frozen modules stay in eval mode and the BatchNorm layers of
     ``frozen_bn`` modules keep their running statistics (DETR's frozen BN): unfreezing a level then
@@ -172,18 +180,15 @@ def set_train_mode(model: torch.nn.Module, frozen: tuple[str, ...], frozen_bn: t
     for name in frozen:
         getattr(model, name).eval()
     for name in frozen_bn:
-        for m in getattr(model, name).modules():
+        for m in _child(model, name, "--freeze-bn").modules():
             if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
                 m.eval()
 
 
 def make_optimizer(model: torch.nn.Module, opts: TrainOptions) -> torch.optim.Optimizer:
     """AdamW over the trainable parameters; backbone levels get ``backbone_lr_scale`` x the lr."""
-    children = dict(model.named_children())
     for name in opts.freeze:
-        if name not in children:
-            raise ValueError(f"--freeze: no module {name!r}; choose from {', '.join(children)}")
-        children[name].requires_grad_(False)
+        _child(model, name, "--freeze").requires_grad_(False)
     groups: dict[float, list[torch.nn.Parameter]] = {}
     for name, p in model.named_parameters():
         if p.requires_grad:

@@ -171,3 +171,5 @@ def test_frozen_batchnorm_statistics_stay_while_the_weights_train():
     assert torch.equal(bn.running_mean, stats) and not bn.training
     assert not torch.equal(conv.weight, weight) and model.layer1.training
     assert not torch.equal(later.running_mean, later_stats) and later.training
+    with pytest.raises(ValueError, match="--freeze-bn: no module 'layer9'"):
+        set_train_mode(model, (), ("layer9",))
