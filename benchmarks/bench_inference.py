@@ -50,6 +50,25 @@ def scene(seed: int = 3):
     return fr.left, fr.right
 
 
+def paper_model(paper_weights: str | None, corr: str | None = None):
+    """The paper preset as built and loaded, nothing rewritten (eval mode): ``paper_weights``, else
+    the parity weights when present, else random (speed does not depend on the values)."""
+    from instr.presets import build_model
+    from instr.weights import load_model
+
+    model = build_model("paper", corr)
+    if paper_weights:
+        model, _, _ = load_model(paper_weights, corr)
+    else:
+        parity = ROOT.parent / "shared" / "reference" / "parity"
+        if (parity / "make_weights.py").is_file():
+            sys.path.insert(0, str(parity))
+            from make_weights import make_state_dict
+
+            model.load_state_dict(make_state_dict(0), strict=True)
+    return model.eval()
+
+
 def make_predictor(cfg: dict, paper_weights: str | None, lite_weights: str | None, precision: str):
     import torch
 
@@ -58,16 +77,7 @@ def make_predictor(cfg: dict, paper_weights: str | None, lite_weights: str | Non
     from instr.weights import load_model
 
     if cfg["preset"] == "paper":
-        model = build_model("paper", cfg.get("corr"))
-        if paper_weights:
-            model, _, _ = load_model(paper_weights, cfg.get("corr"))
-        else:
-            parity = ROOT.parent / "shared" / "reference" / "parity"
-            if (parity / "make_weights.py").is_file():
-                sys.path.insert(0, str(parity))
-                from make_weights import make_state_dict
-
-                model.load_state_dict(make_state_dict(0), strict=True)
+        model = paper_model(paper_weights, cfg.get("corr"))
         config = {**get_config("paper"), "preset": "paper"}
     else:
         torch.manual_seed(0)
@@ -105,12 +115,14 @@ def make_call(name: str, paper_weights: str | None, lite_weights: str | None):
 
         from instr.predictor import preprocess
 
-        p = make_predictor(cfg, paper_weights, lite_weights, "fp32")
-        p.model.adapt_to_intrinsics(cam.focal_640, cam.baseline)
+        # a plain model: a Predictor's would carry our inference rewrites and allocator setting
+        model = paper_model(paper_weights)
+        model.adapt_to_intrinsics(cam.focal_640, cam.baseline)
 
-        def call():
-            with torch.inference_mode():
-                out = published_forward(p.model, preprocess(left, (480, 640)), preprocess(right, (480, 640)))
+        def call():  # published_forward runs under no_grad, as the released code does: our modules'
+            # inference-mode savings (the axial attention without its concatenations) stay off
+            with torch.no_grad():
+                out = published_forward(model, preprocess(left, (480, 640)), preprocess(right, (480, 640)))
                 probs = torch.sigmoid(out["predictions_0"][0])
                 probs[probs < 0.5] = 0
                 probs.argmax(0)
@@ -200,7 +212,11 @@ def main() -> None:
         return
     extra = [f"--paper-weights={args.paper_weights}"] if args.paper_weights else []
     extra += [f"--lite-weights={args.lite_weights}"] if args.lite_weights else []
-    mm = {"fp32": matmul_gflops("fp32"), "bf16": matmul_gflops("bf16")}
+    from instr.precision import cpu_has_fast_bf16
+
+    # without bf16 hardware a 2048^3 bf16 matmul takes ~40 s (a reference loop): not timed there
+    mm_types = ["fp32", "bf16"] if cpu_has_fast_bf16() else ["fp32"]
+    mm = {t: matmul_gflops(t) for t in mm_types}
     names = args.only or list(CONFIGS)
     workers = {}
     for name in names:  # one process per configuration, started and warmed up one at a time
@@ -222,7 +238,7 @@ def main() -> None:
         w.wait()
     rows = [{"name": n, "median_ms": float(np.median(times[n])), "min_ms": float(np.min(times[n])),
              "peak_rss_mb": rss[n], "runs": len(times[n]), "precision": workers[n][1]} for n in names]
-    mm_after = {"fp32": matmul_gflops("fp32"), "bf16": matmul_gflops("bf16")}
+    mm_after = {t: matmul_gflops(t) for t in mm_types}
     agree = {}
     for preset in ("paper", "lite"):
         out = subprocess.run([sys.executable, __file__, "--agreement", preset, *extra], capture_output=True, text=True,
@@ -236,8 +252,8 @@ def main() -> None:
         vs = f"{base / r['median_ms']:.2f}x" if base else "-"
         vsg = f"{r['median_ms'] / sgbm:.2f}" if sgbm else "-"
         print(f"{r['name']:<30}{r['median_ms']:>11.1f}{r['min_ms']:>9.1f}{r['peak_rss_mb']:>13.0f}{vs:>14}{vsg:>9}")
-    print(f"matmul 2048^3 GFLOP/s: fp32 {mm['fp32']:.0f} -> {mm_after['fp32']:.0f}, "
-          f"bf16 {mm['bf16']:.0f} -> {mm_after['bf16']:.0f} (before -> after the table)")
+    print("matmul 2048^3 GFLOP/s: " + ", ".join(f"{t} {mm[t]:.0f} -> {mm_after[t]:.0f}" for t in mm_types)
+          + " (before -> after the table)" + ("" if "bf16" in mm else "; no bf16 hardware: bf16 rows run fp32"))
     print(f"bf16 vs fp32 on rendered scenes: paper logits correlation {agree['paper']:.4f}, "
           f"lite instance agreement {100 * agree['lite']:.2f}%")
     if args.json:

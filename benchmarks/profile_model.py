@@ -1,6 +1,6 @@
 """Where a preset's forward pass spends its time: wall time per module and the top operators.
 
-    python benchmarks/profile_model.py [--preset paper] [--precision fp32|bf16] [--corr grid|shift]
+    python benchmarks/profile_model.py [--preset paper] [--precision fp32|bf16] [--corr grid|shift] [--fuse]
                                        [--runs 3] [--threads 2]
 
 Per-module figures come from forward pre/post hooks (synchronous on CPU; medians over the runs,
@@ -48,6 +48,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--preset", default="paper")
     ap.add_argument("--precision", default="fp32", choices=["fp32", "bf16"])
+    ap.add_argument("--fuse", action="store_true", help="fold BatchNorm (the app's paper path; lite always folds)")
     ap.add_argument("--corr", default=None, help="correlation method override (grid, shift)")
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--threads", type=int, default=2)
@@ -59,6 +60,8 @@ def main() -> None:
     cfg = {"preset": args.preset, "mode": "predictor", "precision": args.precision}
     if args.corr:
         cfg["corr"] = args.corr
+    if args.fuse:
+        cfg["fuse"] = True
     pred = make_predictor(cfg, None, args.lite_weights, args.precision)
     left, right = scene()
     times: dict[str, list[float]] = defaultdict(list)

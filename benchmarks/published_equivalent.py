@@ -6,7 +6,10 @@ It does what the released code does (spec sections 1 and 7), none of our savings
 - all 6 decoder layers x 15 queries (90 maps) go through the mask FPN,
 - all 6 mask outputs are upsampled to 480x640 and cloned again (``predictions_map_i``),
 - and, inside our modules (``published_arithmetic``): the axial softmax runs into denormal floats
-  (no clamp), and the mask FPN repeats each skip for every query map (DETR's ``expand``).
+  (no clamp), the mask FPN repeats each skip for every query map (DETR's ``expand``), and the
+  stem's max-pool is torchvision's NCHW one.
+The model it is given must be a plain one (``build_model`` + weights), not a Predictor's: those
+carry inference rewrites (in-place BatchNorm, a channels-last stem) and tune the allocator.
 """
 
 from __future__ import annotations
@@ -16,8 +19,10 @@ from collections.abc import Iterator
 
 import torch
 import torch.nn.functional as F
+from torch import nn
 
 from instr import axial
+from instr.backbone import MaxPoolChannelsLast
 from instr.heads import FPNDecoder
 from instr.model import INSTR
 from instr.transformer import expand_attention
@@ -32,13 +37,15 @@ def _repeat_merge(skip: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
 def published_arithmetic() -> Iterator[None]:
     """Our modules compute as the released code does while this is active (same values up to
     denormal-sized weights; the published speed)."""
-    saved = axial.softmax_without_denormals, FPNDecoder._merge
+    saved = axial.softmax_without_denormals, FPNDecoder._merge, MaxPoolChannelsLast.forward
     axial.softmax_without_denormals = lambda sim, dim: F.softmax(sim, dim=dim)
     FPNDecoder._merge = staticmethod(_repeat_merge)
+    MaxPoolChannelsLast.forward = nn.MaxPool2d.forward
     try:
         yield
     finally:
         axial.softmax_without_denormals, FPNDecoder._merge = saved[0], staticmethod(saved[1])
+        MaxPoolChannelsLast.forward = saved[2]
 
 
 def published_correlation(corr, left, right):

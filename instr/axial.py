@@ -128,16 +128,31 @@ class AxialAttention(nn.Module):
         out += _batchnorm_slice_(sve, self.bn_output, slice(1, None, 2))
         return out
 
+    def _folded_qkv(self, x: Tensor) -> Tensor:
+        """The folded qkv conv as one GEMM over the whole (N, C, H, W) map, folded to the attention's
+        batch afterwards: (N*other, 2C, L). The 1x1 Conv1d on the permuted copy of x took 76 against
+        40 ms for this at 512 channels and 60x80 (the paper's first layer3 block, measured)."""
+        n, c, h, w = x.shape
+        conv = self.qkv_transform
+        y = torch.baddbmm(conv.bias.view(1, 2 * c, 1).expand(n, 2 * c, h * w), conv.weight.view(1, 2 * c, c).expand(n, -1, -1),
+                          x.reshape(n, c, h * w)).view(n, 2 * c, h, w)
+        y = y.permute(0, 2, 1, 3) if self.width else y.permute(0, 3, 1, 2)
+        return y.reshape(-1, 2 * c, y.shape[-1])
+
     def forward(self, x: Tensor) -> Tensor:
         n, c, h, w = x.shape
-        # Fold the other axis into the batch: (N*W, C, H) for height, (N*H, C, W) for width.
-        x = x.permute(0, 2, 1, 3) if self.width else x.permute(0, 3, 1, 2)
-        nb, other, _, length = x.shape
+        length = w if self.width else h
         if length != self.length:
             raise ValueError(f"axial attention built for length {self.length}, got {length}")
-        x = x.reshape(nb * other, c, length)
+        nb, other = n, h if self.width else w
         g, gp = self.groups, self.gp
-        qkv = self.bn_qkv(self.qkv_transform(x)).view(nb * other, g, 2 * gp, length)
+        if self.fused:
+            qkv = self._folded_qkv(x).view(nb * other, g, 2 * gp, length)
+        else:
+            # Fold the other axis into the batch: (N*W, C, H) for height, (N*H, C, W) for width.
+            x = x.permute(0, 2, 1, 3) if self.width else x.permute(0, 3, 1, 2)
+            x = x.reshape(nb * other, c, length)
+            qkv = self.bn_qkv(self.qkv_transform(x)).view(nb * other, g, 2 * gp, length)
         q, k, v = torch.split(qkv, [gp // 2, gp // 2, gp], dim=2)
         emb = self.relative.index_select(1, self.flatten_index).view(2 * gp, length, length)
         q_emb, k_emb, v_emb = torch.split(emb, [gp // 2, gp // 2, gp], dim=0)

@@ -76,14 +76,17 @@ def make_stage(block: type[nn.Module], inplanes: int, planes: int, blocks: int, 
 
 
 class MaxPoolChannelsLast(nn.MaxPool2d):
-    """nn.MaxPool2d computed in channels-last layout and handed back in the input's: a max does not
-    depend on the order it is taken in, so the result is bit-identical, and on CPU the stem's pool
-    (2x64x240x320 for the paper preset) takes 19 instead of 41 ms."""
+    """nn.MaxPool2d computed in channels-last layout: a max does not depend on the order it is
+    taken in, so the result is bit-identical, and on CPU the stem's pool (2x64x240x320 for the
+    paper preset) takes 4 ms on a channels-last input against 43 on NCHW. The result is NCHW unless
+    ``keep_channels_last`` (the folded stages run channels-last; the exact ones need NCHW for
+    their bits)."""
+
+    keep_channels_last = False
 
     def forward(self, x: Tensor) -> Tensor:
-        if x.is_contiguous(memory_format=torch.channels_last):
-            return super().forward(x)
-        return super().forward(x.contiguous(memory_format=torch.channels_last)).contiguous()
+        y = super().forward(x.contiguous(memory_format=torch.channels_last))
+        return y if self.keep_channels_last else y.contiguous()
 
 
 def make_stem_stage(block: type[nn.Module], stem_width: int, planes: int, blocks: int) -> nn.Sequential:

@@ -2,10 +2,11 @@
 
 ``fuse_for_inference`` folds every eval-mode BatchNorm into the conv in front of it (ResNet and
 axial stages, the correlation reduction, the EfficientNet levels), lets the axial attention fold
-its similarity and output BatchNorms (``AxialAttention.fuse_batchnorm``), correlates by blending
+its similarity and output BatchNorms (``AxialAttention.fuse_batchnorm``; its qkv conv then runs as
+one GEMM over the whole map), correlates by blending
 integer shifts instead of the published grid_sample, runs each folded block's ReLUs and residual
 add inside its convs (``instr/pointwise.py``), and puts the ResNet
-stages' convs in channels-last layout (oneDNN's native one on CPU). Outputs agree with the unfused
+stages' convs and the stem in channels-last layout (oneDNN's native one on CPU). Outputs agree with the unfused
 model up to float rounding (``tests/test_fusion.py``, per module with trained-looking statistics);
 the chaotic parity weights amplify that rounding past the parity tolerance, which is why the
 predictor keeps paper fp32 unfolded by default. The state_dict changes (BN keys disappear), so a
@@ -19,7 +20,7 @@ from torch import nn
 from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 from .axial import AxialAttention, AxialBlock, batchnorm_over_
-from .backbone import BasicBlock, Bottleneck
+from .backbone import BasicBlock, Bottleneck, MaxPoolChannelsLast
 from .correlation import SubpixelCorrelation
 from .disparity import DisparityRefinement
 from .efficientnet import EfficientLevel
@@ -85,6 +86,19 @@ def inplace_batchnorm(model: nn.Module) -> nn.Module:
     return model
 
 
+def channels_last_stem(model: nn.Module, keep: bool) -> nn.Module:
+    """The ResNet stem's conv in channels-last layout, in place; returns the model. On its three
+    input channels oneDNN computes the same bits in either layout (checked with torch.equal on
+    the paper preset's outputs) in 37 instead of 52 ms, and its channels-last output lets the
+    max-pool after it skip a 39 MB layout copy (34 -> 4 ms). keep: the pool hands channels-last on
+    (the folded stages); else it returns NCHW, which the exact stages need for their bits."""
+    for m in model.modules():
+        if isinstance(m, nn.Sequential) and len(m) > 3 and isinstance(m[3], MaxPoolChannelsLast):
+            m[0].to(memory_format=torch.channels_last)
+            m[3].keep_channels_last = keep
+    return model
+
+
 @torch.no_grad()
 def fuse_for_inference(model: nn.Module) -> nn.Module:
     """Fold BatchNorm everywhere it follows a conv, in place; returns the model (eval mode)."""
@@ -109,4 +123,5 @@ def fuse_for_inference(model: nn.Module) -> nn.Module:
     for m in model.modules():
         if isinstance(m, (Bottleneck, BasicBlock, DisparityRefinement)):
             m.to(memory_format=torch.channels_last)
+    channels_last_stem(model, keep=True)
     return fuse_pointwise(model)

@@ -19,8 +19,9 @@ from PIL import Image
 from .camera import Camera
 from .correlation import TRAIN_BASELINE, TRAIN_FOCAL
 from .edges import gray_guide, snap_logits
-from .fusion import fuse_for_inference, inplace_batchnorm
+from .fusion import channels_last_stem, fuse_for_inference, inplace_batchnorm
 from .image_io import ImageError, to_rgb_uint8
+from .memory import keep_freed_memory
 from .model import INSTR, INSTROutput
 from .palette import instance_colors
 from .postprocess import Instances, default_min_area, instances_from_logits
@@ -73,6 +74,7 @@ class Predictor:
         (``presets.inference_size``). ValueError for a size the network cannot take.
         layer: the decoder layer whose masks are read by default (``mask_layer``); None: the weights'
         own choice (``presets.mask_layer``: the config's ``mask_layer``, else the last layer)."""
+        keep_freed_memory()  # no page faults on each pass's large activations (instr/memory.py)
         self.snap_edges = snap_edges
         self.model = model.eval().to(device)
         self.config = config
@@ -84,6 +86,7 @@ class Predictor:
             fuse_for_inference(self.model)
         else:
             inplace_batchnorm(self.model)  # bit-identical, fewer allocations
+            channels_last_stem(self.model, keep=False)  # bit-identical, fewer layout copies
         if self.precision == "bf16":
             cast_weights_bf16(self.model)  # it only runs under bf16 autocast from here on
         self.fused = fuse

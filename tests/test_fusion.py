@@ -87,3 +87,31 @@ def test_paper_predictor_keeps_the_exact_path_in_fp32_and_folds_otherwise():
     fused = Predictor(build_model("paper"), {"preset": "paper", "input_size": [480, 640]}, fuse=True)
     assert fused.fused and fused.model.corr_layer1.method == fused.model.corr_layer2.method == "shift"
     assert Predictor(build_model("lite_scratch"), {"preset": "lite_scratch", "input_size": [192, 256]}).fused
+
+
+def test_channels_last_stem_keeps_the_exact_bits():
+    """The paper stem's conv and BN in channels-last, the pool native: not one bit may move on the
+    exact path, which hands NCHW on; the folded path hands channels-last on."""
+    from instr.backbone import make_stem_stage
+    from instr.fusion import channels_last_stem, inplace_batchnorm
+
+    stem = _random_statistics(make_stem_stage(Bottleneck, 16, 8, 1))
+    x = torch.randn(2, 3, 64, 80)
+    with torch.inference_mode():
+        ref = stem(x)
+        fast = channels_last_stem(inplace_batchnorm(copy.deepcopy(stem)), keep=False)
+        out = fast(x)
+        assert out.is_contiguous() and torch.equal(out, ref)
+        assert fast[3](torch.randn(2, 16, 32, 40)).is_contiguous()
+        folded = fuse_for_inference(copy.deepcopy(stem))
+        assert folded[3](torch.randn(2, 16, 32, 40)).is_contiguous(memory_format=torch.channels_last)
+        assert float((folded(x) - ref).abs().max() / ref.abs().max()) < 1e-5
+
+
+def test_allocator_keeps_freed_memory_on_glibc():
+    import platform
+
+    from instr.memory import keep_freed_memory
+
+    expected = platform.system() == "Linux" and platform.libc_ver()[0] == "glibc"
+    assert keep_freed_memory() is expected and keep_freed_memory() is expected  # once, idempotent

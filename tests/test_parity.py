@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import glob
 import os
 
@@ -9,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 
+from instr.fusion import fuse_for_inference
 from instr.predictor import preprocess
 from instr.presets import build_model
 
@@ -52,16 +54,22 @@ def _corr(a: np.ndarray, b: np.ndarray) -> float:
 
 @pytest.mark.skipif(not FILES, reason="no parity fixtures (set INSTR_PARITY_FIXTURES or provide ../shared/reference/parity)")
 @pytest.mark.parametrize("path", FILES, ids=[os.path.basename(f) for f in FILES])
-def test_paper_matches_published_outputs(paper_model, path):
+@pytest.mark.parametrize("folded", [False, True], ids=["exact", "folded"])
+def test_paper_matches_published_outputs(paper_model, path, folded):
+    """exact: the default paper fp32 path. folded: BatchNorm folded and the other inference
+    rewrites (instr/fusion.py, what the app runs): the same function up to float rounding, which
+    the chaotic weights amplify, so it is held to the rounding-noise criterion below everywhere."""
     model, make_weights = paper_model
     ref = np.load(path)
     model.load_state_dict(make_weights.make_state_dict(int(ref["seed"])), strict=True)
+    if folded:
+        model = fuse_for_inference(copy.deepcopy(model))
     model.adapt_to_intrinsics(float(ref["focal"]), float(ref["baseline"]))
     left, right = preprocess(ref["left"], (480, 640)), preprocess(ref["right"], (480, 640))
     ours = _outputs(model, left, right)
     assert all(ours[k].shape == ref[k].shape for k in ours)
     err = {k: float(np.abs(ours[k] - ref[k]).max()) for k in ours}
-    if max(err.values()) < 1e-3:
+    if max(err.values()) < 1e-3 and not folded:
         return  # 4e-6 on the CPUs the fixtures were made on: the published arithmetic up to rounding
     # A CPU whose kernels round differently (seen: an AMD EPYC with AVX2 only, 0.42 off). The random
     # parity weights are chaotic: the axial similarity logits reach ~2000, each softmax row is nearly
