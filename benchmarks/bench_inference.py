@@ -28,6 +28,9 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 CONFIGS = {
     "published (paper fp32)": {"preset": "paper", "mode": "published"},
+    # the same, with the allocator setting our Predictor makes (instr/memory.py): how much of a
+    # ratio is that setting rather than our arithmetic
+    "published, our allocator setting": {"preset": "paper", "mode": "published", "keep_memory": True},
     # the default paper fp32 path: parity-tested against the published outputs (tests/test_parity.py)
     "paper fp32 (exact)": {"preset": "paper", "mode": "predictor", "precision": "fp32"},
     # BatchNorm folded (instr/fusion.py): the same function up to rounding, which the chaotic
@@ -117,6 +120,10 @@ def make_call(name: str, paper_weights: str | None, lite_weights: str | None):
 
         # a plain model: a Predictor's would carry our inference rewrites and allocator setting
         model = paper_model(paper_weights)
+        if cfg.get("keep_memory"):
+            from instr.memory import keep_freed_memory
+
+            keep_freed_memory()
         model.adapt_to_intrinsics(cam.focal_640, cam.baseline)
 
         def call():  # published_forward runs under no_grad, as the released code does: our modules'
