@@ -2,7 +2,7 @@
 VENV ?= .venv
 PY := $(VENV)/bin/python
 
-.PHONY: app test setup lint bench train train-phase2 train-phase3 train-phase4 train-phase5 train-phase6 eval
+.PHONY: app test setup lint bench train train-phase2 train-phase3 train-phase4 train-phase5 train-phase6 train-phase7 eval
 
 setup:
 	VENV=$(VENV) bash .ci/setup.sh
@@ -18,18 +18,16 @@ test:
 bench:
 	$(PY) benchmarks/bench_inference.py
 
-# Model training in the background (model card, "Training"). Phase 7, the last run (scored at step
-# 1600 and not shipped: domain 2 gained 2-4 mIoU, validation fell 1-3): fine-tune the shipped (phase-4)
-# weights at 240x320 (the inference size) with phase 4's recipe (layer1/layer2 frozen, peak lr 1.5e-4,
-# cosine over 1800 steps, ~80 min on 2 cores) on a mix of phase 4's 9600 frames and 7200 new ones from
-# the broader training generator (--split train2: two more shape families, four more textures,
-# tapered / twisted / leaning objects; 48 random cameras, half near rc_visard / ZED, seed 35), joined
-# by symlinks in $(CACHE)/trainmix7, in $(CACHE)/runs/lite_p7. Phases 5-7 showed that more frames of
-# the same generator, a higher lr, unfrozen early levels and a broader generator no longer lift both
-# held-out sets; the next run needs more model (model card). A run resumes from its own checkpoint;
-# renders resume too (--resume), so an interrupted `make train` just runs again. Pre-rendered frames
-# with fresh augmentation train 2x faster than rendering on the fly here (benchmarks/bench_training.py).
-# `make train-phase6` ... `-phase2` are the runs before it.
+# Model training in the background (model card, "Training"). The current run, `make train`: the
+# lite_deep preset (lite with 6 decoder layers instead of 3), fine-tuned from the shipped lite weights,
+# which fill every tensor but the three new decoder layers (layers 0-2 predict exactly what lite did at
+# step 0), with lite's recipe (layer1/layer2 frozen, peak lr 1.5e-4, cosine over 4000 steps) on
+# phase 5's 14,400 frames (phase 4's render and a fresh one, joined by symlinks in $(CACHE)/trainmix5),
+# in $(CACHE)/runs/deep_p1. Why: phases 5-7 (more frames of the same generator, a higher lr with the
+# early levels training, a broader generator) no longer lifted both held-out sets at lite's size.
+# A run resumes from its own checkpoint; renders resume too (--resume), so an interrupted `make
+# train` just runs again. Pre-rendered frames with fresh augmentation train 2x faster than rendering
+# on the fly here (benchmarks/bench_training.py). `make train-phase7` ... `-phase2` are lite's runs.
 CACHE ?= $(HOME)/.cache/instr
 comma := ,
 PHASE2_STEPS ?= 12000
@@ -38,6 +36,7 @@ PHASE4_STEPS ?= 2600
 PHASE5_STEPS ?= 3200
 PHASE6_STEPS ?= 2200
 PHASE7_STEPS ?= 1800
+DEEP_STEPS ?= 4000
 INIT3 = $(if $(wildcard $(CACHE)/runs/lite/last.pt),$(CACHE)/runs/lite/last.pt,assets/instr_lite.pt)
 VAL_SET = test -d $(CACHE)/val/zed || ( $(VENV)/bin/instr render --out $(CACHE)/val --sensor rc_visard --surfaces 2 \
 	--frames-per-surface 12 --seed 900 --split val && $(VENV)/bin/instr render --out $(CACHE)/val --sensor zed \
@@ -52,17 +51,23 @@ RENDER_P7 = $(call render320,trainset320d,48,150,35,train2) --near-sensors
 # Renders joined under one root by symlinks (b_cam_NN, c_cam_NN, ...): $(call mix,ROOT,b c).
 mix = mkdir -p $(CACHE)/$(1) && for d in $(2); do for c in $(CACHE)/trainset320$$d/cam_*; do \
 	ln -sfn $$c $(CACHE)/$(1)/$${d}_$$(basename $$c); done; done
-# One background run at 240x320: $(call bg_train,RUN,DATA PREPARATION,TRAIN OPTIONS).
+# One background run at 240x320: $(call bg_train,RUN,DATA PREPARATION,TRAIN OPTIONS[,PRESET (lite)]).
 define bg_train
 	$(VENV)/bin/pip install -q -e .[train]
 	mkdir -p $(CACHE)/runs/$(1)
 	$(VAL_SET)
-	nohup nice sh -c '$(2) && $(VENV)/bin/instr train --preset lite --input-size 240x320 --out $(CACHE)/runs/$(1) \
+	nohup nice sh -c '$(2) && $(VENV)/bin/instr train --preset $(or $(4),lite) --input-size 240x320 --out $(CACHE)/runs/$(1) \
 		$(3) --threads 2 --workers 0 --val-data $(CACHE)/val --val-every 500' >> $(CACHE)/runs/$(1)/train.log 2>&1 & \
 		echo "rendering, then training in the background: tail -f $(CACHE)/runs/$(1)/train.log"
 endef
 
 train: setup
+	$(call bg_train,deep_p1,$(RENDER_P4) && $(RENDER_P5) && $(call mix,trainmix5,b c),--init assets/instr_lite.pt \
+		--data $(CACHE)/trainmix5 --steps $(DEEP_STEPS) --lr 1.5e-4 --seed 36,lite_deep)
+
+# Phase 7 (scored at step 1600, not shipped: domain 2 gained 2-4 mIoU, validation fell 1-3): the shipped
+# weights on phase 4's frames plus 7200 from the broader generator (--split train2, seed 35).
+train-phase7: setup
 	$(call bg_train,lite_p7,$(RENDER_P4) && $(RENDER_P7) && $(call mix,trainmix7,b d),--init assets/instr_lite.pt \
 		--data $(CACHE)/trainmix7 --steps $(PHASE7_STEPS) --lr 1.5e-4 --seed 35)
 

@@ -7,6 +7,7 @@ is a multiple of 16, and is meant to be trained on a CPU: its backbone levels ar
 so training starts from ImageNet features (``instr train --init imagenet``); it is what ships.
 ``lite_scratch`` is the same head on small BasicBlock ResNet levels trained from scratch (the first
 shipped model; kept so its checkpoints and the comparison stay reproducible).
+``lite_deep`` is lite with 6 decoder layers instead of 3 (in training, not shipped).
 """
 
 from __future__ import annotations
@@ -104,6 +105,12 @@ PRESETS: dict[str, dict[str, Any]] = {
         "infer_size": [240, 320],
     },
 }
+# lite with twice the decoder depth (6 layers, as DETR and the paper): more model where five data
+# and schedule changes in a row left both held-out sets where they were (model card). Fine-tuned
+# from the shipped lite weights, which fill the encoder and decoder layers 0-2: a decoder layer
+# only sees the layers before it, so those three predict exactly what lite did at step 0, and the
+# three fresh layers on top learn to refine their queries.
+PRESETS["lite_deep"] = {**copy.deepcopy(PRESETS["lite"]), "dec_layers": 6}
 
 
 def get_config(preset: str | dict[str, Any]) -> dict[str, Any]:

@@ -28,6 +28,7 @@ from .predictor import MEAN, STD, preprocess
 from .presets import build_model, get_config, inference_size
 from .stios import StiosDataset
 from .training_log import append_log, truncate_log
+from .weights import resolve_weights_path
 
 
 @dataclass
@@ -65,6 +66,8 @@ class TrainOptions:
 RECIPES: dict[str, dict] = {
     "lite": {"init": "imagenet", "freeze": ("layer1", "layer2"), "backbone_lr_scale": 0.3, "disp_weight": 0.1,
              "ema": 0.999, "object_disp_weight": 4.0},
+    "lite_deep": {"init": "lite", "freeze": ("layer1", "layer2"), "backbone_lr_scale": 0.3,
+                  "disp_weight": 0.1, "ema": 0.999, "object_disp_weight": 4.0},
     "lite_scratch": {"init": "none", "freeze": (), "backbone_lr_scale": 1.0, "disp_weight": 0.1,
                      "ema": 0.0, "object_disp_weight": 1.0},
     "paper": {"init": "none", "freeze": (), "backbone_lr_scale": 1.0, "disp_weight": 1.0,
@@ -140,6 +143,7 @@ def init_weights(model: torch.nn.Module, path: Path | str) -> list[str]:
     model before its disparity read-out) every tensor that fits, the rest freshly initialised.
     Returns the keys left fresh. A head that regressed disparity on its own is not carried into
     a model where it adds a residual to the correlation read-out: that starts at zero."""
+    path = resolve_weights_path(path)  # a shipped name ("lite") or a file
     sd = extract(safe_torch_load(path))[0]
     if describe_mismatch(model, sd) is None:
         load_strict(model, sd, str(path))

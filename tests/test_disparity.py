@@ -127,3 +127,24 @@ def test_training_log_appends_truncates_on_resume_and_plots(tmp_path):
 def test_plotting_an_empty_log_is_an_error(tmp_path):
     with pytest.raises(ValueError, match="no rows"):
         plot_log(tmp_path / "none.csv", tmp_path / "x.png")
+
+
+def test_deeper_decoder_starts_as_the_model_it_grows_from(tmp_path):
+    """lite_deep from lite weights: decoder layers 0-2 see only what lite's did, so they predict
+    exactly what lite did; only the three layers on top start fresh."""
+    from instr.checkpoint import save_checkpoint
+    from instr.presets import get_config
+    from instr.train import init_weights
+
+    torch.manual_seed(0)
+    lite = build_model("lite").eval()
+    save_checkpoint(tmp_path / "lite.pt", lite, {**get_config("lite"), "preset": "lite"})
+    deep = build_model("lite_deep").eval()
+    fresh = init_weights(deep, tmp_path / "lite.pt")
+    assert fresh and all(k.startswith(("transformer.decoder.layers.3.", "transformer.decoder.layers.4.",
+                                       "transformer.decoder.layers.5.")) for k in fresh)
+    x, y = torch.randn(1, 3, 64, 96), torch.randn(1, 3, 64, 96)
+    with torch.no_grad():
+        a, b = deep(x, y, decode=[0, 1, 2], full_res=False), lite(x, y, decode=[0, 1, 2], full_res=False)
+    assert torch.equal(a.logits, b.logits) and torch.equal(a.disparity, b.disparity)
+    assert len(deep.transformer.decoder.layers) == 6
