@@ -123,11 +123,25 @@ def fit_camera(client: viser.ClientHandle, bounds: tuple[float, float, float, fl
 _AIM_LOCK = threading.RLock()
 
 
+# How many camera reports an aim waits for one that shows the aimed view, re-applying it each time.
+AIM_RETRIES = 8
+
+
+def _shows(cam, target: tuple[np.ndarray, np.ndarray]) -> bool:
+    """Whether a reported camera is the aimed (position, look_at), to 0.5% of the viewing distance."""
+    pos, look = target
+    tol = 5e-3 * max(float(np.linalg.norm(pos - look)), 1e-6)
+    return bool(np.linalg.norm(np.asarray(cam.position) - pos) <= tol
+                and np.linalg.norm(np.asarray(cam.look_at) - look) <= tol)
+
+
 def aim_camera(client: viser.ClientHandle, view: Callable[[], tuple[tuple, tuple]], fov_deg: float | None = None,
                ) -> None:
-    """Point the viewer's camera at ``view()`` (position, look_at) with +y up. Applied now and again
-    when the browser first reports its camera: a freshly connected client overwrites an earlier
-    setting with its own initial view, and only then is its canvas size known."""
+    """Point the viewer's camera at ``view()`` (position, look_at) with +y up, and keep re-applying it
+    on the browser's camera reports until one shows it (at most ``AIM_RETRIES``): a freshly
+    connected client can overwrite an earlier setting with its own initial view even after it has
+    reported a camera (seen: the annotated frame left at the top of the canvas, 1 open in 3, and
+    drags meant for it orbiting the camera), and its canvas size is known only from a report."""
 
     def apply() -> None:  # callers hold _AIM_LOCK
         view_fn, fov = client._instr_view
@@ -138,26 +152,32 @@ def aim_camera(client: viser.ClientHandle, view: Callable[[], tuple[tuple, tuple
             position, look_at = view_fn()
             client.camera.position = position
             client.camera.look_at = look_at
+        client._instr_target = (np.asarray(position, float), np.asarray(look_at, float))
 
     with _AIM_LOCK:
         client._instr_view = (view, fov_deg)
-        fresh = not _reported(client)
         apply()
-        if fresh:  # aimed before the canvas size is known (this call or a later one): aim again when it is
-            client._instr_pending = 1
+        client._instr_pending = AIM_RETRIES
         hook = not getattr(client, "_instr_camera_hooked", False)
         client._instr_camera_hooked = True
     if hook:
 
         @client.camera.on_update
         def _(cam) -> None:
-            # the first report that carries the canvas size after an aim without it, and any report
-            # whose up direction is not +y (the client turned its camera with a change of up
-            # direction; orbiting never changes it). A report without the size keeps the aim pending.
+            # Until a report with the canvas size shows the aimed view, each report re-aims (the view
+            # is recomputed, so the first report with the size also corrects a fit made without it).
+            # Afterwards only a report whose up direction is not +y does (the client turned its camera
+            # with a change of up direction; orbiting never changes it).
             with _AIM_LOCK:
                 tilted = not np.allclose(cam.up_direction, (0.0, 1.0, 0.0), atol=1e-3)
-                if (getattr(client, "_instr_pending", 0) > 0 and _reported(client)) or tilted:
-                    client._instr_pending = 0
+                pending = getattr(client, "_instr_pending", 0)
+                if pending > 0 and _reported(client):
+                    if _shows(cam, client._instr_target) and not tilted:
+                        client._instr_pending = 0
+                        return
+                    client._instr_pending = pending - 1
+                    apply()
+                elif tilted:
                     apply()
 
 
