@@ -123,8 +123,10 @@ def fit_camera(client: viser.ClientHandle, bounds: tuple[float, float, float, fl
 _AIM_LOCK = threading.RLock()
 
 
-# How many camera reports an aim waits for one that shows the aimed view, re-applying it each time.
+# How many camera reports an aim waits for one that shows the aimed view, re-applying it each time,
+# and when (seconds after it) it is applied again in any case.
 AIM_RETRIES = 8
+AIM_LATE_S = (0.5, 1.5)
 
 
 def _shows(cam, target: tuple[np.ndarray, np.ndarray]) -> bool:
@@ -150,14 +152,28 @@ def aim_camera(client: viser.ClientHandle, view: Callable[[], tuple[tuple, tuple
             if fov is not None:
                 client.camera.fov = float(np.deg2rad(fov))
             position, look_at = view_fn()
+            # viser sends a camera setting only when it differs from its copy of the browser's
+            # camera, and a browser that replaced the aim with its initial view without reporting
+            # leaves that copy at the aim: a step off the target first makes both settings go out.
+            step = 1e-3 * max(float(np.linalg.norm(np.subtract(position, look_at))), 1e-3)
+            client.camera.position = np.asarray(position, float) + (0.0, 0.0, step)
             client.camera.position = position
             client.camera.look_at = look_at
         client._instr_target = (np.asarray(position, float), np.asarray(look_at, float))
+
+    def reaim(view_fn) -> None:  # a late re-aim, unless a newer aim has replaced this one
+        with _AIM_LOCK:
+            if client._instr_view[0] is view_fn:
+                apply()
 
     with _AIM_LOCK:
         client._instr_view = (view, fov_deg)
         apply()
         client._instr_pending = AIM_RETRIES
+    for delay in AIM_LATE_S:  # the browser's own initial view can land after the aim without a report
+        timer = threading.Timer(delay, reaim, (view,))
+        timer.daemon = True
+        timer.start()
         hook = not getattr(client, "_instr_camera_hooked", False)
         client._instr_camera_hooked = True
     if hook:
