@@ -144,15 +144,15 @@ class AxialAttention(nn.Module):
         length = w if self.width else h
         if length != self.length:
             raise ValueError(f"axial attention built for length {self.length}, got {length}")
-        nb, other = n, h if self.width else w
+        other = h if self.width else w
         g, gp = self.groups, self.gp
         if self.fused:
-            qkv = self._folded_qkv(x).view(nb * other, g, 2 * gp, length)
+            qkv = self._folded_qkv(x).view(n * other, g, 2 * gp, length)
         else:
             # Fold the other axis into the batch: (N*W, C, H) for height, (N*H, C, W) for width.
             x = x.permute(0, 2, 1, 3) if self.width else x.permute(0, 3, 1, 2)
-            x = x.reshape(nb * other, c, length)
-            qkv = self.bn_qkv(self.qkv_transform(x)).view(nb * other, g, 2 * gp, length)
+            x = x.reshape(n * other, c, length)
+            qkv = self.bn_qkv(self.qkv_transform(x)).view(n * other, g, 2 * gp, length)
         q, k, v = torch.split(qkv, [gp // 2, gp // 2, gp], dim=2)
         emb = self.relative.index_select(1, self.flatten_index).view(2 * gp, length, length)
         q_emb, k_emb, v_emb = torch.split(emb, [gp // 2, gp // 2, gp], dim=0)
@@ -164,9 +164,9 @@ class AxialAttention(nn.Module):
             sim = sim + torch.einsum("bgci,cij->bgij", k * s[2], k_emb).transpose(2, 3)
             sim = softmax_without_denormals(sim, 3)
             out = torch.matmul(v, sim.transpose(2, 3)) + torch.einsum("bgij,cij->bgci", sim, v_emb) * self.sve_scale
-            out = out.view(nb, other, self.planes, length) + self.out_bias
+            out = out.view(n, other, self.planes, length) + self.out_bias
         elif not self.training and torch.is_inference_mode_enabled():
-            out = self._published_inference(q, k, v, q_emb, k_emb, v_emb).view(nb, other, self.planes, length)
+            out = self._published_inference(q, k, v, q_emb, k_emb, v_emb).view(n, other, self.planes, length)
         else:
             qk = torch.matmul(q.transpose(2, 3), k)  # (M, G, L, L): sum_c q[c,i] k[c,j]
             qr = torch.einsum("bgci,cij->bgij", q, q_emb)
@@ -177,8 +177,8 @@ class AxialAttention(nn.Module):
             sv = torch.matmul(v, sim.transpose(2, 3))  # (M, G, gp, L)
             sve = torch.einsum("bgij,cij->bgci", sim, v_emb)
             # Concatenate on the LAST axis and reinterpret: bn_output channel 2m = sv_m, 2m+1 = sve_m.
-            out = torch.cat([sv, sve], dim=-1).reshape(nb * other, 2 * self.planes, length)
-            out = self.bn_output(out).view(nb, other, self.planes, 2, length).sum(dim=-2)
+            out = torch.cat([sv, sve], dim=-1).reshape(n * other, 2 * self.planes, length)
+            out = self.bn_output(out).view(n, other, self.planes, 2, length).sum(dim=-2)
         out = out.permute(0, 2, 1, 3) if self.width else out.permute(0, 2, 3, 1)
         if self.stride > 1:
             out = F.avg_pool2d(out, self.stride, self.stride)

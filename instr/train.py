@@ -66,13 +66,12 @@ class TrainOptions:
 RECIPES: dict[str, dict] = {
     "lite": {"init": "imagenet", "freeze": ("layer1", "layer2"), "backbone_lr_scale": 0.3, "disp_weight": 0.1,
              "ema": 0.999, "object_disp_weight": 4.0},
-    "lite_deep": {"init": "lite", "freeze": ("layer1", "layer2"), "backbone_lr_scale": 0.3,
-                  "disp_weight": 0.1, "ema": 0.999, "object_disp_weight": 4.0},
     "lite_scratch": {"init": "none", "freeze": (), "backbone_lr_scale": 1.0, "disp_weight": 0.1,
                      "ema": 0.0, "object_disp_weight": 1.0},
     "paper": {"init": "none", "freeze": (), "backbone_lr_scale": 1.0, "disp_weight": 1.0,
               "ema": 0.0, "object_disp_weight": 1.0},
 }
+RECIPES["lite_deep"] = {**RECIPES["lite"], "init": "lite"}  # lite's recipe, grown from the shipped weights
 
 
 def _dist_setup(device: str) -> tuple[int, int]:
