@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from instr.camera import Camera
+from instr.layer_ensemble import ENSEMBLE, ensemble_logits
 from instr.metrics import gt_masks, stios_scores
 from instr.postprocess import Instances, default_min_area, instances_from_logits, token_coverage
 from instr.predictor import Predictor
@@ -28,7 +29,8 @@ class PredictionBundle:
     attention: (L, heads, Q, th, tw); disparity/depth: (H, W) at the input resolution;
     guide: the predictor's (H/2, W/2) gray edge guide when it snaps masks to edges (the instances
     shown are then the ones ``Predictor.instances`` gives), else None. mask_layer: the weights'
-    default decoder layer (``Predictor.mask_layer``), what ``layer=None`` reads.
+    decoder layer (``Predictor.mask_layer``); mask_read: what ``layer=None`` reads, that layer or
+    ``ENSEMBLE`` (the matched mean of every layer, in mask_layer's query order; ``Predictor.mask_read``).
     """
 
     left: np.ndarray
@@ -41,39 +43,53 @@ class PredictionBundle:
     latency_ms: float
     guide: np.ndarray | None = None
     mask_layer: int = -1
+    mask_read: int | str | None = None  # None: mask_layer
     _cache: dict = field(default_factory=dict, compare=False, repr=False)
 
-    def _layer(self, layer: int | None) -> int:
-        return (self.mask_layer if layer is None else layer) % len(self.logits)
+    def _layer(self, layer: int | str | None) -> int | str:
+        if layer is None:
+            layer = self.mask_layer if self.mask_read is None else self.mask_read
+        return ENSEMBLE if layer == ENSEMBLE else int(layer) % len(self.logits)
 
-    def instances(self, score_threshold: float, layer: int | None = None, with_masks: bool = False) -> Instances:
+    def _logits(self, key: int | str) -> np.ndarray:
+        """(Q, h, w) logits of one decoder layer or of the ensemble (computed once)."""
+        if key != ENSEMBLE:
+            return self.logits[key]
+        if ENSEMBLE not in self._cache:
+            import torch
+
+            self._cache[ENSEMBLE] = ensemble_logits(torch.from_numpy(self.logits),
+                                                    self.mask_layer % len(self.logits)).numpy()
+        return self._cache[ENSEMBLE]
+
+    def instances(self, score_threshold: float, layer: int | str | None = None, with_masks: bool = False) -> Instances:
         """Memoised per (threshold, layer): the redraw and the panels share one computation."""
         import torch
 
         key = (round(float(score_threshold), 4), self._layer(layer), with_masks)
         if key not in self._cache:
             if len(self._cache) > 16:
-                self._cache.clear()
+                self._cache = {k: v for k, v in self._cache.items() if k == ENSEMBLE}
             size = self.left.shape[:2]
             guide = None if self.guide is None else torch.from_numpy(self.guide)
-            self._cache[key] = instances_from_logits(torch.from_numpy(self.logits[key[1]]), size, score_threshold,
+            self._cache[key] = instances_from_logits(torch.from_numpy(self._logits(key[1])), size, score_threshold,
                                                      default_min_area(size), with_masks=with_masks, guide=guide)
         return self._cache[key]
 
-    def frame_scores(self, gt: np.ndarray, layer: int | None = None) -> dict[str, float]:
-        """The STIOS protocol (sigmoid >= 0.5 per query at gt resolution) for one decoder layer,
+    def frame_scores(self, gt: np.ndarray, layer: int | str | None = None) -> dict[str, float]:
+        """The STIOS protocol (sigmoid >= 0.5 per query at gt resolution) for one decoder layer or the ensemble,
         memoised per (layer, gt content): threshold and display changes do not recompute it."""
         import cv2
 
         key = ("stios", self._layer(layer), hashlib.blake2b(np.ascontiguousarray(gt)).hexdigest())
         if key not in self._cache:
             h, w = gt.shape
-            probs = 1 / (1 + np.exp(-self.logits[key[1]]))
+            probs = 1 / (1 + np.exp(-self._logits(key[1])))
             up = np.stack([cv2.resize(p, (w, h)) for p in probs]) >= 0.5
             self._cache[key] = stios_scores(up, gt)
         return self._cache[key]
 
-    def shown_scores(self, gt: np.ndarray, score_threshold: float, layer: int | None = None) -> dict[str, float]:
+    def shown_scores(self, gt: np.ndarray, score_threshold: float, layer: int | str | None = None) -> dict[str, float]:
         """The protocol's figures for what is on screen: the instances kept by the score threshold
         (exclusive masks at the input size; gt resized nearest if it differs), memoised."""
         import cv2
@@ -88,7 +104,7 @@ class PredictionBundle:
             self._cache[key] = stios_scores(gt_masks(ids), gt)
         return self._cache[key]
 
-    def gallery(self, layer: int | None, head: int | None, active: frozenset[int]) -> np.ndarray:
+    def gallery(self, layer: int | str | None, head: int | None, active: frozenset[int]) -> np.ndarray:
         """Every query's attention over the left image (``compose.attention_gallery``) fitted to the
         frame's aspect, memoised: redraws for opacity, maps or the query slider reuse it (~20 ms)."""
         key = ("gallery", self._layer(layer), head, active)
@@ -103,9 +119,11 @@ class PredictionBundle:
         """The fraction of the token grid the image covers (``postprocess.token_coverage``)."""
         return token_coverage(self.logits.shape[-2:], self.attention.shape[-2:])
 
-    def attention_maps(self, layer: int | None, head: int | None) -> np.ndarray:
-        """(Q, th, tw) head mean or one head of a decoder layer (None: the mask layer)."""
-        a = self.attention[self._layer(layer)]
+    def attention_maps(self, layer: int | str | None, head: int | None) -> np.ndarray:
+        """(Q, th, tw) head mean or one head of a decoder layer (None: what masks are read from; the
+        ensemble's maps are its reference layer's, whose query order it keeps)."""
+        key = self._layer(layer)
+        a = self.attention[self.mask_layer % len(self.attention) if key == ENSEMBLE else key]
         return a.mean(0) if head is None else a[head]
 
 
@@ -123,8 +141,13 @@ class ModelService:
 
     @property
     def mask_layer(self) -> int:
-        """The decoder layer these weights read masks from (``Predictor.mask_layer``)."""
+        """The decoder layer these weights read masks from, or match the ensemble to (``Predictor.mask_layer``)."""
         return self.predictor.mask_layer
+
+    @property
+    def mask_read(self) -> int | str:
+        """What these weights read masks from by default: ``mask_layer`` or ``ENSEMBLE``."""
+        return self.predictor.mask_read
 
     @property
     def input_sizes(self) -> list[tuple[int, int]]:
@@ -146,7 +169,7 @@ class ModelService:
                 logits=out.logits[0].numpy().copy(),
                 attention=np.stack([a[0].numpy() for a in out.attention]),
                 disparity=p.disparity(), depth=p.depth(), latency_ms=p.latency_ms,
-                guide=p.guide().numpy() if p.snap_edges else None, mask_layer=p.mask_layer,
+                guide=p.guide().numpy() if p.snap_edges else None, mask_layer=p.mask_layer, mask_read=p.mask_read,
             )
 
     def shutdown(self) -> None:

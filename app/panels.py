@@ -13,7 +13,7 @@ from instr.presets import format_size, parse_size
 from instr.sgbm import sgbm_disparity
 
 from . import compose
-from .scene_view import DisplaySettings, refresh, show_mode
+from .scene_view import MEAN_OF_LAYERS, DisplaySettings, layer_label, layer_value, refresh, show_mode
 from .state import AppContext, ClientState, FrameInput, eval_key
 
 
@@ -72,14 +72,16 @@ class TabUI:
             self.toggles: list = []
 
         with tabs.add_tab("Attention", viser.Icon.FOCUS_2):
-            self.layer = gui.add_dropdown("Decoder layer", [str(i) for i in range(n_layers)],
-                                          initial_value=str(ctx.service.mask_layer))
+            self.layer = gui.add_dropdown("Decoder layer", [*(str(i) for i in range(n_layers)), MEAN_OF_LAYERS],
+                                          initial_value=layer_label(ctx.service.mask_read))
             self.head = gui.add_dropdown("Head", ["mean", *[str(i) for i in range(8)]], initial_value="mean")
             self.query = gui.add_slider("Query", 0, q - 1, 1, 0)
             gui.add_markdown("The 2-D view shows the chosen query over the left image (top right) and every "
                              "query's map (bottom right; framed in its instance colour where it found an object). "
-                             f"Masks come from the chosen decoder layer too; these weights read layer "
-                             f"{ctx.service.mask_layer} by default.")
+                             f"Masks come from the chosen decoder layer too; \"{MEAN_OF_LAYERS}\" averages every "
+                             f"layer's masks, each layer's queries matched to layer {ctx.service.mask_layer}'s "
+                             f"(whose attention it shows). These weights read "
+                             f"{layer_label(ctx.service.mask_read)} by default.")
 
         with tabs.add_tab("3D", viser.Icon.CUBE):
             self.mode = gui.add_button_group("View", ["2D", "3D"])
@@ -101,7 +103,7 @@ class TabUI:
     def settings(self) -> DisplaySettings:
         lo, hi = self.map_range.value
         return DisplaySettings(
-            opacity=self.opacity.value, score_threshold=self.threshold.value, layer=int(self.layer.value),
+            opacity=self.opacity.value, score_threshold=self.threshold.value, layer=layer_value(self.layer.value),
             head=None if self.head.value == "mean" else int(self.head.value), query=int(self.query.value),
             show_errors=self.errors.value, map_kind=self.map_kind.value, map_min=lo, map_max=hi,
             mode=self.settings_mode, point_size=self.point_size.value, cloud_colors=self.cloud_colors.value,

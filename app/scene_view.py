@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 import viser
 
+from instr.layer_ensemble import ENSEMBLE
 from instr.palette import instance_colors
 
 from . import compose
@@ -39,13 +40,24 @@ FOV_2D, FOV_3D = 30.0, 60.0  # degrees; a narrow field keeps the 2-D grid nearly
 CAM_TO_WORLD_WXYZ = (0.0, 1.0, 0.0, 0.0)
 
 GRID = (("left", "right", "attention"), ("disparity", "reference", "gallery"))
+MEAN_OF_LAYERS = "mean of all"  # the "Decoder layer" choice that reads the layer ensemble
+
+
+def layer_label(layer: int | str) -> str:
+    """A decoder layer or ``ENSEMBLE`` as the "Decoder layer" dropdown names it."""
+    return MEAN_OF_LAYERS if layer == ENSEMBLE else str(layer)
+
+
+def layer_value(label: str) -> int | str:
+    """The dropdown's label back to a layer index or ``ENSEMBLE``."""
+    return ENSEMBLE if label == MEAN_OF_LAYERS else int(label)
 
 
 @dataclass
 class DisplaySettings:
     opacity: float = 0.5
     score_threshold: float = 0.5
-    layer: int | None = None  # decoder layer of masks and attention; None: the weights' mask layer
+    layer: int | str | None = None  # decoder layer of masks and attention, or ENSEMBLE; None: the weights' choice
     head: int | None = None
     query: int = 0
     show_errors: bool = False
@@ -85,7 +97,8 @@ def panel_titles(s: DisplaySettings, ref_label: str | None) -> dict[str, str]:
     unit = "m" if s.map_kind == "depth" else "px"
     left = "left: FP / FN vs gt" if s.show_errors else "left + instance masks"
     return {"left": left, "right": "right", "attention": f"attention: query {s.query} "
-            + ("(mask layer)" if s.layer is None else f"(layer {s.layer})"),
+            + ("(mask layer)" if s.layer is None else "(the mean's reference layer)" if s.layer == ENSEMBLE
+               else f"(layer {s.layer})"),
             "disparity": f"INSTR {s.map_kind} ({unit})", "reference": f"{ref_label} {s.map_kind} ({unit})"
             if ref_label else "reference: none for this frame", "gallery": "all queries (framed = found an object)"}
 

@@ -41,6 +41,9 @@ CONFIGS = {
     "lite fp32": {"preset": "lite", "mode": "predictor", "precision": "fp32"},
     "lite bf16": {"preset": "lite", "mode": "predictor", "precision": "bf16"},
     "lite fp32 192x256 (fast)": {"preset": "lite", "mode": "predictor", "precision": "fp32", "size": (192, 256)},
+    # the shipped weights read the mean of their three decoder layers (instr/layer_ensemble.py);
+    # this is what reading the last one alone (--mask-layer 2) costs
+    "lite fp32, last layer only": {"preset": "lite", "mode": "predictor", "precision": "fp32", "layer": -1},
     "OpenCV SGBM 3-way": {"mode": "sgbm"},
 }
 
@@ -88,7 +91,8 @@ def make_predictor(cfg: dict, paper_weights: str | None, lite_weights: str | Non
         path = lite_weights or ROOT / "assets" / "instr_lite.pt"
         if lite_weights != "none" and Path(path).is_file():  # "none": the current preset, random weights
             model, config, _ = load_model(path)
-    return Predictor(model, config, precision=precision, fuse=cfg.get("fuse"), input_size=cfg.get("size"))
+    return Predictor(model, config, precision=precision, fuse=cfg.get("fuse"), input_size=cfg.get("size"),
+                     layer=cfg.get("layer"))
 
 
 def vm_hwm_mb() -> float:

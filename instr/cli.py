@@ -36,7 +36,20 @@ def size_arg(text: str) -> tuple[int, int]:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
-LAYER_HELP = "decoder layer whose masks are read, 0-based (default: the weights' own choice, else the last)"
+LAYER_HELP = ("decoder layer whose masks are read, 0-based, or 'mean': the matched mean of every layer's "
+              "(default: the weights' own choice, else the last)")
+
+
+def parse_layer(text: str) -> int | str:
+    """--layer: a decoder layer index or "mean" (the layer ensemble, instr/layer_ensemble.py)."""
+    from .layer_ensemble import ENSEMBLE
+
+    if text.strip().lower() in ("mean", ENSEMBLE):
+        return ENSEMBLE
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a layer index or 'mean', got {text!r}") from None
 INPUT_SIZE_HELP = ("network input HxW, multiples of 16 (default: the weights' own, 240x320 for lite; "
                    "192x256 is lite's fast choice; the paper preset only runs at 480x640)")
 
@@ -169,8 +182,13 @@ def cmd_export(args: argparse.Namespace) -> int:
         from .presets import mask_layer
 
         config = {**config, "mask_layer": mask_layer(config, len(model.transformer.decoder.layers), args.mask_layer)}
+    if args.mask_ensemble is not None:
+        config = {**config, "mask_ensemble": args.mask_ensemble}
     save_checkpoint(args.out, model, config, meta)
     layer = f", masks from decoder layer {config['mask_layer']}" if "mask_layer" in config else ""
+    if config.get("mask_ensemble"):
+        layer = ", masks the matched mean of all decoder layers" + layer.replace(", masks from", " (matched to") + \
+            (")" if layer else "")
     print(f"wrote {args.out} ({meta['steps']} steps{', EMA weights' if ema is not None else ''}{layer})")
     return 0
 
@@ -188,7 +206,7 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--score-threshold", type=float, default=0.5)
     pr.add_argument("--precision", default="fp32", choices=["fp32", "bf16", "auto"])
     pr.add_argument("--input-size", type=size_arg, metavar="HxW", help=INPUT_SIZE_HELP)
-    pr.add_argument("--layer", type=int, help=LAYER_HELP)
+    pr.add_argument("--layer", type=parse_layer, help=LAYER_HELP)
     pr.add_argument("--rerun", metavar="FILE.rrd", help="also log the prediction to a rerun recording")
     pr.set_defaults(func=cmd_predict)
 
@@ -252,6 +270,9 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--raw", action="store_true", help="the last step's weights, not the run's moving average")
     ex.add_argument("--mask-layer", type=int, metavar="K",
                     help="store K as the decoder layer predictors read masks from (benchmarks/tune_layer.py)")
+    ex.add_argument("--mask-ensemble", action=argparse.BooleanOptionalAction, default=None,
+                    help="store whether predictors read the matched mean of every decoder layer's masks, "
+                         "matched to the mask layer (instr/layer_ensemble.py; benchmarks/tune_layer.py)")
     ex.set_defaults(func=cmd_export)
 
     ev = sub.add_parser("eval", help="STIOS protocol on a STIOS-layout folder")
@@ -265,7 +286,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--no-snap", action="store_true", help="masks as the network gives them, not snapped to image edges")
     ev.add_argument("--precision", default="fp32", choices=["fp32", "bf16", "auto"])
     ev.add_argument("--input-size", type=size_arg, metavar="HxW", help=INPUT_SIZE_HELP)
-    ev.add_argument("--layer", type=int, help=LAYER_HELP)
+    ev.add_argument("--layer", type=parse_layer, help=LAYER_HELP)
     ev.add_argument("--rerun", metavar="FILE.rrd")
     ev.set_defaults(func=cmd_eval)
     return p

@@ -13,6 +13,7 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from .baseline import PlaneBaseline, classical_instances
+from .layer_ensemble import ENSEMBLE
 from .metrics import disparity_errors, false_instances, gt_masks, stios_scores, table_flatness, xie_scores
 from .predictor import Predictor
 from .presets import format_size
@@ -66,7 +67,7 @@ def evaluate(predictor: Predictor, root: str | Path, sensor: str, with_sgbm: boo
         if on_frame:
             on_frame(rec)
     return {**summarize(per_frame, sensor), "input_size": list(predictor.input_size),
-            "mask_layer": predictor.mask_layer}
+            "mask_layer": predictor.mask_layer, "mask_read": predictor.mask_read}
 
 
 def score_baseline(instances: np.ndarray, gt: np.ndarray) -> dict[str, float]:
@@ -154,5 +155,7 @@ def format_table(res: dict) -> str:
                  f"{res['num_gt']:.1f} objects, not an object {res.get('num_false', float('nan')):.2f} per frame")
     if "input_size" in res:
         layer = f", masks from decoder layer {res['mask_layer']}" if "mask_layer" in res else ""
+        if res.get("mask_read") == ENSEMBLE:
+            layer = f", masks the matched mean of all decoder layers (matched to layer {res['mask_layer']})"
         lines.append(f"network input {format_size(res['input_size'])}{layer}")
     return "\n".join(lines)

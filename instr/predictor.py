@@ -21,12 +21,13 @@ from .correlation import TRAIN_BASELINE, TRAIN_FOCAL
 from .edges import gray_guide, snap_logits
 from .fusion import channels_last_stem, fuse_for_inference, inplace_batchnorm
 from .image_io import ImageError, to_rgb_uint8
+from .layer_ensemble import ENSEMBLE, ensemble_logits
 from .memory import keep_freed_memory
 from .model import INSTR, INSTROutput
 from .palette import instance_colors
 from .postprocess import Instances, default_min_area, instances_from_logits
 from .precision import autocast, cast_weights_bf16, resolve_precision
-from .presets import inference_size, mask_layer
+from .presets import inference_size, mask_layer, mask_read
 from .weights import load_model
 
 MEAN = torch.tensor([0.485, 0.456, 0.406]).view(3, 1, 1)
@@ -63,7 +64,7 @@ class Predictor:
 
     def __init__(self, model: INSTR, config: dict[str, Any], device: str = "cpu", precision: str = "fp32",
                  name: str = "", fuse: bool | None = None, snap_edges: bool = True,
-                 input_size: tuple[int, int] | None = None, layer: int | None = None) -> None:
+                 input_size: tuple[int, int] | None = None, layer: int | str | None = None) -> None:
         """fuse: fold BatchNorm into the convs and the axial attention (``instr/fusion.py``; the same
         function up to float rounding, faster; the model is then for inference only). None (default)
         fuses except for the paper preset in fp32, which stays bit-close to the published arithmetic
@@ -72,8 +73,11 @@ class Predictor:
         (``instr/edges.py``); False gives the network's upsampled maps as they are.
         input_size: (H, W) the pairs are resized to for the network; None: the weights' default
         (``presets.inference_size``). ValueError for a size the network cannot take.
-        layer: the decoder layer whose masks are read by default (``mask_layer``); None: the weights'
-        own choice (``presets.mask_layer``: the config's ``mask_layer``, else the last layer)."""
+        layer: what masks are read from by default (``mask_read``): a decoder layer, ``ENSEMBLE``
+        (the matched mean of every layer, ``instr/layer_ensemble.py``), or None: the weights' own
+        choice (``presets.mask_read``: the ensemble if the config says ``mask_ensemble``, else the
+        config's ``mask_layer``, else the last layer). ``mask_layer`` is the one layer read, or the
+        one the ensemble is matched to (its query slots and attention maps)."""
         keep_freed_memory()  # no page faults on each pass's large activations (instr/memory.py)
         self.snap_edges = snap_edges
         self.model = model.eval().to(device)
@@ -92,14 +96,17 @@ class Predictor:
         self.fused = fuse
         self.name = name
         self.set_input_size(input_size)
-        self.mask_layer = mask_layer(config, len(self.model.transformer.decoder.layers), layer)
+        n_layers = len(self.model.transformer.decoder.layers)
+        self.mask_layer = mask_layer(config, n_layers, layer)
+        self.mask_read = mask_read(config, n_layers, layer)
         self.lock = threading.Lock()
         self._out: INSTROutput | None = None
         self._left: np.ndarray | None = None
         self._right: np.ndarray | None = None
         self._camera: Camera | None = None
         self._pair: tuple[torch.Tensor, torch.Tensor] | None = None
-        self._probs_cache: dict[int, torch.Tensor] = {}
+        self._probs_cache: dict[int | str, torch.Tensor] = {}
+        self._ensemble: torch.Tensor | None = None
         self.latency_ms = 0.0
         if self.precision == "bf16":
             self.model = self.model.to(memory_format=torch.channels_last)
@@ -112,7 +119,7 @@ class Predictor:
     @classmethod
     def load(cls, weights: str | Path = "lite", device: str = "cpu", precision: str = "fp32",
              fuse: bool | None = None, snap_edges: bool = True,
-             input_size: tuple[int, int] | None = None, layer: int | None = None) -> Predictor:
+             input_size: tuple[int, int] | None = None, layer: int | str | None = None) -> Predictor:
         """Shipped weights by name ("lite"), our checkpoint, or the released .pth (raw or Lightning)."""
         model, config, _ = load_model(weights)
         return cls(model, config, device=device, precision=precision, name=str(weights), fuse=fuse,
@@ -124,8 +131,9 @@ class Predictor:
         """Run the network on a rectified pair (HxWx3 uint8 RGB each, any size, same size).
 
         camera: the left camera at this image size (or any size: it is rescaled); default the
-        training camera scaled to the image. decode: "mask" (the ``mask_layer`` only) or "all" decoder
-        layers (any layer asked for later that was not decoded runs the pair again).
+        training camera scaled to the image. decode: "mask" (what ``mask_read`` needs: the
+        ``mask_layer`` only, or every layer for the ensemble) or "all" decoder layers (any layer asked
+        for later that was not decoded runs the pair again).
         """
         left = to_rgb_uint8(left, "left image")
         right = to_rgb_uint8(right, "right image")
@@ -157,10 +165,12 @@ class Predictor:
         t0 = time.perf_counter()
         with self.lock, torch.inference_mode(), autocast(self.precision, self.device):
             self.model.adapt_to_intrinsics(self._camera.focal_640, self._camera.baseline)
-            out = self.model(left, right, decode=[self.mask_layer] if decode == "mask" else decode)
+            single = decode == "mask" and self.mask_read != ENSEMBLE
+            out = self.model(left, right, decode=[self.mask_layer] if single else "all")
         self._out = INSTROutput(out.logits.float(), out.layers, out.disparity.float(),
                                 [a.float() for a in out.attention])
         self._probs_cache = {}
+        self._ensemble = None
         self.latency_ms = (time.perf_counter() - t0) * 1000
 
     # ---------------------------------------------------------------------------------- output
@@ -191,10 +201,15 @@ class Predictor:
             raise RuntimeError("set_stereo_pair first")
         return self._out
 
-    def _layer_index(self, layer: int | None) -> int:
+    def _layer_index(self, layer: int | str | None) -> int | str:
+        """An index of a decoded layer (decoding every layer if it was not), or ``ENSEMBLE``."""
         out = self._require()
         if layer is None:
-            layer = self.mask_layer
+            layer = self.mask_read
+        if layer == ENSEMBLE:
+            if len(out.layers) < len(out.attention):
+                self._run("all")
+            return ENSEMBLE
         n = len(out.attention)
         if not -n <= layer < n:
             raise IndexError(f"decoder layer {layer} out of range for {n} layers")
@@ -203,12 +218,21 @@ class Predictor:
             self._run("all")
         return idx
 
-    def probabilities(self, layer: int | None = None) -> torch.Tensor:
-        """(Q, H, W) mask probabilities of one decoder layer (None: ``mask_layer``) at the input resolution."""
+    def _layer_logits(self, idx: int | str) -> torch.Tensor:
+        """(Q, h, w) network-resolution logits of a decoded layer or of the ensemble."""
+        out = self._require()
+        if idx != ENSEMBLE:
+            return out.logits[0, out.layers.index(idx)]
+        if self._ensemble is None:
+            self._ensemble = ensemble_logits(out.logits[0], out.layers.index(self.mask_layer))
+        return self._ensemble
+
+    def probabilities(self, layer: int | str | None = None) -> torch.Tensor:
+        """(Q, H, W) mask probabilities of one decoder layer or ``ENSEMBLE`` (None: ``mask_read``)
+        at the input resolution."""
         idx = self._layer_index(layer)
         if idx not in self._probs_cache:
-            out = self._require()
-            logits = out.logits[0, out.layers.index(idx)]
+            logits = self._layer_logits(idx)
             h, w = self.camera.height, self.camera.width
             if self.snap_edges:  # snapped at half size (as instances are), then brought to the input size
                 probs = snap_logits(logits, self.guide())
@@ -227,20 +251,16 @@ class Predictor:
             self._guide = gray_guide(self.left_image, (max(1, h // 2), max(1, w // 2)))
         return self._guide
 
-    def logits(self, layer: int | None = None) -> np.ndarray:
-        """(Q, h, w) raw mask logits at the network resolution."""
-        idx = self._layer_index(layer)  # may re-run with all layers decoded
-        out = self._require()
-        return out.logits[0, out.layers.index(idx)].numpy()
+    def logits(self, layer: int | str | None = None) -> np.ndarray:
+        """(Q, h, w) raw mask logits at the network resolution (None: ``mask_read``)."""
+        return self._layer_logits(self._layer_index(layer)).numpy()  # may re-run with all layers decoded
 
     def instances(self, score_threshold: float = 0.5, min_area: int | None = None,
-                  layer: int | None = None) -> Instances:
+                  layer: int | str | None = None) -> Instances:
         """Scored, exclusive instances at the input resolution (ids 1..K in score order) from one
-        decoder layer (None: ``mask_layer``). min_area in pixels; None: ``postprocess.default_min_area``
-        of the image, 0: keep every fragment."""
-        idx = self._layer_index(layer)  # may re-run with all layers decoded
-        out = self._require()
-        logits = out.logits[0, out.layers.index(idx)]
+        decoder layer or ``ENSEMBLE`` (None: ``mask_read``). min_area in pixels; None:
+        ``postprocess.default_min_area`` of the image, 0: keep every fragment."""
+        logits = self._layer_logits(self._layer_index(layer))  # may re-run with all layers decoded
         size = (self.camera.height, self.camera.width)
         return instances_from_logits(logits, size, score_threshold,
                                      default_min_area(size) if min_area is None else min_area,
@@ -263,17 +283,17 @@ class Predictor:
         return self.camera.disparity_to_depth(self.disparity())
 
     def predict(self, score_threshold: float = 0.5, min_area: int | None = None,
-                layer: int | None = None) -> Prediction:
+                layer: int | str | None = None) -> Prediction:
         inst = self.instances(score_threshold, min_area, layer)
         disp = self.disparity()
         return Prediction(inst.instances, inst.masks, inst.scores, inst.query_ids, disp,
                           self.camera.disparity_to_depth(disp), self.camera, self.latency_ms)
 
-    def attention(self, layer: int | None = None, head: int | None = None) -> np.ndarray:
-        """(Q, h, w) cross-attention of a decoder layer (None: ``mask_layer``) on the token grid: one
-        head or the head mean."""
+    def attention(self, layer: int | str | None = None, head: int | None = None) -> np.ndarray:
+        """(Q, h, w) cross-attention of a decoder layer (None or ``ENSEMBLE``: ``mask_layer``, whose
+        query slots the ensemble keeps) on the token grid: one head or the head mean."""
         att = self._require().attention
-        layer = self.mask_layer if layer is None else layer
+        layer = self.mask_layer if layer is None or layer == ENSEMBLE else layer
         if not -len(att) <= layer < len(att):
             raise IndexError(f"decoder layer {layer} out of range for {len(att)} layers")
         a = att[layer][0]  # (heads, Q, h, w)

@@ -23,6 +23,7 @@ from .correlation import SubpixelCorrelation
 from .disparity import CostVolumeReadout, DisparityRefinement, RefinedDisparity
 from .efficientnet import LEVEL_CHANNELS, make_levels
 from .heads import FPNDecoder
+from .layer_ensemble import ENSEMBLE
 from .model import INSTR, CorrInjection, CorrReduction
 from .transformer import Transformer
 
@@ -144,14 +145,26 @@ def inference_size(config: dict[str, Any], requested: tuple[int, int] | None = N
     return h, w
 
 
-def mask_layer(config: dict[str, Any], n_layers: int, requested: int | None = None) -> int:
+def mask_layer(config: dict[str, Any], n_layers: int, requested: int | str | None = None) -> int:
     """The decoder layer (0-based) whose masks a predictor reads: ``requested``, else the config's
     ``mask_layer`` (chosen per weights on training-split frames, ``benchmarks/tune_layer.py``), else
-    the last one, as published. Raises ValueError for a layer the network does not have."""
+    the last one, as published. With the ensemble (``requested`` ``ENSEMBLE``) this is the layer the
+    others are matched to. Raises ValueError for a layer the network does not have."""
+    if requested == ENSEMBLE:
+        requested = None
     layer = requested if requested is not None else config.get("mask_layer", n_layers - 1)
     if not -n_layers <= int(layer) < n_layers:
         raise ValueError(f"decoder layer {layer} out of range: this network has {n_layers} (0-{n_layers - 1})")
     return int(layer) % n_layers
+
+
+def mask_read(config: dict[str, Any], n_layers: int, requested: int | str | None = None) -> int | str:
+    """What a predictor's masks come from by default: ``ENSEMBLE`` (the matched mean of every decoder
+    layer, ``instr/layer_ensemble.py``) when requested, or with nothing requested when the config says
+    ``mask_ensemble`` (chosen per weights on training-split frames); else ``mask_layer``'s layer."""
+    if requested == ENSEMBLE or (requested is None and config.get("mask_ensemble", False)):
+        return ENSEMBLE
+    return mask_layer(config, n_layers, requested)
 
 
 # Network inputs offered for a lite-family model (the app's "Network input"): fast, default, fine.

@@ -14,6 +14,7 @@ from app.inference import ModelService, PredictionBundle
 from app.main import DEMO, build_server
 from app.scene_view import panel_layout
 from app.state import AppContext, eval_key
+from instr.camera import Camera
 from instr.postprocess import token_coverage
 from instr.predictor import Predictor
 from instr.stios import StiosDataset
@@ -117,6 +118,26 @@ def test_shown_instances_are_the_predictors_snapped_and_filtered_ones():
     everything = p.instances(0.5, min_area=0)
     areas = np.bincount(shown.instances.ravel())[1:]
     assert len(areas) and areas.min() >= default_min_area((480, 640)) and everything.instances.max() >= shown.instances.max()
+
+
+def test_mean_of_all_layers_in_the_app_is_the_predictors_ensemble(lite_checkpoint, stereo_pair):
+    """The "Decoder layer" choice "mean of all" reads the matched mean of every layer (the instances
+    Predictor.instances(layer=ENSEMBLE) gives) and shows its reference layer's attention."""
+    from app.scene_view import MEAN_OF_LAYERS, layer_label, layer_value
+    from instr.layer_ensemble import ENSEMBLE
+
+    assert layer_value(MEAN_OF_LAYERS) == ENSEMBLE and layer_label(ENSEMBLE) == MEAN_OF_LAYERS
+    assert layer_value(layer_label(2)) == 2
+    service = ModelService(Predictor.load(lite_checkpoint))
+    p = service.predictor
+    b = service.predict(*stereo_pair, Camera.preset("rc_visard", 640, 480))
+    assert b.mask_read == p.mask_read == p.mask_layer  # these weights read one layer by default
+    for k in (ENSEMBLE, 0):
+        want = p.instances(0.3, layer=k)
+        got = b.instances(0.3, k)
+        assert np.array_equal(got.instances, want.instances) and np.array_equal(got.query_ids, want.query_ids)
+    assert np.array_equal(b.attention_maps(ENSEMBLE, None), b.attention_maps(p.mask_layer, None))
+    assert np.array_equal(b._logits(ENSEMBLE), p.logits(ENSEMBLE))  # random weights: scores, not instances
 
 
 def test_gallery_and_overlays_shapes(stereo_pair):
