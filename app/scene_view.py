@@ -93,11 +93,13 @@ def layout_bounds(shape: tuple[int, int]) -> tuple[float, float, float, float]:
     return left, right, bottom, 0.0
 
 
-def panel_titles(s: DisplaySettings, ref_label: str | None) -> dict[str, str]:
+def panel_titles(s: DisplaySettings, ref_label: str | None, mask_layer: int | None = None) -> dict[str, str]:
+    """mask_layer: the layer the ensemble is matched to, whose attention it shows."""
     unit = "m" if s.map_kind == "depth" else "px"
     left = "left: FP / FN vs gt" if s.show_errors else "left + instance masks"
+    ref_layer = "the reference" if mask_layer is None else f"layer {mask_layer}"
     return {"left": left, "right": "right", "attention": f"attention: query {s.query} "
-            + ("(mask layer)" if s.layer is None else "(the mean's reference layer)" if s.layer == ENSEMBLE
+            + ("(mask layer)" if s.layer is None else f"({ref_layer} of the mean)" if s.layer == ENSEMBLE
                else f"(layer {s.layer})"),
             "disparity": f"INSTR {s.map_kind} ({unit})", "reference": f"{ref_label} {s.map_kind} ({unit})"
             if ref_label else "reference: none for this frame", "gallery": "all queries (framed = found an object)"}
@@ -173,7 +175,7 @@ def show_images(client: viser.ClientHandle, state: ClientState, s: DisplaySettin
             plane.show(client.scene, f"/images/{name}", shown[name], jpeg_quality=JPEG_Q)
         else:
             client.scene.add_frame(f"/images/{name}", show_axes=False, visible=False)
-    for name, text in panel_titles(s, ref_label).items():
+    for name, text in panel_titles(s, ref_label, None if b is None else b.mask_layer).items():
         _title(client, name, planes[name], text)
     if s.show_errors and fr.gt is not None and b is not None:
         legend, pl = compose.error_legend(), planes["left"]
