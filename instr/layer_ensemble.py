@@ -8,7 +8,7 @@ as in the loss), and the matched logits are averaged. The result keeps the refer
 order, so query ids, scores and attention maps still refer to that layer's slots.
 
 Why: on 72 rendered training-split frames (``benchmarks/tune_layer.py``, never validation) the mean
-of lite's three layers scored 2-5 mIoU above its last layer on both sensors, with fewer instances
+of lite's three layers scored 2.5 (rc_visard) and 3.3 (ZED) mIoU above its last layer, with fewer instances
 that are not an object; no single layer was better on both frame sets.
 """
 
@@ -20,17 +20,21 @@ from scipy.optimize import linear_sum_assignment
 from torch import Tensor
 
 ENSEMBLE = "ensemble"  # the pseudo-layer a predictor reads for the matched mean of all layers
+# The mask logits are bilinear upsamplings of the decoder's stride-4 maps, so every 4th pixel holds
+# what matching needs: 1 ms instead of 4.5 per layer pair at 240x320 (the ensemble 14 -> 4 ms).
+MATCH_STRIDE = 4
 
 
-def match_queries(reference: Tensor, other: Tensor) -> Tensor:
+def match_queries(reference: Tensor, other: Tensor, stride: int = 1) -> Tensor:
     """The permutation that lines ``other``'s queries up with ``reference``'s.
 
-    reference, other: (Q, h, w) mask logits of two decoder layers. Returns (Q,) int64 ``perm`` with
-    ``other[perm][k]`` the query of ``other`` whose mask best overlaps reference query k (a one-to-one
-    assignment maximising the summed soft IoU of the sigmoid masks).
+    reference, other: (Q, h, w) mask logits of two decoder layers; stride: compare every
+    ``stride``-th pixel only. Returns (Q,) int64 ``perm`` with ``other[perm][k]`` the query of
+    ``other`` whose mask best overlaps reference query k (a one-to-one assignment maximising the
+    summed soft IoU of the sigmoid masks).
     """
-    a = torch.sigmoid(reference.float()).flatten(1)
-    b = torch.sigmoid(other.float()).flatten(1)
+    a = torch.sigmoid(reference[:, ::stride, ::stride].float()).flatten(1)
+    b = torch.sigmoid(other[:, ::stride, ::stride].float()).flatten(1)
     inter = a @ b.T
     union = a.sum(1, keepdim=True) + b.sum(1)[None] - inter
     rows, cols = linear_sum_assignment((inter / union.clamp(min=1e-6)).numpy(), maximize=True)
@@ -39,12 +43,16 @@ def match_queries(reference: Tensor, other: Tensor) -> Tensor:
     return torch.from_numpy(perm)
 
 
-def ensemble_logits(logits: Tensor, reference: int) -> Tensor:
+def ensemble_logits(logits: Tensor, reference: int, stride: int = MATCH_STRIDE) -> Tensor:
     """(L, Q, h, w) logits of L decoder layers -> (Q, h, w): their mean, every layer's queries
-    matched to layer ``reference``'s (an index into the L layers) and in its order."""
+    matched to layer ``reference``'s (an index into the L layers; ``match_queries`` on every
+    ``stride``-th pixel) and in its order."""
     if logits.dim() != 4:
         raise ValueError(f"expected (layers, queries, h, w) logits, got shape {tuple(logits.shape)}")
-    ref = logits[reference]
-    aligned = [ref if k == reference % len(logits) else logits[k][match_queries(ref, logits[k])]
-               for k in range(len(logits))]
-    return torch.stack(aligned).mean(0)
+    ref_index = reference % len(logits)
+    ref = logits[ref_index]
+    total = ref.clone()
+    for k in range(len(logits)):
+        if k != ref_index:
+            total += logits[k][match_queries(ref, logits[k], stride)]
+    return total.div_(len(logits))

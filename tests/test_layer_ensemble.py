@@ -26,6 +26,7 @@ def test_match_queries_recovers_a_permutation_of_the_slots():
     other = ref[perm]  # other's slot k holds ref's object perm[k]
     found = match_queries(ref, other)
     assert torch.equal(other[found], ref)
+    assert torch.equal(match_queries(ref, other, stride=4), found)  # every 4th pixel tells them apart too
 
 
 def test_ensemble_is_the_mean_of_matched_layers_in_the_reference_order():
@@ -33,7 +34,7 @@ def test_ensemble_is_the_mean_of_matched_layers_in_the_reference_order():
     moved = blob_logits([(cy + 1, cx) for cy, cx in CENTRES])  # the same objects, a pixel lower
     perm = torch.tensor([2, 4, 0, 3, 1])
     layers = torch.stack([moved[perm], ref, ref.flip(0)])
-    out = ensemble_logits(layers, reference=1)
+    out = ensemble_logits(layers, reference=1, stride=1)
     assert out.shape == ref.shape
     assert torch.allclose(out, (moved + ref + ref) / 3)  # every layer lined up with layer 1's slots
     assert torch.equal(ensemble_logits(torch.stack([ref, ref[perm]]), reference=0), ref)
