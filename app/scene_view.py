@@ -221,8 +221,10 @@ def show_cloud(client: viser.ClientHandle, state: ClientState, s: DisplaySetting
     else:
         client.scene.add_frame("/cloud/reference", show_axes=False)
     fov = 2 * np.arctan2(cam.height / 2, cam.fy)
+    # thin lines: viser's default (0.02 world units) is a quarter of this 8 cm frustum and hid the
+    # cloud behind a thick black frame in the initial 3-D view
     client.scene.add_camera_frustum("/cloud/camera", fov=float(fov), aspect=cam.width / cam.height, scale=0.08,
-                                    image=fr.left[::4, ::4], format="jpeg", wxyz=CAM_TO_WORLD_WXYZ)
+                                    thickness=0.002, image=fr.left[::4, ::4], format="jpeg", wxyz=CAM_TO_WORLD_WXYZ)
 
 
 def show_mode(client: viser.ClientHandle, mode: str, shape: tuple[int, int]) -> None:
