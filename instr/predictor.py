@@ -210,6 +210,8 @@ class Predictor:
             if len(out.layers) < len(out.attention):
                 self._run("all")
             return ENSEMBLE
+        if isinstance(layer, str):
+            raise ValueError(f"decoder layer {layer!r}: expected an index or {ENSEMBLE!r}")
         n = len(out.attention)
         if not -n <= layer < n:
             raise IndexError(f"decoder layer {layer} out of range for {n} layers")

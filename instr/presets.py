@@ -152,6 +152,8 @@ def mask_layer(config: dict[str, Any], n_layers: int, requested: int | str | Non
     others are matched to. Raises ValueError for a layer the network does not have."""
     if requested == ENSEMBLE:
         requested = None
+    if isinstance(requested, str):
+        raise ValueError(f"decoder layer {requested!r}: expected an index or {ENSEMBLE!r}")
     layer = requested if requested is not None else config.get("mask_layer", n_layers - 1)
     if not -n_layers <= int(layer) < n_layers:
         raise ValueError(f"decoder layer {layer} out of range: this network has {n_layers} (0-{n_layers - 1})")

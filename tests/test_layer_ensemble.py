@@ -70,6 +70,10 @@ def test_weights_with_mask_ensemble_read_the_matched_mean_by_default(lite_checkp
     assert single._require().layers == [n - 1]
     assert np.array_equal(single.logits(ENSEMBLE), p.logits())  # decodes the rest when asked
 
+    with pytest.raises(ValueError, match="expected an index or 'ensemble'"):
+        p.logits("avg")
+    with pytest.raises(ValueError, match="expected an index or 'ensemble'"):
+        Predictor.load(lite_checkpoint, layer="avg")
     plain = Predictor.load(lite_checkpoint, layer=ENSEMBLE)  # and the ensemble on request for any weights
     assert plain.mask_read == ENSEMBLE and "mask_ensemble" not in plain.config
     assert cli_main(["export-weights", str(out), str(tmp_path / "off.pt"), "--no-mask-ensemble"]) == 0
