@@ -108,7 +108,10 @@ train-phase2: setup
 WEIGHTS ?= assets/instr_lite.pt
 TAG ?= shipped
 INPUT_SIZE ?=
-EVAL_ARGS = --weights $(WEIGHTS) $(if $(INPUT_SIZE),--input-size $(INPUT_SIZE))
+# EXTRA_SIZES=192x256,288x384 scores the scale ensemble (instr eval --extra-sizes).
+EXTRA_SIZES ?=
+EVAL_ARGS = --weights $(WEIGHTS) $(if $(INPUT_SIZE),--input-size $(INPUT_SIZE)) \
+	$(if $(EXTRA_SIZES),--extra-sizes $(EXTRA_SIZES))
 eval: setup
 	mkdir -p $(CACHE)/eval
 	$(VAL_SET)

@@ -13,8 +13,8 @@ from instr.camera import Camera
 from instr.layer_ensemble import ENSEMBLE, ensemble_logits
 from instr.metrics import gt_masks, stios_scores
 from instr.postprocess import Instances, default_min_area, instances_from_logits, token_coverage
-from instr.predictor import Predictor
-from instr.presets import input_size_choices
+from instr.predictor import SIZES, Predictor
+from instr.presets import input_choices
 
 from . import compose
 
@@ -31,6 +31,8 @@ class PredictionBundle:
     shown are then the ones ``Predictor.instances`` gives), else None. mask_layer: the weights'
     decoder layer (``Predictor.mask_layer``); mask_read: what ``layer=None`` reads, that layer or
     ``ENSEMBLE`` (the matched mean of every layer, in mask_layer's query order; ``Predictor.mask_read``).
+    sizes_logits: (Q, h, w) that read averaged over the extra network inputs when the call ran any
+    (``Predictor.set_extra_sizes``): what asking for ``mask_read`` (or None) then shows, else None.
     """
 
     left: np.ndarray
@@ -44,15 +46,21 @@ class PredictionBundle:
     guide: np.ndarray | None = None
     mask_layer: int = -1
     mask_read: int | str | None = None  # None: mask_layer
+    sizes_logits: np.ndarray | None = None
+    extra_sizes: tuple[tuple[int, int], ...] = ()
     _cache: dict = field(default_factory=dict, compare=False, repr=False)
 
     def _layer(self, layer: int | str | None) -> int | str:
         if layer is None:
             layer = self.mask_layer if self.mask_read is None else self.mask_read
+        if self.sizes_logits is not None and layer == self.mask_read:
+            return SIZES
         return ENSEMBLE if layer == ENSEMBLE else int(layer) % len(self.logits)
 
     def _logits(self, key: int | str) -> np.ndarray:
         """(Q, h, w) logits of one decoder layer or of the ensemble (computed once)."""
+        if key == SIZES:
+            return self.sizes_logits
         if key != ENSEMBLE:
             return self.logits[key]
         if ENSEMBLE not in self._cache:
@@ -123,7 +131,7 @@ class PredictionBundle:
         """(Q, th, tw) head mean or one head of a decoder layer (None: what masks are read from; the
         ensemble's maps are its reference layer's, whose query order it keeps)."""
         key = self._layer(layer)
-        a = self.attention[self.mask_layer % len(self.attention) if key == ENSEMBLE else key]
+        a = self.attention[self.mask_layer % len(self.attention) if key in (ENSEMBLE, SIZES) else key]
         return a.mean(0) if head is None else a[head]
 
 
@@ -150,18 +158,20 @@ class ModelService:
         return self.predictor.mask_read
 
     @property
-    def input_sizes(self) -> list[tuple[int, int]]:
-        """Network inputs a tab may choose, the weights' default first."""
-        return input_size_choices(self.predictor.config)
+    def input_choices(self) -> list[tuple[tuple[int, int], ...]]:
+        """Network inputs a tab may choose, each (main size, *extra sizes), the weights' default first."""
+        return input_choices(self.predictor.config)
 
     def predict(self, left: np.ndarray, right: np.ndarray, camera: Camera,
-                input_size: tuple[int, int] | None = None) -> PredictionBundle:
-        """input_size: the network input for this call (None: the weights' default); each tab picks its own."""
+                sizes: tuple[tuple[int, int], ...] | None = None) -> PredictionBundle:
+        """sizes: the network input for this call and the extra ones averaged into its masks (None:
+        the weights' default); each tab picks its own."""
         if max(left.shape[:2]) > MAX_SIDE:
             raise ValueError(f"image is {left.shape[1]}x{left.shape[0]}; the largest side may be {MAX_SIDE} px")
         with self._lock:
             p = self.predictor
-            p.set_input_size(input_size)
+            p.set_input_size(None if sizes is None else sizes[0])
+            p.set_extra_sizes(None if sizes is None else list(sizes[1:]))
             p.set_stereo_pair(left, right, camera, decode="all")
             out = p._require()
             return PredictionBundle(
@@ -170,6 +180,7 @@ class ModelService:
                 attention=np.stack([a[0].numpy() for a in out.attention]),
                 disparity=p.disparity(), depth=p.depth(), latency_ms=p.latency_ms,
                 guide=p.guide().numpy() if p.snap_edges else None, mask_layer=p.mask_layer, mask_read=p.mask_read,
+                sizes_logits=p.logits().copy() if p.extra_sizes else None, extra_sizes=tuple(p.extra_sizes),
             )
 
     def shutdown(self) -> None:
@@ -177,5 +188,5 @@ class ModelService:
         self._pool.shutdown(wait=False, cancel_futures=True)
 
     def submit(self, left: np.ndarray, right: np.ndarray, camera: Camera,
-               input_size: tuple[int, int] | None = None) -> Future:
-        return self._pool.submit(self.predict, left, right, camera, input_size)
+               sizes: tuple[tuple[int, int], ...] | None = None) -> Future:
+        return self._pool.submit(self.predict, left, right, camera, sizes)

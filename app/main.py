@@ -118,8 +118,9 @@ def main(argv: list[str] | None = None) -> int:
         try:
             res = json.loads(Path(args.eval_json).read_text())
             name = Path(args.data).name if args.data else "demo"
-            size = tuple(res.get("input_size") or predictor.input_size)  # older results: the default
-            ctx.eval_results[eval_key(name, res["sensor"], size)] = res["per_frame"]
+            main = tuple(res.get("input_size") or predictor.input_size)  # older results: the default
+            sizes = (main, *(tuple(s) for s in res.get("extra_sizes", [])))
+            ctx.eval_results[eval_key(name, res["sensor"], sizes)] = res["per_frame"]
         except (OSError, ValueError, KeyError) as exc:
             print(f"instr-app: error: cannot read {args.eval_json}: {exc}", file=sys.stderr)
             return 2

@@ -26,6 +26,13 @@ def camera_arg(value: str | None, width: int, height: int) -> Camera:
     return Camera.from_yaml(value).scaled(width, height)
 
 
+def sizes_arg(text: str) -> list[tuple[int, int]]:
+    """--extra-sizes HxW[,HxW...] or "none"; a malformed value is argparse's usage error (exit 2)."""
+    if text.strip().lower() == "none":
+        return []
+    return [size_arg(t) for t in text.split(",") if t.strip()]
+
+
 def size_arg(text: str) -> tuple[int, int]:
     """--input-size HxW; a malformed value is argparse's usage error (exit 2)."""
     from .presets import parse_size
@@ -50,6 +57,9 @@ def parse_layer(text: str) -> int | str:
         return int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a layer index or 'mean', got {text!r}") from None
+EXTRA_SIZES_HELP = ("further network inputs whose masks are averaged with --input-size's, queries matched "
+                    "(a scale ensemble, one more network pass each), or 'none' (default: the weights' own; "
+                    "the shipped lite reads 192x256,288x384 besides 240x320)")
 INPUT_SIZE_HELP = ("network input HxW, multiples of 16 (default: the weights' own, 240x320 for lite; "
                    "192x256 is lite's fast choice; the paper preset only runs at 480x640)")
 
@@ -64,7 +74,7 @@ def cmd_predict(args: argparse.Namespace) -> int:
         raise ImageError(f"left is {left.shape[1]}x{left.shape[0]} but right is {right.shape[1]}x{right.shape[0]}")
     camera = camera_arg(args.camera, left.shape[1], left.shape[0])
     predictor = Predictor.load(args.weights, precision=args.precision, input_size=args.input_size,
-                               layer=args.layer)
+                               layer=args.layer, extra_sizes=args.extra_sizes)
     predictor.set_stereo_pair(left, right, camera)
     pred = predictor.predict(score_threshold=args.score_threshold)
     points, colors = predictor.point_cloud()
@@ -148,7 +158,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from .predictor import Predictor
 
     predictor = Predictor.load(args.weights, precision=args.precision, snap_edges=not args.no_snap,
-                               input_size=args.input_size, layer=args.layer)
+                               input_size=args.input_size, layer=args.layer, extra_sizes=args.extra_sizes)
     from .baseline import PlaneBaseline
 
     res = evaluate(predictor, args.data, args.sensor, with_sgbm=not args.no_sgbm, limit=args.limit,
@@ -184,11 +194,17 @@ def cmd_export(args: argparse.Namespace) -> int:
         config = {**config, "mask_layer": mask_layer(config, len(model.transformer.decoder.layers), args.mask_layer)}
     if args.mask_ensemble is not None:
         config = {**config, "mask_ensemble": args.mask_ensemble}
+    if args.extra_sizes is not None:
+        from .presets import extra_sizes
+
+        config = {**config, "extra_sizes": [list(sz) for sz in extra_sizes(config, args.extra_sizes)]}
     save_checkpoint(args.out, model, config, meta)
     layer = f", masks from decoder layer {config['mask_layer']}" if "mask_layer" in config else ""
     if config.get("mask_ensemble"):
         layer = ", masks the matched mean of all decoder layers" + layer.replace(", masks from", " (matched to") + \
             (")" if layer else "")
+    if config.get("extra_sizes"):
+        layer += ", also at " + ", ".join(f"{h}x{w}" for h, w in config["extra_sizes"])
     print(f"wrote {args.out} ({meta['steps']} steps{', EMA weights' if ema is not None else ''}{layer})")
     return 0
 
@@ -206,6 +222,7 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--score-threshold", type=float, default=0.5)
     pr.add_argument("--precision", default="fp32", choices=["fp32", "bf16", "auto"])
     pr.add_argument("--input-size", type=size_arg, metavar="HxW", help=INPUT_SIZE_HELP)
+    pr.add_argument("--extra-sizes", type=sizes_arg, metavar="HxW,...", help=EXTRA_SIZES_HELP)
     pr.add_argument("--layer", type=parse_layer, help=LAYER_HELP)
     pr.add_argument("--rerun", metavar="FILE.rrd", help="also log the prediction to a rerun recording")
     pr.set_defaults(func=cmd_predict)
@@ -270,6 +287,9 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--raw", action="store_true", help="the last step's weights, not the run's moving average")
     ex.add_argument("--mask-layer", type=int, metavar="K",
                     help="store K as the decoder layer predictors read masks from (benchmarks/tune_layer.py)")
+    ex.add_argument("--extra-sizes", type=sizes_arg, metavar="HxW,...",
+                    help="store the network inputs predictors average into their masks besides the main one "
+                         "('none' to clear)")
     ex.add_argument("--mask-ensemble", action=argparse.BooleanOptionalAction, default=None,
                     help="store whether predictors read the matched mean of every decoder layer's masks, "
                          "matched to the mask layer (instr/layer_ensemble.py; benchmarks/tune_layer.py)")
@@ -286,6 +306,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--no-snap", action="store_true", help="masks as the network gives them, not snapped to image edges")
     ev.add_argument("--precision", default="fp32", choices=["fp32", "bf16", "auto"])
     ev.add_argument("--input-size", type=size_arg, metavar="HxW", help=INPUT_SIZE_HELP)
+    ev.add_argument("--extra-sizes", type=sizes_arg, metavar="HxW,...", help=EXTRA_SIZES_HELP)
     ev.add_argument("--layer", type=parse_layer, help=LAYER_HELP)
     ev.add_argument("--rerun", metavar="FILE.rrd")
     ev.set_defaults(func=cmd_eval)

@@ -67,7 +67,8 @@ def evaluate(predictor: Predictor, root: str | Path, sensor: str, with_sgbm: boo
         if on_frame:
             on_frame(rec)
     return {**summarize(per_frame, sensor), "input_size": list(predictor.input_size),
-            "mask_layer": predictor.mask_layer, "mask_read": predictor.mask_read}
+            "mask_layer": predictor.mask_layer, "mask_read": predictor.mask_read,
+            "extra_sizes": [list(sz) for sz in predictor.extra_sizes]}
 
 
 def score_baseline(instances: np.ndarray, gt: np.ndarray) -> dict[str, float]:
@@ -157,5 +158,6 @@ def format_table(res: dict) -> str:
         layer = f", masks from decoder layer {res['mask_layer']}" if "mask_layer" in res else ""
         if res.get("mask_read") == ENSEMBLE:
             layer = f", masks the matched mean of all decoder layers (matched to layer {res['mask_layer']})"
-        lines.append(f"network input {format_size(res['input_size'])}{layer}")
+        extra = "".join(f" + {format_size(sz)}" for sz in res.get("extra_sizes", []))
+        lines.append(f"network input {format_size(res['input_size'])}{extra}{layer}")
     return "\n".join(lines)

@@ -43,16 +43,19 @@ def match_queries(reference: Tensor, other: Tensor, stride: int = 1) -> Tensor:
     return torch.from_numpy(perm)
 
 
+def matched_mean(reference: Tensor, others: list[Tensor], stride: int = MATCH_STRIDE) -> Tensor:
+    """(Q, h, w) mean of ``reference`` and ``others`` (each (Q, h, w)), every one of ``others``'
+    queries matched to ``reference``'s (``match_queries`` on every ``stride``-th pixel) and in its order."""
+    total = reference.clone()
+    for other in others:
+        total += other[match_queries(reference, other, stride)]
+    return total.div_(1 + len(others))
+
+
 def ensemble_logits(logits: Tensor, reference: int, stride: int = MATCH_STRIDE) -> Tensor:
     """(L, Q, h, w) logits of L decoder layers -> (Q, h, w): their mean, every layer's queries
-    matched to layer ``reference``'s (an index into the L layers; ``match_queries`` on every
-    ``stride``-th pixel) and in its order."""
+    matched to layer ``reference``'s (an index into the L layers) and in its order."""
     if logits.dim() != 4:
         raise ValueError(f"expected (layers, queries, h, w) logits, got shape {tuple(logits.shape)}")
     ref_index = reference % len(logits)
-    ref = logits[ref_index]
-    total = ref.clone()
-    for k in range(len(logits)):
-        if k != ref_index:
-            total += logits[k][match_queries(ref, logits[k], stride)]
-    return total.div_(len(logits))
+    return matched_mean(logits[ref_index], [logits[k] for k in range(len(logits)) if k != ref_index], stride)

@@ -21,15 +21,16 @@ from .correlation import TRAIN_BASELINE, TRAIN_FOCAL
 from .edges import gray_guide, snap_logits
 from .fusion import channels_last_stem, fuse_for_inference, inplace_batchnorm
 from .image_io import ImageError, to_rgb_uint8
-from .layer_ensemble import ENSEMBLE, ensemble_logits
+from .layer_ensemble import ENSEMBLE, ensemble_logits, matched_mean
 from .memory import keep_freed_memory
 from .model import INSTR, INSTROutput
 from .palette import instance_colors
 from .postprocess import Instances, default_min_area, instances_from_logits
 from .precision import autocast, cast_weights_bf16, resolve_precision
-from .presets import inference_size, mask_layer, mask_read
+from .presets import extra_sizes, inference_size, mask_layer, mask_read
 from .weights import load_model
 
+SIZES = "sizes"  # the key of the default read averaged over the extra network input sizes
 MEAN = torch.tensor([0.485, 0.456, 0.406]).view(3, 1, 1)
 STD = torch.tensor([0.229, 0.224, 0.225]).view(3, 1, 1)
 
@@ -64,7 +65,8 @@ class Predictor:
 
     def __init__(self, model: INSTR, config: dict[str, Any], device: str = "cpu", precision: str = "fp32",
                  name: str = "", fuse: bool | None = None, snap_edges: bool = True,
-                 input_size: tuple[int, int] | None = None, layer: int | str | None = None) -> None:
+                 input_size: tuple[int, int] | None = None, layer: int | str | None = None,
+                 extra_sizes: list[tuple[int, int]] | None = None) -> None:
         """fuse: fold BatchNorm into the convs and the axial attention (``instr/fusion.py``; the same
         function up to float rounding, faster; the model is then for inference only). None (default)
         fuses except for the paper preset in fp32, which stays bit-close to the published arithmetic
@@ -77,7 +79,9 @@ class Predictor:
         (the matched mean of every layer, ``instr/layer_ensemble.py``), or None: the weights' own
         choice (``presets.mask_read``: the ensemble if the config says ``mask_ensemble``, else the
         config's ``mask_layer``, else the last layer). ``mask_layer`` is the one layer read, or the
-        one the ensemble is matched to (its query slots and attention maps)."""
+        one the ensemble is matched to (its query slots and attention maps).
+        extra_sizes: further network inputs whose masks are averaged into the default read
+        (``set_extra_sizes``); None: the weights' own (the config's ``extra_sizes``), []: none."""
         keep_freed_memory()  # no page faults on each pass's large activations (instr/memory.py)
         self.snap_edges = snap_edges
         self.model = model.eval().to(device)
@@ -96,6 +100,7 @@ class Predictor:
         self.fused = fuse
         self.name = name
         self.set_input_size(input_size)
+        self.set_extra_sizes(extra_sizes)
         n_layers = len(self.model.transformer.decoder.layers)
         self.mask_layer = mask_layer(config, n_layers, layer)
         self.mask_read = mask_read(config, n_layers, layer)
@@ -107,6 +112,8 @@ class Predictor:
         self._pair: tuple[torch.Tensor, torch.Tensor] | None = None
         self._probs_cache: dict[int | str, torch.Tensor] = {}
         self._ensemble: torch.Tensor | None = None
+        self._size_reads: list[torch.Tensor] = []  # the extra sizes' default reads, at the main resolution
+        self._sizes_read: torch.Tensor | None = None
         self.latency_ms = 0.0
         if self.precision == "bf16":
             self.model = self.model.to(memory_format=torch.channels_last)
@@ -116,14 +123,24 @@ class Predictor:
         weights' default. ValueError for a size the network cannot take."""
         self.input_size = inference_size(self.config, size)
 
+    def set_extra_sizes(self, sizes: list[tuple[int, int]] | None) -> None:
+        """From the next ``set_stereo_pair`` on, also run the network at these (H, W) inputs and
+        average their masks into the default read (``layer=None``): each size's read (``mask_read``)
+        resized to the main input's resolution, its queries matched to the main read's
+        (``layer_ensemble.matched_mean``), a scale ensemble at one network pass per size. Explicit
+        layers, attention and disparity stay the main input's. None: the weights' own
+        (``presets.extra_sizes``), []: none. ValueError for a size the network cannot take."""
+        self.extra_sizes = extra_sizes(self.config, sizes)
+
     @classmethod
     def load(cls, weights: str | Path = "lite", device: str = "cpu", precision: str = "fp32",
              fuse: bool | None = None, snap_edges: bool = True,
-             input_size: tuple[int, int] | None = None, layer: int | str | None = None) -> Predictor:
+             input_size: tuple[int, int] | None = None, layer: int | str | None = None,
+             extra_sizes: list[tuple[int, int]] | None = None) -> Predictor:
         """Shipped weights by name ("lite"), our checkpoint, or the released .pth (raw or Lightning)."""
         model, config, _ = load_model(weights)
         return cls(model, config, device=device, precision=precision, name=str(weights), fuse=fuse,
-                   snap_edges=snap_edges, input_size=input_size, layer=layer)
+                   snap_edges=snap_edges, input_size=input_size, layer=layer, extra_sizes=extra_sizes)
 
     # ----------------------------------------------------------------------------------- input
     def set_stereo_pair(self, left: np.ndarray, right: np.ndarray, camera: Camera | None = None,
@@ -167,11 +184,24 @@ class Predictor:
             self.model.adapt_to_intrinsics(self._camera.focal_640, self._camera.baseline)
             single = decode == "mask" and self.mask_read != ENSEMBLE
             out = self.model(left, right, decode=[self.mask_layer] if single else "all")
+            reads = [self._extra_read(size, out.logits.shape[-2:]) for size in self.extra_sizes]
         self._out = INSTROutput(out.logits.float(), out.layers, out.disparity.float(),
                                 [a.float() for a in out.attention])
+        self._size_reads, self._sizes_read = reads, None
         self._probs_cache = {}
         self._ensemble = None
         self.latency_ms = (time.perf_counter() - t0) * 1000
+
+    def _extra_read(self, size: tuple[int, int], main: torch.Size) -> torch.Tensor:
+        """(Q, h, w) the default read at another network input, resized to the main one's (h, w)."""
+        assert self._left is not None and self._right is not None
+        left, right = preprocess(self._left, size).to(self.device), preprocess(self._right, size).to(self.device)
+        if self.precision == "bf16":
+            left, right = (t.contiguous(memory_format=torch.channels_last) for t in (left, right))
+        out = self.model(left, right, decode="all" if self.mask_read == ENSEMBLE else [self.mask_layer])
+        logits = out.logits[0].float()
+        read = ensemble_logits(logits, out.layers.index(self.mask_layer)) if self.mask_read == ENSEMBLE else logits[0]
+        return F.interpolate(read[None], size=tuple(main), mode="bilinear", align_corners=False)[0]
 
     # ---------------------------------------------------------------------------------- output
     @property
@@ -205,6 +235,8 @@ class Predictor:
         """An index of a decoded layer (decoding every layer if it was not), or ``ENSEMBLE``."""
         out = self._require()
         if layer is None:
+            if self._size_reads:
+                return SIZES
             layer = self.mask_read
         if layer == ENSEMBLE:
             if len(out.layers) < len(out.attention):
@@ -223,6 +255,10 @@ class Predictor:
     def _layer_logits(self, idx: int | str) -> torch.Tensor:
         """(Q, h, w) network-resolution logits of a decoded layer or of the ensemble."""
         out = self._require()
+        if idx == SIZES:
+            if self._sizes_read is None:
+                self._sizes_read = matched_mean(self._layer_logits(self.mask_read), self._size_reads)
+            return self._sizes_read
         if idx != ENSEMBLE:
             return out.logits[0, out.layers.index(idx)]
         if self._ensemble is None:
@@ -230,8 +266,8 @@ class Predictor:
         return self._ensemble
 
     def probabilities(self, layer: int | str | None = None) -> torch.Tensor:
-        """(Q, H, W) mask probabilities of one decoder layer or ``ENSEMBLE`` (None: ``mask_read``)
-        at the input resolution."""
+        """(Q, H, W) mask probabilities of one decoder layer or ``ENSEMBLE`` (None: the default
+        read, ``mask_read`` averaged over ``extra_sizes``) at the input resolution."""
         idx = self._layer_index(layer)
         if idx not in self._probs_cache:
             logits = self._layer_logits(idx)
@@ -254,13 +290,15 @@ class Predictor:
         return self._guide
 
     def logits(self, layer: int | str | None = None) -> np.ndarray:
-        """(Q, h, w) raw mask logits at the network resolution (None: ``mask_read``)."""
+        """(Q, h, w) raw mask logits at the network resolution (None: the default read,
+        ``mask_read`` averaged over ``extra_sizes``)."""
         return self._layer_logits(self._layer_index(layer)).numpy()  # may re-run with all layers decoded
 
     def instances(self, score_threshold: float = 0.5, min_area: int | None = None,
                   layer: int | str | None = None) -> Instances:
         """Scored, exclusive instances at the input resolution (ids 1..K in score order) from one
-        decoder layer or ``ENSEMBLE`` (None: ``mask_read``). min_area in pixels; None:
+        decoder layer or ``ENSEMBLE`` (None: the default read, ``mask_read`` averaged over
+        ``extra_sizes``). min_area in pixels; None:
         ``postprocess.default_min_area`` of the image, 0: keep every fragment."""
         logits = self._layer_logits(self._layer_index(layer))  # may re-run with all layers decoded
         size = (self.camera.height, self.camera.width)

@@ -181,6 +181,32 @@ def input_size_choices(config: dict[str, Any]) -> list[tuple[int, int]]:
     return [default, *(s for s in INPUT_SIZE_CHOICES if s != default)]
 
 
+def extra_sizes(config: dict[str, Any], requested: list[tuple[int, int]] | None = None) -> list[tuple[int, int]]:
+    """Further network inputs whose masks a predictor averages into its default read (a scale
+    ensemble): ``requested`` ([] for none), else the config's ``extra_sizes`` (chosen per weights on
+    training-split frames), else none. ValueError for a size the network cannot take."""
+    sizes = (config.get("extra_sizes") or []) if requested is None else requested
+    return [inference_size(config, (int(s[0]), int(s[1]))) for s in sizes]
+
+
+def input_choices(config: dict[str, Any]) -> list[tuple[tuple[int, int], ...]]:
+    """What a model may be run at, each (main size, *extra sizes): the weights' default first (with
+    its extra sizes, if any), then each single size."""
+    default = (inference_size(config), *extra_sizes(config))
+    singles = [(s,) for s in input_size_choices(config)]
+    return [default, *(c for c in singles if c != default)]
+
+
+def format_sizes(sizes: tuple[tuple[int, int], ...] | list[tuple[int, int]]) -> str:
+    """((240, 320), (192, 256)) -> '240x320+192x256', the form ``parse_sizes`` reads."""
+    return "+".join(format_size(s) for s in sizes)
+
+
+def parse_sizes(text: str) -> tuple[tuple[int, int], ...]:
+    """'240x320+192x256' -> ((240, 320), (192, 256)): a main size and extra ones."""
+    return tuple(parse_size(t) for t in text.split("+"))
+
+
 def format_size(size: tuple[int, int]) -> str:
     """(240, 320) -> '240x320', the form ``parse_size`` reads."""
     return f"{size[0]}x{size[1]}"

@@ -140,6 +140,28 @@ def test_mean_of_all_layers_in_the_app_is_the_predictors_ensemble(lite_checkpoin
     assert np.array_equal(b._logits(ENSEMBLE), p.logits(ENSEMBLE))  # random weights: scores, not instances
 
 
+def test_weights_extra_sizes_are_the_apps_default_network_input(lite_checkpoint, stereo_pair, tmp_path):
+    """Weights that average masks over extra network inputs offer that as the first "Network input"
+    choice; the shown instances are then the Predictor's default read, and a single size reads one."""
+    from instr.cli import main as cli_main
+    from instr.presets import format_sizes
+
+    out = tmp_path / "sizes.pt"
+    assert cli_main(["export-weights", str(lite_checkpoint), str(out), "--extra-sizes", "192x256"]) == 0
+    service = ModelService(Predictor.load(out))
+    choices = service.input_choices
+    assert [format_sizes(c) for c in choices] == ["240x320+192x256", "240x320", "192x256", "288x384"]
+    cam = Camera.preset("rc_visard", 640, 480)
+    b = service.predict(*stereo_pair, cam)
+    p = service.predictor
+    assert b.extra_sizes == ((192, 256),) and b.sizes_logits is not None
+    assert np.array_equal(b.sizes_logits, p.logits()) and not np.array_equal(b.sizes_logits, p.logits(p.mask_layer))
+    assert np.array_equal(b.instances(0.0).instances, p.instances(0.0).instances)
+    assert np.array_equal(b.instances(0.0, 0).instances, p.instances(0.0, layer=0).instances)
+    single = service.predict(*stereo_pair, cam, choices[1])
+    assert single.sizes_logits is None and single.extra_sizes == () and p.extra_sizes == []
+
+
 def test_gallery_and_overlays_shapes(stereo_pair):
     left, _ = stereo_pair
     maps = np.random.default_rng(0).random((15, 6, 8)).astype(np.float32)
@@ -246,7 +268,7 @@ def test_network_input_choice_reruns_the_frame_and_keys_its_evaluation(app_serve
     page, ui = open_tab(browser, tabs, url)
     assert list(ui.net_size.options) == ["240x320", "192x256", "288x384"] and ui.net_size.value == "240x320"
     assert ui.state.bundle.logits.shape[-2:] == (240, 320)
-    ctx.eval_results[eval_key("demo", "rc_visard", (240, 320))] = [{"frame": "rc_visard/demo/00", "iou": 0.5, "f1": 0.6}]
+    ctx.eval_results[eval_key("demo", "rc_visard", ((240, 320),))] = [{"frame": "rc_visard/demo/00", "iou": 0.5, "f1": 0.6}]
     ui._fill_worst()
     assert "at 240x320, 1 frames" in ui.eval_info.content
     ui.net_size.value = "192x256"

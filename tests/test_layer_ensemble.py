@@ -93,3 +93,31 @@ def test_tune_layer_recommends_the_ensemble_only_when_it_wins_everywhere():
     assert recommend(scores, ["a", "b"], 2, 0.01) == 1
     scores[("b", ENSEMBLE)] = rows(0.64, 0.5)  # more non-object instances on one sensor
     assert recommend(scores, ["a", "b"], 2, 0.01) == 1
+
+
+def test_extra_sizes_average_their_reads_into_the_default_read(lite_checkpoint, stereo_pair):
+    """A scale ensemble: each extra network input's read, resized to the main one's and matched to
+    it, is averaged into layer=None; explicit layers, attention and disparity stay the main input's."""
+    import torch.nn.functional as F
+
+    from instr.layer_ensemble import matched_mean
+
+    left, right = stereo_pair
+    main = Predictor.load(lite_checkpoint, input_size=(96, 128), layer=ENSEMBLE)
+    small = Predictor.load(lite_checkpoint, input_size=(64, 96), layer=ENSEMBLE)
+    both = Predictor.load(lite_checkpoint, input_size=(96, 128), layer=ENSEMBLE, extra_sizes=[(64, 96)])
+    for p in (main, small, both):
+        p.set_stereo_pair(left, right)
+    other = F.interpolate(torch.from_numpy(small.logits())[None], size=(96, 128), mode="bilinear",
+                          align_corners=False)[0]
+    want = matched_mean(torch.from_numpy(main.logits()), [other])
+    assert torch.allclose(torch.from_numpy(both.logits()), want, atol=1e-5)
+    assert np.array_equal(both.logits(ENSEMBLE), main.logits()) and np.array_equal(both.logits(0), main.logits(0))
+    assert np.array_equal(both.disparity(), main.disparity()) and np.array_equal(both.attention(), main.attention())
+    inst = instances_from_logits(torch.from_numpy(both.logits()), left.shape[:2], 0.0, 0, guide=both.guide())
+    assert np.array_equal(both.instances(0.0, min_area=0).instances, inst.instances)
+    with pytest.raises(ValueError, match="multiples of 16"):
+        both.set_extra_sizes([(100, 100)])
+    both.set_extra_sizes([])
+    both.set_stereo_pair(left, right)
+    assert np.array_equal(both.logits(), main.logits())
