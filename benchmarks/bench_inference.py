@@ -37,13 +37,16 @@ CONFIGS = {
     # parity weights amplify past the parity tolerance, so it is not the default
     "paper fp32 (BN folded)": {"preset": "paper", "mode": "predictor", "precision": "fp32", "fuse": True},
     "paper bf16": {"preset": "paper", "mode": "predictor", "precision": "bf16", "corr": "shift"},
-    # lite at its default network input (240x320) and at the fast one it was trained at
+    # lite as shipped: the layer mean at 240x320, averaged with the layer means at 192x256 and
+    # 288x384 (instr/layer_ensemble.py, the weights' extra_sizes); then one network input only, the
+    # last layer only, and the fast input it was trained at
     "lite fp32": {"preset": "lite", "mode": "predictor", "precision": "fp32"},
     "lite bf16": {"preset": "lite", "mode": "predictor", "precision": "bf16"},
-    "lite fp32 192x256 (fast)": {"preset": "lite", "mode": "predictor", "precision": "fp32", "size": (192, 256)},
-    # the shipped weights read the mean of their three decoder layers (instr/layer_ensemble.py);
-    # this is what reading the last one alone (--mask-layer 2) costs
-    "lite fp32, last layer only": {"preset": "lite", "mode": "predictor", "precision": "fp32", "layer": -1},
+    "lite fp32, 240x320 only": {"preset": "lite", "mode": "predictor", "precision": "fp32", "extra": []},
+    "lite fp32, 240x320, last layer only": {"preset": "lite", "mode": "predictor", "precision": "fp32",
+                                            "extra": [], "layer": -1},
+    "lite fp32 192x256 only (fast)": {"preset": "lite", "mode": "predictor", "precision": "fp32",
+                                      "size": (192, 256), "extra": []},
     "OpenCV SGBM 3-way": {"mode": "sgbm"},
 }
 
@@ -92,7 +95,7 @@ def make_predictor(cfg: dict, paper_weights: str | None, lite_weights: str | Non
         if lite_weights != "none" and Path(path).is_file():  # "none": the current preset, random weights
             model, config, _ = load_model(path)
     return Predictor(model, config, precision=precision, fuse=cfg.get("fuse"), input_size=cfg.get("size"),
-                     layer=cfg.get("layer"))
+                     layer=cfg.get("layer"), extra_sizes=cfg.get("extra"))
 
 
 def vm_hwm_mb() -> float:
