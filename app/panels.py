@@ -83,7 +83,8 @@ class TabUI:
                              f"Masks come from the chosen decoder layer too; \"{MEAN_OF_LAYERS}\" averages every "
                              f"layer's masks, each layer's queries matched to layer {ctx.service.mask_layer}'s "
                              f"(whose attention it shows). These weights read "
-                             f"{layer_label(ctx.service.mask_read)} by default.")
+                             f"\"{layer_label(ctx.service.mask_read)}\" by default; with a + Network input "
+                             "(Camera tab) that choice averages the masks of every input too.")
 
         with tabs.add_tab("3D", viser.Icon.CUBE):
             self.mode = gui.add_button_group("View", ["2D", "3D"])
