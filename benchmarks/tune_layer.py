@@ -74,7 +74,8 @@ def main() -> None:
     ap.add_argument("--margin", type=float, default=1.0, help="mIoU points a layer must gain on every sensor")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    predictor = Predictor.load(args.weights, layer=-1)  # the ensemble is matched to the last layer
+    # the ensemble is matched to the last layer; one network input (the layers are what is compared)
+    predictor = Predictor.load(args.weights, layer=-1, extra_sizes=[])
     stored = predictor.config.get("mask_layer", "last") if not predictor.config.get("mask_ensemble") else "mean"
     scores = layer_scores(predictor, args.roots)
     sensors = sorted({s for s, _ in scores})
