@@ -14,7 +14,7 @@ from instr.layer_ensemble import ENSEMBLE, ensemble_logits
 from instr.metrics import gt_masks, stios_scores
 from instr.postprocess import Instances, default_min_area, instances_from_logits, token_coverage
 from instr.predictor import SIZES, Predictor
-from instr.presets import input_choices
+from instr.presets import input_size_choices
 
 from . import compose
 
@@ -140,6 +140,8 @@ class ModelService:
 
     def __init__(self, predictor: Predictor):
         self.predictor = predictor
+        # what the predictor was set up with (the weights' or the command line's): the first choice
+        self.default_sizes = (predictor.input_size, *predictor.extra_sizes)
         self._lock = threading.Lock()
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="instr-infer")
 
@@ -159,19 +161,21 @@ class ModelService:
 
     @property
     def input_choices(self) -> list[tuple[tuple[int, int], ...]]:
-        """Network inputs a tab may choose, each (main size, *extra sizes), the weights' default first."""
-        return input_choices(self.predictor.config)
+        """Network inputs a tab may choose, each (main size, *extra sizes), the default first."""
+        singles = [(s,) for s in input_size_choices(self.predictor.config)]
+        return [self.default_sizes, *(c for c in singles if c != self.default_sizes)]
 
     def predict(self, left: np.ndarray, right: np.ndarray, camera: Camera,
                 sizes: tuple[tuple[int, int], ...] | None = None) -> PredictionBundle:
         """sizes: the network input for this call and the extra ones averaged into its masks (None:
-        the weights' default); each tab picks its own."""
+        ``default_sizes``); each tab picks its own."""
         if max(left.shape[:2]) > MAX_SIDE:
             raise ValueError(f"image is {left.shape[1]}x{left.shape[0]}; the largest side may be {MAX_SIDE} px")
         with self._lock:
             p = self.predictor
-            p.set_input_size(None if sizes is None else sizes[0])
-            p.set_extra_sizes(None if sizes is None else list(sizes[1:]))
+            sizes = self.default_sizes if sizes is None else sizes
+            p.set_input_size(sizes[0])
+            p.set_extra_sizes(list(sizes[1:]))
             p.set_stereo_pair(left, right, camera, decode="all")
             out = p._require()
             return PredictionBundle(

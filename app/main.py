@@ -13,7 +13,7 @@ from pathlib import Path
 import viser
 
 from instr.checkpoint import CheckpointError
-from instr.cli import INPUT_SIZE_HELP, size_arg
+from instr.cli import EXTRA_SIZES_HELP, INPUT_SIZE_HELP, size_arg, sizes_arg
 from instr.predictor import Predictor
 from instr.stios import StiosDataset, StiosError
 
@@ -93,6 +93,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--weights", default="lite", help="lite (shipped) or a checkpoint path")
     ap.add_argument("--precision", default="fp32", choices=["fp32", "bf16", "auto"])
     ap.add_argument("--input-size", type=size_arg, metavar="HxW", help=INPUT_SIZE_HELP)
+    ap.add_argument("--extra-sizes", type=sizes_arg, metavar="HxW,...", help=EXTRA_SIZES_HELP)
     ap.add_argument("--eval-json", metavar="FILE", help="an `instr eval --json` result: frames listed worst first")
     ap.add_argument("--annotate", metavar="ROOT", help="open the annotator on a STIOS-layout folder")
     ap.add_argument("--rerun", metavar="FILE.rrd", help="record the session to this file")
@@ -103,7 +104,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         # BatchNorm folded for every preset: the fastest path that computes the same function (the
         # library default keeps paper fp32 bit-close to the published arithmetic for its parity test)
-        predictor = Predictor.load(args.weights, precision=args.precision, fuse=True, input_size=args.input_size)
+        predictor = Predictor.load(args.weights, precision=args.precision, fuse=True, input_size=args.input_size,
+                                   extra_sizes=args.extra_sizes)
         datasets = {"demo": StiosDataset(DEMO)}
         if args.data:
             datasets[Path(args.data).name or "data"] = StiosDataset(args.data)

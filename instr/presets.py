@@ -189,14 +189,6 @@ def extra_sizes(config: dict[str, Any], requested: list[tuple[int, int]] | None 
     return [inference_size(config, (int(s[0]), int(s[1]))) for s in sizes]
 
 
-def input_choices(config: dict[str, Any]) -> list[tuple[tuple[int, int], ...]]:
-    """What a model may be run at, each (main size, *extra sizes): the weights' default first (with
-    its extra sizes, if any), then each single size."""
-    default = (inference_size(config), *extra_sizes(config))
-    singles = [(s,) for s in input_size_choices(config)]
-    return [default, *(c for c in singles if c != default)]
-
-
 def format_sizes(sizes: tuple[tuple[int, int], ...] | list[tuple[int, int]]) -> str:
     """((240, 320), (192, 256)) -> '240x320+192x256', the form ``parse_sizes`` reads."""
     return "+".join(format_size(s) for s in sizes)

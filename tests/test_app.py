@@ -160,6 +160,9 @@ def test_weights_extra_sizes_are_the_apps_default_network_input(lite_checkpoint,
     assert np.array_equal(b.instances(0.0, 0).instances, p.instances(0.0, layer=0).instances)
     single = service.predict(*stereo_pair, cam, choices[1])
     assert single.sizes_logits is None and single.extra_sizes == () and p.extra_sizes == []
+    assert service.predict(*stereo_pair, cam).extra_sizes == ((192, 256),)  # None: the default again
+    one = ModelService(Predictor.load(out, extra_sizes=[]))  # instr-app --extra-sizes none
+    assert [format_sizes(c) for c in one.input_choices] == ["240x320", "192x256", "288x384"]
 
 
 def test_gallery_and_overlays_shapes(stereo_pair):
