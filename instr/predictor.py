@@ -174,7 +174,9 @@ class Predictor:
         self._camera = camera.scaled(w, h)
         self._run("all" if self._out is not None and len(self._out.layers) > 1 else "mask")
 
-    def _run(self, decode: str) -> None:
+    def _run(self, decode: str, extra_too: bool = True) -> None:
+        """extra_too False: the same pair again for more decoder layers; the extra sizes' reads,
+        which do not depend on the main input's decode, are kept."""
         assert self._pair is not None and self._camera is not None
         left, right = self._pair
         if self.precision == "bf16":
@@ -184,7 +186,8 @@ class Predictor:
             self.model.adapt_to_intrinsics(self._camera.focal_640, self._camera.baseline)
             single = decode == "mask" and self.mask_read != ENSEMBLE
             out = self.model(left, right, decode=[self.mask_layer] if single else "all")
-            reads = [self._extra_read(size, out.logits.shape[-2:]) for size in self.extra_sizes]
+            reads = [self._extra_read(size, out.logits.shape[-2:]) for size in self.extra_sizes] if extra_too \
+                else self._size_reads
         self._out = INSTROutput(out.logits.float(), out.layers, out.disparity.float(),
                                 [a.float() for a in out.attention])
         self._size_reads, self._sizes_read = reads, None
@@ -240,7 +243,7 @@ class Predictor:
             layer = self.mask_read
         if layer == ENSEMBLE:
             if len(out.layers) < len(out.attention):
-                self._run("all")
+                self._run("all", extra_too=False)
             return ENSEMBLE
         if isinstance(layer, str):
             raise ValueError(f"decoder layer {layer!r}: expected an index or {ENSEMBLE!r}")
@@ -249,7 +252,7 @@ class Predictor:
             raise IndexError(f"decoder layer {layer} out of range for {n} layers")
         idx = layer % n
         if idx not in out.layers:
-            self._run("all")
+            self._run("all", extra_too=False)
         return idx
 
     def _layer_logits(self, idx: int | str) -> torch.Tensor:

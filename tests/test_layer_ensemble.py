@@ -116,6 +116,11 @@ def test_extra_sizes_average_their_reads_into_the_default_read(lite_checkpoint, 
     assert np.array_equal(both.disparity(), main.disparity()) and np.array_equal(both.attention(), main.attention())
     inst = instances_from_logits(torch.from_numpy(both.logits()), left.shape[:2], 0.0, 0, guide=both.guide())
     assert np.array_equal(both.instances(0.0, min_area=0).instances, inst.instances)
+    single = Predictor.load(lite_checkpoint, input_size=(96, 128), layer=-1, extra_sizes=[(64, 96)])
+    single.set_stereo_pair(left, right)
+    calls = []
+    single._extra_read = lambda *a: calls.append(a)  # decoding more layers of the same pair: no extra passes
+    assert single._require().layers == [2] and single.logits(0).shape == (15, 96, 128) and calls == []
     with pytest.raises(ValueError, match="multiples of 16"):
         both.set_extra_sizes([(100, 100)])
     both.set_extra_sizes([])
