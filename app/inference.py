@@ -173,9 +173,7 @@ class ModelService:
             raise ValueError(f"image is {left.shape[1]}x{left.shape[0]}; the largest side may be {MAX_SIDE} px")
         with self._lock:
             p = self.predictor
-            sizes = self.default_sizes if sizes is None else sizes
-            p.set_input_size(sizes[0])
-            p.set_extra_sizes(list(sizes[1:]))
+            self.use_sizes(sizes)
             p.set_stereo_pair(left, right, camera, decode="all")
             out = p._require()
             return PredictionBundle(
@@ -186,6 +184,12 @@ class ModelService:
                 guide=p.guide().numpy() if p.snap_edges else None, mask_layer=p.mask_layer, mask_read=p.mask_read,
                 sizes_logits=p.logits().copy() if p.extra_sizes else None, extra_sizes=tuple(p.extra_sizes),
             )
+
+    def use_sizes(self, sizes: tuple[tuple[int, int], ...] | None) -> None:
+        """Set the predictor's main and extra network inputs (None: ``default_sizes``); hold ``_lock``."""
+        sizes = self.default_sizes if sizes is None else sizes
+        self.predictor.set_input_size(sizes[0])
+        self.predictor.set_extra_sizes(list(sizes[1:]))
 
     def shutdown(self) -> None:
         """No new work; a prediction that is running finishes on its own thread."""

@@ -362,8 +362,7 @@ class TabUI:
 
         def job():
             with self.ctx.service._lock:
-                self.ctx.service.predictor.set_input_size(size[0])
-                self.ctx.service.predictor.set_extra_sizes(list(size[1:]))
+                self.ctx.service.use_sizes(size)
                 return evaluate(self.ctx.service.predictor, ds.root, sensor, with_sgbm=False, progress=False)
 
         def done(f) -> None:
