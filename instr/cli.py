@@ -199,10 +199,11 @@ def cmd_export(args: argparse.Namespace) -> int:
 
         config = {**config, "extra_sizes": [list(sz) for sz in extra_sizes(config, args.extra_sizes)]}
     save_checkpoint(args.out, model, config, meta)
-    layer = f", masks from decoder layer {config['mask_layer']}" if "mask_layer" in config else ""
+    k = config.get("mask_layer")
     if config.get("mask_ensemble"):
-        layer = ", masks the matched mean of all decoder layers" + layer.replace(", masks from", " (matched to") + \
-            (")" if layer else "")
+        layer = ", masks the matched mean of all decoder layers" + ("" if k is None else f" (matched to decoder layer {k})")
+    else:
+        layer = "" if k is None else f", masks from decoder layer {k}"
     if config.get("extra_sizes"):
         layer += ", also at " + ", ".join(f"{h}x{w}" for h, w in config["extra_sizes"])
     print(f"wrote {args.out} ({meta['steps']} steps{', EMA weights' if ema is not None else ''}{layer})")
