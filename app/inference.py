@@ -14,11 +14,25 @@ from instr.layer_ensemble import ENSEMBLE, ensemble_logits
 from instr.metrics import gt_masks, stios_scores
 from instr.postprocess import Instances, default_min_area, instances_from_logits, token_coverage
 from instr.predictor import SIZES, Predictor
-from instr.presets import input_size_choices
+from instr.presets import format_sizes, input_size_choices
 
 from . import compose
 
 MAX_SIDE = 4096  # larger uploads are refused with a notification
+
+
+@dataclass(frozen=True)
+class NetworkInput:
+    """What a tab runs the network on: the main input size, then extra sizes whose masks are averaged
+    in (``Predictor.set_extra_sizes``), and whether the mirrored pair is too (``Predictor.set_mirror``)."""
+
+    sizes: tuple[tuple[int, int], ...]
+    mirror: bool = False
+
+    @property
+    def label(self) -> str:
+        """'240x320+192x256 + mirrored': the form the app shows and keys evaluations by."""
+        return format_sizes(self.sizes) + (" + mirrored" if self.mirror else "")
 
 
 @dataclass(frozen=True)
@@ -32,7 +46,8 @@ class PredictionBundle:
     decoder layer (``Predictor.mask_layer``); mask_read: what ``layer=None`` reads, that layer or
     ``ENSEMBLE`` (the matched mean of every layer, in mask_layer's query order; ``Predictor.mask_read``).
     sizes_logits: (Q, h, w) that read averaged over the extra network inputs when the call ran any
-    (``Predictor.set_extra_sizes``): what asking for ``mask_read`` (or None) then shows, else None.
+    (``Predictor.set_extra_sizes``, ``set_mirror``): what asking for ``mask_read`` (or None) then
+    shows, else None. network: what the call ran the network on.
     """
 
     left: np.ndarray
@@ -47,7 +62,7 @@ class PredictionBundle:
     mask_layer: int = -1
     mask_read: int | str | None = None  # None: mask_layer
     sizes_logits: np.ndarray | None = None
-    extra_sizes: tuple[tuple[int, int], ...] = ()
+    network: NetworkInput | None = None
     _cache: dict = field(default_factory=dict, compare=False, repr=False)
 
     def _layer(self, layer: int | str | None) -> int | str:
@@ -141,7 +156,7 @@ class ModelService:
     def __init__(self, predictor: Predictor):
         self.predictor = predictor
         # what the predictor was set up with (the weights' or the command line's): the first choice
-        self.default_sizes = (predictor.input_size, *predictor.extra_sizes)
+        self.default_input = NetworkInput((predictor.input_size, *predictor.extra_sizes), predictor.mirror)
         self._lock = threading.Lock()
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="instr-infer")
 
@@ -160,20 +175,19 @@ class ModelService:
         return self.predictor.mask_read
 
     @property
-    def input_choices(self) -> list[tuple[tuple[int, int], ...]]:
-        """Network inputs a tab may choose, each (main size, *extra sizes), the default first."""
-        singles = [(s,) for s in input_size_choices(self.predictor.config)]
-        return [self.default_sizes, *(c for c in singles if c != self.default_sizes)]
+    def input_choices(self) -> list[NetworkInput]:
+        """Network inputs a tab may choose: the default first, then each single size alone."""
+        singles = [NetworkInput((s,)) for s in input_size_choices(self.predictor.config)]
+        return [self.default_input, *(c for c in singles if c != self.default_input)]
 
     def predict(self, left: np.ndarray, right: np.ndarray, camera: Camera,
-                sizes: tuple[tuple[int, int], ...] | None = None) -> PredictionBundle:
-        """sizes: the network input for this call and the extra ones averaged into its masks (None:
-        ``default_sizes``); each tab picks its own."""
+                network: NetworkInput | None = None) -> PredictionBundle:
+        """network: what this call runs the network on (None: ``default_input``); each tab picks its own."""
         if max(left.shape[:2]) > MAX_SIDE:
             raise ValueError(f"image is {left.shape[1]}x{left.shape[0]}; the largest side may be {MAX_SIDE} px")
         with self._lock:
             p = self.predictor
-            self.use_sizes(sizes)
+            self.use_input(network)
             p.set_stereo_pair(left, right, camera, decode="all")
             out = p._require()
             return PredictionBundle(
@@ -182,19 +196,21 @@ class ModelService:
                 attention=np.stack([a[0].numpy() for a in out.attention]),
                 disparity=p.disparity(), depth=p.depth(), latency_ms=p.latency_ms,
                 guide=p.guide().numpy() if p.snap_edges else None, mask_layer=p.mask_layer, mask_read=p.mask_read,
-                sizes_logits=p.logits().copy() if p.extra_sizes else None, extra_sizes=tuple(p.extra_sizes),
+                sizes_logits=p.logits().copy() if p.extra_sizes or p.mirror else None,
+                network=NetworkInput((p.input_size, *p.extra_sizes), p.mirror),
             )
 
-    def use_sizes(self, sizes: tuple[tuple[int, int], ...] | None) -> None:
-        """Set the predictor's main and extra network inputs (None: ``default_sizes``); hold ``_lock``."""
-        sizes = self.default_sizes if sizes is None else sizes
-        self.predictor.set_input_size(sizes[0])
-        self.predictor.set_extra_sizes(list(sizes[1:]))
+    def use_input(self, network: NetworkInput | None) -> None:
+        """Set the predictor's main and extra network inputs (None: ``default_input``); hold ``_lock``."""
+        network = self.default_input if network is None else network
+        self.predictor.set_input_size(network.sizes[0])
+        self.predictor.set_extra_sizes(list(network.sizes[1:]))
+        self.predictor.set_mirror(network.mirror)
 
     def shutdown(self) -> None:
         """No new work; a prediction that is running finishes on its own thread."""
         self._pool.shutdown(wait=False, cancel_futures=True)
 
     def submit(self, left: np.ndarray, right: np.ndarray, camera: Camera,
-               sizes: tuple[tuple[int, int], ...] | None = None) -> Future:
-        return self._pool.submit(self.predict, left, right, camera, sizes)
+               network: NetworkInput | None = None) -> Future:
+        return self._pool.submit(self.predict, left, right, camera, network)

@@ -13,11 +13,11 @@ from pathlib import Path
 import viser
 
 from instr.checkpoint import CheckpointError
-from instr.cli import EXTRA_SIZES_HELP, INPUT_SIZE_HELP, size_arg, sizes_arg
+from instr.cli import EXTRA_SIZES_HELP, INPUT_SIZE_HELP, MIRROR_HELP, size_arg, sizes_arg
 from instr.predictor import Predictor
 from instr.stios import StiosDataset, StiosError
 
-from .inference import ModelService
+from .inference import ModelService, NetworkInput
 from .panels import TabUI
 from .recording import Recorder, session_path
 from .state import AppContext, ClientState, eval_key
@@ -94,6 +94,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--precision", default="fp32", choices=["fp32", "bf16", "auto"])
     ap.add_argument("--input-size", type=size_arg, metavar="HxW", help=INPUT_SIZE_HELP)
     ap.add_argument("--extra-sizes", type=sizes_arg, metavar="HxW,...", help=EXTRA_SIZES_HELP)
+    ap.add_argument("--mirror", action=argparse.BooleanOptionalAction, default=None, help=MIRROR_HELP)
     ap.add_argument("--eval-json", metavar="FILE", help="an `instr eval --json` result: frames listed worst first")
     ap.add_argument("--annotate", metavar="ROOT", help="open the annotator on a STIOS-layout folder")
     ap.add_argument("--rerun", metavar="FILE.rrd", help="record the session to this file")
@@ -105,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
         # BatchNorm folded for every preset: the fastest path that computes the same function (the
         # library default keeps paper fp32 bit-close to the published arithmetic for its parity test)
         predictor = Predictor.load(args.weights, precision=args.precision, fuse=True, input_size=args.input_size,
-                                   extra_sizes=args.extra_sizes)
+                                   extra_sizes=args.extra_sizes, mirror=args.mirror)
         datasets = {"demo": StiosDataset(DEMO)}
         if args.data:
             datasets[Path(args.data).name or "data"] = StiosDataset(args.data)
@@ -121,8 +122,8 @@ def main(argv: list[str] | None = None) -> int:
             res = json.loads(Path(args.eval_json).read_text())
             name = Path(args.data).name if args.data else "demo"
             main = tuple(res.get("input_size") or predictor.input_size)  # older results: the default
-            sizes = (main, *(tuple(s) for s in res.get("extra_sizes", [])))
-            ctx.eval_results[eval_key(name, res["sensor"], sizes)] = res["per_frame"]
+            network = NetworkInput((main, *(tuple(s) for s in res.get("extra_sizes", []))), bool(res.get("mirror")))
+            ctx.eval_results[eval_key(name, res["sensor"], network.label)] = res["per_frame"]
         except (OSError, ValueError, KeyError) as exc:
             print(f"instr-app: error: cannot read {args.eval_json}: {exc}", file=sys.stderr)
             return 2

@@ -9,10 +9,11 @@ import viser
 from instr.camera import CAMERA_PRESETS, Camera, CameraError
 from instr.correlation import max_disparity_for
 from instr.image_io import ImageError, decode_image
-from instr.presets import format_sizes, parse_sizes
+from instr.presets import format_sizes
 from instr.sgbm import sgbm_disparity
 
 from . import compose
+from .inference import NetworkInput
 from .scene_view import MEAN_OF_LAYERS, DisplaySettings, layer_label, layer_value, refresh, show_mode
 from .state import AppContext, ClientState, FrameInput, eval_key
 
@@ -55,13 +56,15 @@ class TabUI:
             self.baseline = gui.add_number("baseline (m)", 0.065, min=1e-4, step=0.0001)
             apply_cam = gui.add_button("Apply and re-run")
             self.adapt_info = gui.add_markdown("")
-            sizes = [format_sizes(c) for c in ctx.service.input_choices]
+            self._inputs = {c.label: c for c in ctx.service.input_choices}
+            sizes = list(self._inputs)
             self.net_size = gui.add_dropdown("Network input", sizes, initial_value=sizes[0],
                                              disabled=len(sizes) == 1)
             gui.add_markdown(f"The pair is resized to this for the network; {sizes[0]} is these weights' "
                              "default" + (", 192x256 the fast choice" if "192x256" in sizes[1:] else "")
-                             + ". With a + the network also runs at the other sizes and the masks are their "
-                             "matched mean (one more pass each).")
+                             + ". With a + the network also runs at the other sizes (and, mirrored, on both "
+                             "views flipped and swapped) and the masks are their matched mean (one more pass "
+                             "each).")
 
         with tabs.add_tab("Display", viser.Icon.EYE):
             self.opacity = gui.add_slider("Mask opacity", 0.0, 1.0, 0.05, 0.5)
@@ -295,7 +298,7 @@ class TabUI:
         s = self.settings()
         inst = b.instances(s.score_threshold, s.layer)
         ious = compose.matched_ious(inst, fr.gt) if fr.gt is not None else {}
-        net = format_sizes((tuple(b.logits.shape[-2:]), *b.extra_sizes))  # the network's input size(s)
+        net = b.network.label if b.network else format_sizes((tuple(b.logits.shape[-2:]),))  # what the network ran on
         lines = [f"**{fr.label}** · {len(inst.scores)} instances · {b.latency_ms:.0f} ms at {net}"]
         if fr.gt is not None:
             sc = b.frame_scores(fr.gt, s.layer)
@@ -344,13 +347,13 @@ class TabUI:
         return Camera(float(self.fx.value), float(self.fx.value) * ratio, float(self.cx.value), float(self.cy.value),
                       float(self.baseline.value), w, h)
 
-    def input_size(self) -> tuple[tuple[int, int], ...]:
-        """The network input this tab runs at, then the extra ones averaged into its masks."""
-        return parse_sizes(self.net_size.value)
+    def input_size(self) -> NetworkInput:
+        """What this tab runs the network on (the "Network input" choice)."""
+        return self._inputs[self.net_size.value]
 
     # ----------------------------------------------------------------------------- eval
     def _eval_key(self) -> str:
-        return eval_key(self.dataset.value, self.sensor.value, self.input_size())
+        return eval_key(self.dataset.value, self.sensor.value, self.input_size().label)
 
     def run_eval(self) -> None:
         from instr.evaluate import evaluate
@@ -362,7 +365,7 @@ class TabUI:
 
         def job():
             with self.ctx.service._lock:
-                self.ctx.service.use_sizes(size)
+                self.ctx.service.use_input(size)
                 return evaluate(self.ctx.service.predictor, ds.root, sensor, with_sgbm=False, progress=False)
 
         def done(f) -> None:

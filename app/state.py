@@ -9,7 +9,6 @@ from pathlib import Path
 import numpy as np
 
 from instr.camera import Camera
-from instr.presets import format_sizes
 from instr.stios import StiosDataset
 
 from .inference import ModelService, PredictionBundle
@@ -42,9 +41,10 @@ class ClientState:
     shown: dict[str, np.ndarray] = field(default_factory=dict)  # 2-D panel name -> image sent to the browser
 
 
-def eval_key(dataset: str, sensor: str, sizes: tuple[tuple[int, int], ...]) -> str:
-    """Where an evaluation's rows are kept: one result per dataset, sensor and network input(s)."""
-    return f"{dataset}/{sensor} at {format_sizes(sizes)}"
+def eval_key(dataset: str, sensor: str, network: str) -> str:
+    """Where an evaluation's rows are kept: one result per dataset, sensor and network input
+    (``NetworkInput.label``)."""
+    return f"{dataset}/{sensor} at {network}"
 
 
 @dataclass

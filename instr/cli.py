@@ -60,6 +60,8 @@ def parse_layer(text: str) -> int | str:
 EXTRA_SIZES_HELP = ("further network inputs whose masks are averaged with --input-size's, queries matched "
                     "(a scale ensemble, one more network pass each), or 'none' (default: the weights' own; "
                     "the shipped lite reads 192x256,288x384 besides 240x320)")
+MIRROR_HELP = ("also read the mirrored pair (both views flipped and swapped, one more network pass) into the "
+               "masks, warped back with the disparity (default: the weights' own; the shipped lite does)")
 INPUT_SIZE_HELP = ("network input HxW, multiples of 16 (default: the weights' own, 240x320 for lite; "
                    "192x256 is lite's fast choice; the paper preset only runs at 480x640)")
 
@@ -74,7 +76,7 @@ def cmd_predict(args: argparse.Namespace) -> int:
         raise ImageError(f"left is {left.shape[1]}x{left.shape[0]} but right is {right.shape[1]}x{right.shape[0]}")
     camera = camera_arg(args.camera, left.shape[1], left.shape[0])
     predictor = Predictor.load(args.weights, precision=args.precision, input_size=args.input_size,
-                               layer=args.layer, extra_sizes=args.extra_sizes)
+                               layer=args.layer, extra_sizes=args.extra_sizes, mirror=args.mirror)
     predictor.set_stereo_pair(left, right, camera)
     pred = predictor.predict(score_threshold=args.score_threshold)
     points, colors = predictor.point_cloud()
@@ -158,7 +160,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from .predictor import Predictor
 
     predictor = Predictor.load(args.weights, precision=args.precision, snap_edges=not args.no_snap,
-                               input_size=args.input_size, layer=args.layer, extra_sizes=args.extra_sizes)
+                               input_size=args.input_size, layer=args.layer, extra_sizes=args.extra_sizes,
+                               mirror=args.mirror)
     from .baseline import PlaneBaseline
 
     res = evaluate(predictor, args.data, args.sensor, with_sgbm=not args.no_sgbm, limit=args.limit,
@@ -198,6 +201,8 @@ def cmd_export(args: argparse.Namespace) -> int:
         from .presets import extra_sizes
 
         config = {**config, "extra_sizes": [list(sz) for sz in extra_sizes(config, args.extra_sizes)]}
+    if args.mirror is not None:
+        config = {**config, "mirror_read": args.mirror}
     save_checkpoint(args.out, model, config, meta)
     k = config.get("mask_layer")
     if config.get("mask_ensemble"):
@@ -206,6 +211,8 @@ def cmd_export(args: argparse.Namespace) -> int:
         layer = "" if k is None else f", masks from decoder layer {k}"
     if config.get("extra_sizes"):
         layer += ", also at " + ", ".join(f"{h}x{w}" for h, w in config["extra_sizes"])
+    if config.get("mirror_read"):
+        layer += ", also mirrored"
     print(f"wrote {args.out} ({meta['steps']} steps{', EMA weights' if ema is not None else ''}{layer})")
     return 0
 
@@ -224,6 +231,7 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--precision", default="fp32", choices=["fp32", "bf16", "auto"])
     pr.add_argument("--input-size", type=size_arg, metavar="HxW", help=INPUT_SIZE_HELP)
     pr.add_argument("--extra-sizes", type=sizes_arg, metavar="HxW,...", help=EXTRA_SIZES_HELP)
+    pr.add_argument("--mirror", action=argparse.BooleanOptionalAction, default=None, help=MIRROR_HELP)
     pr.add_argument("--layer", type=parse_layer, help=LAYER_HELP)
     pr.add_argument("--rerun", metavar="FILE.rrd", help="also log the prediction to a rerun recording")
     pr.set_defaults(func=cmd_predict)
@@ -294,6 +302,8 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--mask-ensemble", action=argparse.BooleanOptionalAction, default=None,
                     help="store whether predictors read the matched mean of every decoder layer's masks, "
                          "matched to the mask layer (instr/layer_ensemble.py; benchmarks/tune_layer.py)")
+    ex.add_argument("--mirror", action=argparse.BooleanOptionalAction, default=None,
+                    help="store whether predictors also read the mirrored pair into their masks (instr/mirror.py)")
     ex.set_defaults(func=cmd_export)
 
     ev = sub.add_parser("eval", help="STIOS protocol on a STIOS-layout folder")
@@ -308,6 +318,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--precision", default="fp32", choices=["fp32", "bf16", "auto"])
     ev.add_argument("--input-size", type=size_arg, metavar="HxW", help=INPUT_SIZE_HELP)
     ev.add_argument("--extra-sizes", type=sizes_arg, metavar="HxW,...", help=EXTRA_SIZES_HELP)
+    ev.add_argument("--mirror", action=argparse.BooleanOptionalAction, default=None, help=MIRROR_HELP)
     ev.add_argument("--layer", type=parse_layer, help=LAYER_HELP)
     ev.add_argument("--rerun", metavar="FILE.rrd")
     ev.set_defaults(func=cmd_eval)

@@ -46,8 +46,9 @@ class CostVolumeReadout(nn.Module):
         return (p * disps[None, :, None, None]).sum(1, keepdim=True)
 
 
-def warp_right(right: Tensor, disp_px: Tensor) -> Tensor:
-    """The right view seen from the left: out(x) = right(x - d(x)), bilinear, zero outside.
+def warp_right(right: Tensor, disp_px: Tensor, padding: str = "zeros") -> Tensor:
+    """The right view seen from the left: out(x) = right(x - d(x)), bilinear; outside the right
+    view zero, or with ``padding="border"`` its nearest edge pixel.
 
     right (B, C, H, W); disp_px (B, 1, H, W) disparity in pixels of this resolution -> (B, C, H, W).
     """
@@ -57,7 +58,7 @@ def warp_right(right: Tensor, disp_px: Tensor) -> Tensor:
     gx = (xs - disp_px[:, 0] + 0.5) * (2.0 / w) - 1.0  # pixel centres, align_corners=False
     gy = ((ys + 0.5) * (2.0 / h) - 1.0).expand(b, h, w)
     grid = torch.stack([gx, gy], -1)
-    return F.grid_sample(right, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+    return F.grid_sample(right, grid, mode="bilinear", padding_mode=padding, align_corners=False)
 
 
 class DisparityRefinement(nn.Module):

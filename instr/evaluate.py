@@ -68,7 +68,7 @@ def evaluate(predictor: Predictor, root: str | Path, sensor: str, with_sgbm: boo
             on_frame(rec)
     return {**summarize(per_frame, sensor), "input_size": list(predictor.input_size),
             "mask_layer": predictor.mask_layer, "mask_read": predictor.mask_read,
-            "extra_sizes": [list(sz) for sz in predictor.extra_sizes]}
+            "extra_sizes": [list(sz) for sz in predictor.extra_sizes], "mirror": predictor.mirror}
 
 
 def score_baseline(instances: np.ndarray, gt: np.ndarray) -> dict[str, float]:
@@ -157,7 +157,8 @@ def format_table(res: dict) -> str:
     if "input_size" in res:
         layer = f", masks from decoder layer {res['mask_layer']}" if "mask_layer" in res else ""
         if res.get("mask_read") == ENSEMBLE:
-            layer = f", masks the matched mean of all decoder layers (matched to layer {res['mask_layer']})"
+            layer = f", masks the matched mean of all decoder layers (matched to decoder layer {res['mask_layer']})"
         extra = "".join(f" + {format_size(sz)}" for sz in res.get("extra_sizes", []))
+        extra += " + mirrored" if res.get("mirror") else ""
         lines.append(f"network input {format_size(res['input_size'])}{extra}{layer}")
     return "\n".join(lines)

@@ -23,14 +23,15 @@ from .fusion import channels_last_stem, fuse_for_inference, inplace_batchnorm
 from .image_io import ImageError, to_rgb_uint8
 from .layer_ensemble import ENSEMBLE, ensemble_logits, matched_mean
 from .memory import keep_freed_memory
+from .mirror import mirrored_pair, to_left_view
 from .model import INSTR, INSTROutput
 from .palette import instance_colors
 from .postprocess import Instances, default_min_area, instances_from_logits
 from .precision import autocast, cast_weights_bf16, resolve_precision
-from .presets import extra_sizes, inference_size, mask_layer, mask_read
+from .presets import extra_sizes, inference_size, mask_layer, mask_read, mirror_pass
 from .weights import load_model
 
-SIZES = "sizes"  # the key of the default read averaged over the extra network input sizes
+SIZES = "sizes"  # the key of the default read averaged over the extra inputs (sizes, mirrored pair)
 MEAN = torch.tensor([0.485, 0.456, 0.406]).view(3, 1, 1)
 STD = torch.tensor([0.229, 0.224, 0.225]).view(3, 1, 1)
 
@@ -66,7 +67,7 @@ class Predictor:
     def __init__(self, model: INSTR, config: dict[str, Any], device: str = "cpu", precision: str = "fp32",
                  name: str = "", fuse: bool | None = None, snap_edges: bool = True,
                  input_size: tuple[int, int] | None = None, layer: int | str | None = None,
-                 extra_sizes: list[tuple[int, int]] | None = None) -> None:
+                 extra_sizes: list[tuple[int, int]] | None = None, mirror: bool | None = None) -> None:
         """fuse: fold BatchNorm into the convs and the axial attention (``instr/fusion.py``; the same
         function up to float rounding, faster; the model is then for inference only). None (default)
         fuses except for the paper preset in fp32, which stays bit-close to the published arithmetic
@@ -81,7 +82,9 @@ class Predictor:
         config's ``mask_layer``, else the last layer). ``mask_layer`` is the one layer read, or the
         one the ensemble is matched to (its query slots and attention maps).
         extra_sizes: further network inputs whose masks are averaged into the default read
-        (``set_extra_sizes``); None: the weights' own (the config's ``extra_sizes``), []: none."""
+        (``set_extra_sizes``); None: the weights' own (the config's ``extra_sizes``), []: none.
+        mirror: also read the mirrored pair into the default read (``set_mirror``); None: the
+        weights' own (the config's ``mirror_read``)."""
         keep_freed_memory()  # no page faults on each pass's large activations (instr/memory.py)
         self.snap_edges = snap_edges
         self.model = model.eval().to(device)
@@ -101,6 +104,7 @@ class Predictor:
         self.name = name
         self.set_input_size(input_size)
         self.set_extra_sizes(extra_sizes)
+        self.set_mirror(mirror)
         n_layers = len(self.model.transformer.decoder.layers)
         self.mask_layer = mask_layer(config, n_layers, layer)
         self.mask_read = mask_read(config, n_layers, layer)
@@ -112,7 +116,7 @@ class Predictor:
         self._pair: tuple[torch.Tensor, torch.Tensor] | None = None
         self._probs_cache: dict[int | str, torch.Tensor] = {}
         self._ensemble: torch.Tensor | None = None
-        self._size_reads: list[torch.Tensor] = []  # the extra sizes' default reads, at the main resolution
+        self._size_reads: list[torch.Tensor] = []  # the extra inputs' default reads, at the main resolution
         self._sizes_read: torch.Tensor | None = None
         self.latency_ms = 0.0
         if self.precision == "bf16":
@@ -132,15 +136,23 @@ class Predictor:
         (``presets.extra_sizes``), []: none. ValueError for a size the network cannot take."""
         self.extra_sizes = extra_sizes(self.config, sizes)
 
+    def set_mirror(self, mirror: bool | None) -> None:
+        """From the next ``set_stereo_pair`` on, also run the network on the mirrored pair (both views
+        flipped and swapped, ``instr/mirror.py``) at the main input and average its masks, warped back
+        to the left view with the main pass's disparity, into the default read like an extra size.
+        None: the weights' own (``presets.mirror_pass``)."""
+        self.mirror = mirror_pass(self.config, mirror)
+
     @classmethod
     def load(cls, weights: str | Path = "lite", device: str = "cpu", precision: str = "fp32",
              fuse: bool | None = None, snap_edges: bool = True,
              input_size: tuple[int, int] | None = None, layer: int | str | None = None,
-             extra_sizes: list[tuple[int, int]] | None = None) -> Predictor:
+             extra_sizes: list[tuple[int, int]] | None = None, mirror: bool | None = None) -> Predictor:
         """Shipped weights by name ("lite"), our checkpoint, or the released .pth (raw or Lightning)."""
         model, config, _ = load_model(weights)
         return cls(model, config, device=device, precision=precision, name=str(weights), fuse=fuse,
-                   snap_edges=snap_edges, input_size=input_size, layer=layer, extra_sizes=extra_sizes)
+                   snap_edges=snap_edges, input_size=input_size, layer=layer, extra_sizes=extra_sizes,
+                   mirror=mirror)
 
     # ----------------------------------------------------------------------------------- input
     def set_stereo_pair(self, left: np.ndarray, right: np.ndarray, camera: Camera | None = None,
@@ -175,19 +187,21 @@ class Predictor:
         self._run("all" if self._out is not None and len(self._out.layers) > 1 else "mask")
 
     def _run(self, decode: str, extra_too: bool = True) -> None:
-        """extra_too False: the same pair again for more decoder layers; the extra sizes' reads,
+        """extra_too False: the same pair again for more decoder layers; the extra inputs' reads,
         which do not depend on the main input's decode, are kept."""
         assert self._pair is not None and self._camera is not None
-        left, right = self._pair
-        if self.precision == "bf16":
-            left, right = (t.contiguous(memory_format=torch.channels_last) for t in (left, right))
         t0 = time.perf_counter()
         with self.lock, torch.inference_mode(), autocast(self.precision, self.device):
             self.model.adapt_to_intrinsics(self._camera.focal_640, self._camera.baseline)
             single = decode == "mask" and self.mask_read != ENSEMBLE
-            out = self.model(left, right, decode=[self.mask_layer] if single else "all")
-            reads = [self._extra_read(size, out.logits.shape[-2:]) for size in self.extra_sizes] if extra_too \
-                else self._size_reads
+            out = self._network(*self._pair, decode=[self.mask_layer] if single else "all")
+            reads = self._size_reads
+            if extra_too:
+                main = tuple(out.logits.shape[-2:])
+                reads = [self._extra_read(preprocess(self._left, size), preprocess(self._right, size), main)
+                         for size in self.extra_sizes]
+                if self.mirror:
+                    reads.append(self._mirrored_read(main, out.disparity))
         self._out = INSTROutput(out.logits.float(), out.layers, out.disparity.float(),
                                 [a.float() for a in out.attention])
         self._size_reads, self._sizes_read = reads, None
@@ -195,16 +209,34 @@ class Predictor:
         self._ensemble = None
         self.latency_ms = (time.perf_counter() - t0) * 1000
 
-    def _extra_read(self, size: tuple[int, int], main: torch.Size) -> torch.Tensor:
-        """(Q, h, w) the default read at another network input, resized to the main one's (h, w)."""
-        assert self._left is not None and self._right is not None
-        left, right = preprocess(self._left, size).to(self.device), preprocess(self._right, size).to(self.device)
+    def _network(self, left: torch.Tensor, right: torch.Tensor, decode: str | list[int]) -> INSTROutput:
+        """One pass over preprocessed (1, 3, h, w) views, in the layout this precision runs in."""
+        left, right = left.to(self.device), right.to(self.device)
         if self.precision == "bf16":
             left, right = (t.contiguous(memory_format=torch.channels_last) for t in (left, right))
-        out = self.model(left, right, decode="all" if self.mask_read == ENSEMBLE else [self.mask_layer])
+        return self.model(left, right, decode=decode)
+
+    def _extra_read(self, left: torch.Tensor, right: torch.Tensor, main: tuple[int, int]) -> torch.Tensor:
+        """(Q, h, w) the default read (``mask_read``) of another network input, resized to the main
+        input's (h, w)."""
+        out = self._network(left, right, decode="all" if self.mask_read == ENSEMBLE else [self.mask_layer])
         logits = out.logits[0].float()
-        read = ensemble_logits(logits, out.layers.index(self.mask_layer)) if self.mask_read == ENSEMBLE else logits[0]
-        return F.interpolate(read[None], size=tuple(main), mode="bilinear", align_corners=False)[0]
+        layer = out.layers.index(self.mask_layer)
+        read = ensemble_logits(logits, layer) if self.mask_read == ENSEMBLE else logits[layer]
+        return F.interpolate(read[None], size=main, mode="bilinear", align_corners=False)[0]
+
+    def _mirrored_read(self, main: tuple[int, int], disparity: torch.Tensor) -> torch.Tensor:
+        """(Q, h, w) the mirrored pair's default read at the main input, in the left view.
+
+        disparity: (1, 1, h', w') the main pass's, in network units."""
+        assert self._left is not None and self._right is not None
+        left, right = mirrored_pair(self._left, self._right)
+        read = self._extra_read(preprocess(left, self.input_size), preprocess(right, self.input_size), main)
+        d = disparity.float()
+        if d.shape[-2:] != main:
+            d = F.interpolate(d, size=main, mode="bilinear", align_corners=False)
+        px = d[0, 0] * self._disparity_scale() * main[1] / self.camera.width  # pixels at the maps' width
+        return to_left_view(read, px)
 
     # ---------------------------------------------------------------------------------- output
     @property
@@ -316,10 +348,13 @@ class Predictor:
         h, w = self.camera.height, self.camera.width
         if d.shape[-2:] != (h, w):
             d = F.interpolate(d, size=(h, w), mode="bilinear", align_corners=False)
-        # The adapted network regresses the training camera's disparity for the depth it sees
-        # (depth = f_t*b_t / d_net): rescale to this camera (f*b, f at this width).
-        scale = self.camera.fx * self.camera.baseline / (TRAIN_FOCAL * TRAIN_BASELINE)
-        return (d[0, 0] * scale).numpy().astype(np.float32)
+        return (d[0, 0] * self._disparity_scale()).numpy().astype(np.float32)
+
+    def _disparity_scale(self) -> float:
+        """Network disparity units -> pixels of this camera at its width. The adapted network
+        regresses the training camera's disparity for the depth it sees (depth = f_t*b_t / d_net):
+        rescale to this camera (f*b, f at this width)."""
+        return self.camera.fx * self.camera.baseline / (TRAIN_FOCAL * TRAIN_BASELINE)
 
     def depth(self) -> np.ndarray:
         """(H, W) float32 depth in metres; 0 where the disparity is zero or negative."""

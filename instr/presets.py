@@ -189,14 +189,15 @@ def extra_sizes(config: dict[str, Any], requested: list[tuple[int, int]] | None 
     return [inference_size(config, (int(s[0]), int(s[1]))) for s in sizes]
 
 
+def mirror_pass(config: dict[str, Any], requested: bool | None = None) -> bool:
+    """Whether a predictor also reads the mirrored pair (``instr/mirror.py``) into its default read:
+    ``requested``, else the config's ``mirror_read`` (chosen per weights on training-split frames)."""
+    return bool(config.get("mirror_read", False)) if requested is None else bool(requested)
+
+
 def format_sizes(sizes: tuple[tuple[int, int], ...] | list[tuple[int, int]]) -> str:
-    """((240, 320), (192, 256)) -> '240x320+192x256', the form ``parse_sizes`` reads."""
+    """((240, 320), (192, 256)) -> '240x320+192x256': a main size, then extra ones."""
     return "+".join(format_size(s) for s in sizes)
-
-
-def parse_sizes(text: str) -> tuple[tuple[int, int], ...]:
-    """'240x320+192x256' -> ((240, 320), (192, 256)): a main size and extra ones."""
-    return tuple(parse_size(t) for t in text.split("+"))
 
 
 def format_size(size: tuple[int, int]) -> str:

@@ -144,25 +144,24 @@ def test_weights_extra_sizes_are_the_apps_default_network_input(lite_checkpoint,
     """Weights that average masks over extra network inputs offer that as the first "Network input"
     choice; the shown instances are then the Predictor's default read, and a single size reads one."""
     from instr.cli import main as cli_main
-    from instr.presets import format_sizes
 
     out = tmp_path / "sizes.pt"
     assert cli_main(["export-weights", str(lite_checkpoint), str(out), "--extra-sizes", "192x256"]) == 0
     service = ModelService(Predictor.load(out))
     choices = service.input_choices
-    assert [format_sizes(c) for c in choices] == ["240x320+192x256", "240x320", "192x256", "288x384"]
+    assert [c.label for c in choices] == ["240x320+192x256", "240x320", "192x256", "288x384"]
     cam = Camera.preset("rc_visard", 640, 480)
     b = service.predict(*stereo_pair, cam)
     p = service.predictor
-    assert b.extra_sizes == ((192, 256),) and b.sizes_logits is not None
+    assert b.network.sizes == ((240, 320), (192, 256)) and b.sizes_logits is not None
     assert np.array_equal(b.sizes_logits, p.logits()) and not np.array_equal(b.sizes_logits, p.logits(p.mask_layer))
     assert np.array_equal(b.instances(0.0).instances, p.instances(0.0).instances)
     assert np.array_equal(b.instances(0.0, 0).instances, p.instances(0.0, layer=0).instances)
     single = service.predict(*stereo_pair, cam, choices[1])
-    assert single.sizes_logits is None and single.extra_sizes == () and p.extra_sizes == []
-    assert service.predict(*stereo_pair, cam).extra_sizes == ((192, 256),)  # None: the default again
+    assert single.sizes_logits is None and single.network.sizes == ((240, 320),) and p.extra_sizes == []
+    assert service.predict(*stereo_pair, cam).network == choices[0]  # None: the default again
     one = ModelService(Predictor.load(out, extra_sizes=[]))  # instr-app --extra-sizes none
-    assert [format_sizes(c) for c in one.input_choices] == ["240x320", "192x256", "288x384"]
+    assert [c.label for c in one.input_choices] == ["240x320", "192x256", "288x384"]
 
 
 def test_gallery_and_overlays_shapes(stereo_pair):
@@ -271,7 +270,7 @@ def test_network_input_choice_reruns_the_frame_and_keys_its_evaluation(app_serve
     page, ui = open_tab(browser, tabs, url)
     assert list(ui.net_size.options) == ["240x320", "192x256", "288x384"] and ui.net_size.value == "240x320"
     assert ui.state.bundle.logits.shape[-2:] == (240, 320)
-    ctx.eval_results[eval_key("demo", "rc_visard", ((240, 320),))] = [{"frame": "rc_visard/demo/00", "iou": 0.5, "f1": 0.6}]
+    ctx.eval_results[eval_key("demo", "rc_visard", "240x320")] = [{"frame": "rc_visard/demo/00", "iou": 0.5, "f1": 0.6}]
     ui._fill_worst()
     assert "at 240x320, 1 frames" in ui.eval_info.content
     ui.net_size.value = "192x256"
@@ -314,7 +313,7 @@ def test_panels_titles_legend_metrics_and_eval_follow_the_settings(app_server, b
     wait_for(lambda: "score >= 1.00, 0 masks" in ui.metrics.content, what="metrics at threshold 1")
     assert ui.metrics.content.split("  \n")[1] == protocol and "mIoU **0.0**" in ui.metrics.content.split("  \n")[2]
     # an evaluation result belongs to its dataset/sensor; a sensor without gt says so
-    ctx.eval_results[eval_key("demo", "rc_visard", ui.input_size())] = [{"frame": "rc_visard/demo/00", "iou": 0.5,
+    ctx.eval_results[eval_key("demo", "rc_visard", ui.input_size().label)] = [{"frame": "rc_visard/demo/00", "iou": 0.5,
                                                                         "f1": 0.6}]
     ui._fill_worst()
     assert "mIoU **50.0**" in ui.eval_info.content

@@ -1,0 +1,41 @@
+"""The mirrored pass: the same pair seen in a mirror, its masks read back into the left view.
+
+Flipping both views left-right and swapping them gives a rectified pair again: the flipped right
+camera sits to the left of the flipped left camera, at the same baseline and focal length. It shows
+the mirrored scene, which is as likely as the scene itself for table-tops (nothing in our data has
+a handedness), so the network sees a new view of the same objects at the cost of one more pass.
+Its masks are in the (flipped) right view: flipped back, they are brought to the left view by
+sampling the right view at x - d(x) with the main pass's left disparity (``disparity.warp_right``),
+then averaged into the default read like another input size (``layer_ensemble.matched_mean``).
+
+Why: on 72 rendered training-split frames (never validation), one mirrored pass at the main input
+added to lite's three-input read scored +1.6 (rc_visard) and +1.1 (ZED) mIoU, F1 +1.0 / +0.8. A
+second mirrored pass at 288x384 lost 1.1 mIoU on ZED against one (the warp carries the
+disparity's errors at object edges into the masks), and weighting the mirrored masks by a
+left-right disparity check gained nothing over using them everywhere.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from torch import Tensor
+
+from .disparity import warp_right
+
+
+def mirrored_pair(left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(H, W, C) left and right views -> the mirrored pair (left', right'): the right view flipped
+    left-right as the new left one, the left view flipped as the new right one."""
+    return np.ascontiguousarray(right[:, ::-1]), np.ascontiguousarray(left[:, ::-1])
+
+
+def to_left_view(mirrored: Tensor, disparity_px: Tensor) -> Tensor:
+    """Maps read on the mirrored pair, brought to the original left view.
+
+    mirrored: (C, h, w) maps of the mirrored pair's left view (the flipped right view), for
+    example mask logits; disparity_px: (h, w) the left view's disparity in pixels of this width.
+    Returns (C, h, w): out(x) = right-view map at x - d(x); left-view pixels whose match falls
+    outside the right view take its nearest edge pixel's value.
+    """
+    right_view = mirrored.flip(-1)
+    return warp_right(right_view[None], disparity_px[None, None].to(right_view.dtype), padding="border")[0]

@@ -1,0 +1,99 @@
+"""The mirrored pass (instr/mirror.py): the geometry of the mirrored pair, the warp back to the left
+view, and how a predictor reads it."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from instr.layer_ensemble import ENSEMBLE, match_queries, matched_mean
+from instr.mirror import mirrored_pair, to_left_view
+from instr.predictor import Predictor
+from instr.stios import StiosDataset
+
+DEMO = Path(__file__).resolve().parent.parent / "assets" / "demo"
+
+
+def test_the_mirrored_pair_is_both_views_flipped_and_swapped():
+    left = np.arange(2 * 5 * 3, dtype=np.uint8).reshape(2, 5, 3)
+    right = left + 100
+    ml, mr = mirrored_pair(left, right)
+    assert np.array_equal(ml, right[:, ::-1]) and np.array_equal(mr, left[:, ::-1])
+    assert ml.flags.c_contiguous and mr.flags.c_contiguous
+    # a point at left x = 7 with disparity 3 sits at right x = 4; mirrored (width 10) the new left view
+    # has it at 9 - 4 = 5 and the new right view at 9 - 7 = 2: disparity 3 again, positive
+    w, d = 10, 3
+    x_left = 7
+    assert (w - 1 - (x_left - d)) - (w - 1 - x_left) == d
+
+
+def test_maps_of_the_mirrored_pair_land_where_the_disparity_says():
+    """A blob at right-view column 10, read on the mirrored pair (where it is at w-1-10), comes back
+    at left-view column 10 + d; left columns whose match lies left of the right view take its edge."""
+    h, w, d = 4, 32, 6.0
+    right_view = torch.zeros(1, h, w)
+    right_view[0, :, 10] = 1.0
+    mirrored = right_view.flip(-1)
+    out = to_left_view(mirrored, torch.full((h, w), d))
+    assert torch.allclose(out[0, :, 16], torch.ones(h)) and out[0].sum().item() == h
+    half = to_left_view(mirrored, torch.full((h, w), d + 0.5))  # sub-pixel: split between two columns
+    assert torch.allclose(half[0, :, 16], torch.full((h,), 0.5)) and torch.allclose(half[0, :, 17], torch.full((h,), 0.5))
+    edge = torch.arange(w, dtype=torch.float32).expand(h, w)[None].flip(-1)  # the right view's column index
+    assert torch.allclose(to_left_view(edge, torch.full((h, w), d))[0, 0, :3], torch.zeros(3))
+
+
+def test_a_predictor_averages_the_mirrored_read_into_its_default_read(lite_checkpoint, stereo_pair):
+    """mirror=True: the default read is the matched mean of the main read and the mirrored pair's
+    read warped with the main pass's disparity; explicit layers, attention and disparity are the main
+    input's."""
+    left, right = stereo_pair
+    main = Predictor.load(lite_checkpoint, input_size=(96, 128), layer=ENSEMBLE)
+    both = Predictor.load(lite_checkpoint, input_size=(96, 128), layer=ENSEMBLE, mirror=True)
+    flipped = Predictor.load(lite_checkpoint, input_size=(96, 128), layer=ENSEMBLE)
+    main.set_stereo_pair(left, right)
+    both.set_stereo_pair(left, right)
+    flipped.set_stereo_pair(*mirrored_pair(left, right))
+    px = torch.nn.functional.interpolate(torch.from_numpy(main.disparity())[None, None], size=(96, 128),
+                                         mode="bilinear", align_corners=False)[0, 0] * 128 / 640
+    want = matched_mean(torch.from_numpy(main.logits()), [to_left_view(torch.from_numpy(flipped.logits()), px)])
+    assert torch.allclose(torch.from_numpy(both.logits()), want, atol=1e-4)
+    assert np.array_equal(both.logits(ENSEMBLE), main.logits()) and np.array_equal(both.logits(0), main.logits(0))
+    assert np.array_equal(both.disparity(), main.disparity()) and np.array_equal(both.attention(), main.attention())
+    assert not main.mirror and both.mirror
+
+
+def test_exported_weights_carry_the_mirror_choice(lite_checkpoint, tmp_path, capsys):
+    from instr.cli import main as cli_main
+
+    out = tmp_path / "mirror.pt"
+    assert cli_main(["export-weights", str(lite_checkpoint), str(out), "--mirror"]) == 0
+    assert "also mirrored" in capsys.readouterr().out
+    assert Predictor.load(out).mirror and not Predictor.load(out, mirror=False).mirror
+
+
+def test_on_the_shipped_weights_the_mirrored_read_finds_the_same_objects():
+    """The flip, swap and warp put the objects back where they are: on a demo frame the main read's
+    instances overlap their mirrored counterparts (matched by soft IoU; median IoU > 0.75), far more
+    than the mirrored masks left in the right view do."""
+    ds = StiosDataset(DEMO, "rc_visard")
+    fr = ds.load(ds.frames[0])
+    p = Predictor.load("lite", extra_sizes=[], mirror=True)
+    p.set_stereo_pair(fr.left, fr.right, fr.camera)
+    raw = Predictor.load("lite", extra_sizes=[])
+    raw.set_stereo_pair(*mirrored_pair(fr.left, fr.right), fr.camera)
+    ref, mirrored = torch.from_numpy(p.logits(p.mask_read)), torch.from_numpy(raw.logits())
+    assert p._out.disparity.shape[-2:] == ref.shape[-2:]  # the main pass's, in network units
+    px = p._out.disparity[0, 0] * p._disparity_scale() * ref.shape[-1] / fr.left.shape[1]
+    warped = to_left_view(mirrored, px)
+    assert torch.allclose(warped, p._size_reads[0], atol=1e-4)
+    kept = list(p.instances(0.5).query_ids)
+    assert len(kept) >= 4
+
+    def ious(other: torch.Tensor) -> list[float]:
+        a, b = torch.sigmoid(ref) > 0.5, torch.sigmoid(other[match_queries(ref, other, 4)]) > 0.5
+        return [(a[q] & b[q]).sum().item() / max((a[q] | b[q]).sum().item(), 1) for q in kept]
+
+    good, unwarped = ious(warped), ious(mirrored.flip(-1))
+    assert np.median(good) > 0.75 and np.mean(good) > np.mean(unwarped) + 0.4, (good, unwarped)
