@@ -109,9 +109,12 @@ WEIGHTS ?= assets/instr_lite.pt
 TAG ?= shipped
 INPUT_SIZE ?=
 # EXTRA_SIZES=192x256,288x384 scores the scale ensemble (instr eval --extra-sizes).
+# MIRROR=on|off adds or drops the mirrored pass (instr eval --mirror / --no-mirror).
 EXTRA_SIZES ?=
+MIRROR ?=
 EVAL_ARGS = --weights $(WEIGHTS) $(if $(INPUT_SIZE),--input-size $(INPUT_SIZE)) \
-	$(if $(EXTRA_SIZES),--extra-sizes $(EXTRA_SIZES))
+	$(if $(EXTRA_SIZES),--extra-sizes $(EXTRA_SIZES)) $(if $(filter on,$(MIRROR)),--mirror) \
+	$(if $(filter off,$(MIRROR)),--no-mirror)
 eval: setup
 	mkdir -p $(CACHE)/eval
 	$(VAL_SET)

@@ -37,16 +37,19 @@ CONFIGS = {
     # parity weights amplify past the parity tolerance, so it is not the default
     "paper fp32 (BN folded)": {"preset": "paper", "mode": "predictor", "precision": "fp32", "fuse": True},
     "paper bf16": {"preset": "paper", "mode": "predictor", "precision": "bf16", "corr": "shift"},
-    # lite as shipped: the layer mean at 240x320, averaged with the layer means at 192x256 and
-    # 288x384 (instr/layer_ensemble.py, the weights' extra_sizes); then one network input only, the
-    # last layer only, and the fast input it was trained at
+    # lite as shipped: what its config reads (the layer mean at 240x320, averaged with the layer
+    # means at the weights' extra_sizes and, when its config says mirror_read, of the mirrored pair:
+    # instr/layer_ensemble.py, instr/mirror.py); then the three inputs without the mirrored pass, one
+    # network input only, the last layer only, and the fast input it was trained at
     "lite fp32": {"preset": "lite", "mode": "predictor", "precision": "fp32"},
     "lite bf16": {"preset": "lite", "mode": "predictor", "precision": "bf16"},
-    "lite fp32, 240x320 only": {"preset": "lite", "mode": "predictor", "precision": "fp32", "extra": []},
+    "lite fp32, 3 inputs, not mirrored": {"preset": "lite", "mode": "predictor", "precision": "fp32", "mirror": False},
+    "lite fp32, 240x320 only": {"preset": "lite", "mode": "predictor", "precision": "fp32", "extra": [],
+                                "mirror": False},
     "lite fp32, 240x320, last layer only": {"preset": "lite", "mode": "predictor", "precision": "fp32",
-                                            "extra": [], "layer": -1},
+                                            "extra": [], "mirror": False, "layer": -1},
     "lite fp32 192x256 only (fast)": {"preset": "lite", "mode": "predictor", "precision": "fp32",
-                                      "size": (192, 256), "extra": []},
+                                      "size": (192, 256), "extra": [], "mirror": False},
     "OpenCV SGBM 3-way": {"mode": "sgbm"},
 }
 
@@ -95,7 +98,7 @@ def make_predictor(cfg: dict, paper_weights: str | None, lite_weights: str | Non
         if lite_weights != "none" and Path(path).is_file():  # "none": the current preset, random weights
             model, config, _ = load_model(path)
     return Predictor(model, config, precision=precision, fuse=cfg.get("fuse"), input_size=cfg.get("size"),
-                     layer=cfg.get("layer"), extra_sizes=cfg.get("extra"))
+                     layer=cfg.get("layer"), extra_sizes=cfg.get("extra"), mirror=cfg.get("mirror"))
 
 
 def vm_hwm_mb() -> float:

@@ -75,7 +75,7 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     # the ensemble is matched to the last layer; one network input (the layers are what is compared)
-    predictor = Predictor.load(args.weights, layer=-1, extra_sizes=[])
+    predictor = Predictor.load(args.weights, layer=-1, extra_sizes=[], mirror=False)
     stored = predictor.config.get("mask_layer", "last") if not predictor.config.get("mask_ensemble") else "mean"
     scores = layer_scores(predictor, args.roots)
     sensors = sorted({s for s, _ in scores})

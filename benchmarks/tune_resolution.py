@@ -37,7 +37,8 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     print(f"{'input':>9} {'mIoU':>6} {'F1':>6} {'bound F':>8} {'false/fr':>9} {'EPE px':>7} {'table mm':>9} {'ms':>5}")
     for text in args.sizes:
-        predictor = Predictor.load(args.weights, input_size=parse_size(text), extra_sizes=[])  # that input alone
+        predictor = Predictor.load(args.weights, input_size=parse_size(text), extra_sizes=[],
+                                   mirror=False)  # that input alone
         res = evaluate(predictor, args.data, args.sensor, with_sgbm=False, progress=False, baseline=None)
         d = res["disparity"]
         print(f"{text:>9} {res['miou']:6.1f} {res['f1']:6.1f} {res['uois']['boundary_f']:8.1f} "

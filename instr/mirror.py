@@ -7,12 +7,18 @@ a handedness), so the network sees a new view of the same objects at the cost of
 Its masks are in the (flipped) right view: flipped back, they are brought to the left view by
 sampling the right view at x - d(x) with the main pass's left disparity (``disparity.warp_right``),
 then averaged into the default read like another input size (``layer_ensemble.matched_mean``).
+The pass also estimates the right view's disparity; sampled where each left pixel matches, it is a
+second estimate of the same surface point, and the predictor's disparity is the mean of the two.
 
 Why: on 72 rendered training-split frames (never validation), one mirrored pass at the main input
 added to lite's three-input read scored +1.6 (rc_visard) and +1.1 (ZED) mIoU, F1 +1.0 / +0.8. A
 second mirrored pass at 288x384 lost 1.1 mIoU on ZED against one (the warp carries the
 disparity's errors at object edges into the masks), and weighting the mirrored masks by a
-left-right disparity check gained nothing over using them everywhere.
+left-right disparity check gained nothing over using them everywhere. The mean of the two views'
+disparities lowered the object EPE from 3.59 to 3.24 px (rc_visard) and 7.07 to 6.52 px (ZED) and
+the table's plane RMS from 67 to 59 mm and 72 to 61 mm on the same frames; averaging only where
+the two agree within 1 or 3 px changed almost nothing, so the gain is on the pixels where one view
+is wrong.
 """
 
 from __future__ import annotations

@@ -118,6 +118,7 @@ class Predictor:
         self._ensemble: torch.Tensor | None = None
         self._size_reads: list[torch.Tensor] = []  # the extra inputs' default reads, at the main resolution
         self._sizes_read: torch.Tensor | None = None
+        self._mirror_disparity: torch.Tensor | None = None  # the mirrored pass's, at the left pixels' matches
         self.latency_ms = 0.0
         if self.precision == "bf16":
             self.model = self.model.to(memory_format=torch.channels_last)
@@ -139,8 +140,9 @@ class Predictor:
     def set_mirror(self, mirror: bool | None) -> None:
         """From the next ``set_stereo_pair`` on, also run the network on the mirrored pair (both views
         flipped and swapped, ``instr/mirror.py``) at the main input and average its masks, warped back
-        to the left view with the main pass's disparity, into the default read like an extra size.
-        None: the weights' own (``presets.mirror_pass``)."""
+        to the left view with the main pass's disparity, into the default read like an extra size;
+        ``disparity`` becomes the mean of both views' estimates. Explicit layers and attention stay
+        the main input's. None: the weights' own (``presets.mirror_pass``)."""
         self.mirror = mirror_pass(self.config, mirror)
 
     @classmethod
@@ -195,16 +197,20 @@ class Predictor:
             self.model.adapt_to_intrinsics(self._camera.focal_640, self._camera.baseline)
             single = decode == "mask" and self.mask_read != ENSEMBLE
             out = self._network(*self._pair, decode=[self.mask_layer] if single else "all")
-            reads = self._size_reads
+            reads, mirror_disparity = self._size_reads, self._mirror_disparity
             if extra_too:
                 main = tuple(out.logits.shape[-2:])
-                reads = [self._extra_read(preprocess(self._left, size), preprocess(self._right, size), main)
+                reads = [self._extra_read(preprocess(self._left, size), preprocess(self._right, size), main)[0]
                          for size in self.extra_sizes]
+                mirror_disparity = None
                 if self.mirror:
-                    reads.append(self._mirrored_read(main, out.disparity))
-        self._out = INSTROutput(out.logits.float(), out.layers, out.disparity.float(),
-                                [a.float() for a in out.attention])
-        self._size_reads, self._sizes_read = reads, None
+                    read, mirror_disparity = self._mirrored_read(main, out.disparity.float())
+                    reads.append(read)
+        disparity = out.disparity.float()
+        if mirror_disparity is not None:  # the two views' estimates of the same left-view pixel
+            disparity = 0.5 * (disparity + mirror_disparity)
+        self._out = INSTROutput(out.logits.float(), out.layers, disparity, [a.float() for a in out.attention])
+        self._size_reads, self._sizes_read, self._mirror_disparity = reads, None, mirror_disparity
         self._probs_cache = {}
         self._ensemble = None
         self.latency_ms = (time.perf_counter() - t0) * 1000
@@ -216,27 +222,30 @@ class Predictor:
             left, right = (t.contiguous(memory_format=torch.channels_last) for t in (left, right))
         return self.model(left, right, decode=decode)
 
-    def _extra_read(self, left: torch.Tensor, right: torch.Tensor, main: tuple[int, int]) -> torch.Tensor:
-        """(Q, h, w) the default read (``mask_read``) of another network input, resized to the main
-        input's (h, w)."""
+    def _extra_read(self, left: torch.Tensor, right: torch.Tensor,
+                    main: tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor]:
+        """The default read (``mask_read``) of another network input, (Q, h, w) resized to the main
+        input's (h, w), and that pass's (1, 1, h', w') disparity in network units."""
         out = self._network(left, right, decode="all" if self.mask_read == ENSEMBLE else [self.mask_layer])
         logits = out.logits[0].float()
         layer = out.layers.index(self.mask_layer)
         read = ensemble_logits(logits, layer) if self.mask_read == ENSEMBLE else logits[layer]
-        return F.interpolate(read[None], size=main, mode="bilinear", align_corners=False)[0]
+        return F.interpolate(read[None], size=main, mode="bilinear", align_corners=False)[0], out.disparity.float()
 
-    def _mirrored_read(self, main: tuple[int, int], disparity: torch.Tensor) -> torch.Tensor:
-        """(Q, h, w) the mirrored pair's default read at the main input, in the left view.
+    def _mirrored_read(self, main: tuple[int, int], disparity: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The mirrored pair at the main input, in the left view: (Q, h, w) its default read, and
+        its right-view disparity where each left pixel matches (x - d(x)), like ``disparity``.
 
         disparity: (1, 1, h', w') the main pass's, in network units."""
         assert self._left is not None and self._right is not None
         left, right = mirrored_pair(self._left, self._right)
-        read = self._extra_read(preprocess(left, self.input_size), preprocess(right, self.input_size), main)
-        d = disparity.float()
-        if d.shape[-2:] != main:
-            d = F.interpolate(d, size=main, mode="bilinear", align_corners=False)
-        px = d[0, 0] * self._disparity_scale() * main[1] / self.camera.width  # pixels at the maps' width
-        return to_left_view(read, px)
+        read, mirrored = self._extra_read(preprocess(left, self.input_size), preprocess(right, self.input_size), main)
+        to_px = self._disparity_scale() / self.camera.width  # network units -> pixels per unit of map width
+        d = disparity if disparity.shape[-2:] == main else \
+            F.interpolate(disparity, size=main, mode="bilinear", align_corners=False)
+        read = to_left_view(read, d[0, 0] * to_px * main[1])
+        right_view = to_left_view(mirrored[0], disparity[0, 0] * to_px * disparity.shape[-1])
+        return read, right_view[None]
 
     # ---------------------------------------------------------------------------------- output
     @property
@@ -342,7 +351,9 @@ class Predictor:
                                      guide=self.guide() if self.snap_edges else None)
 
     def disparity(self) -> np.ndarray:
-        """(H, W) float32 disparity in pixels of this camera at the input resolution."""
+        """(H, W) float32 disparity in pixels of this camera at the input resolution: the main
+        pass's, or with the mirrored pass (``mirror``) the mean of the left view's estimate and the
+        right view's at each left pixel's match, which are two estimates of the same surface point."""
         out = self._require()
         d = out.disparity
         h, w = self.camera.height, self.camera.width

@@ -162,6 +162,14 @@ def test_weights_extra_sizes_are_the_apps_default_network_input(lite_checkpoint,
     assert service.predict(*stereo_pair, cam).network == choices[0]  # None: the default again
     one = ModelService(Predictor.load(out, extra_sizes=[]))  # instr-app --extra-sizes none
     assert [c.label for c in one.input_choices] == ["240x320", "192x256", "288x384"]
+    # with the mirrored pass (the shipped lite's read) the default names it, and a single size drops it
+    mirrored = ModelService(Predictor.load(out, extra_sizes=[], mirror=True))
+    labels = [c.label for c in mirrored.input_choices]
+    assert labels == ["240x320 + mirrored", "240x320", "192x256", "288x384"]
+    b = mirrored.predict(*stereo_pair, cam)
+    assert b.network.mirror and np.array_equal(b.sizes_logits, mirrored.predictor.logits())
+    plain = mirrored.predict(*stereo_pair, cam, mirrored.input_choices[1])
+    assert plain.sizes_logits is None and not mirrored.predictor.mirror
 
 
 def test_gallery_and_overlays_shapes(stereo_pair):

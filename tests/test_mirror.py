@@ -46,8 +46,8 @@ def test_maps_of_the_mirrored_pair_land_where_the_disparity_says():
 
 def test_a_predictor_averages_the_mirrored_read_into_its_default_read(lite_checkpoint, stereo_pair):
     """mirror=True: the default read is the matched mean of the main read and the mirrored pair's
-    read warped with the main pass's disparity; explicit layers, attention and disparity are the main
-    input's."""
+    read warped with the main pass's disparity, and its disparity the mean of both views'; explicit
+    layers and attention are the main input's."""
     left, right = stereo_pair
     main = Predictor.load(lite_checkpoint, input_size=(96, 128), layer=ENSEMBLE)
     both = Predictor.load(lite_checkpoint, input_size=(96, 128), layer=ENSEMBLE, mirror=True)
@@ -60,8 +60,12 @@ def test_a_predictor_averages_the_mirrored_read_into_its_default_read(lite_check
     want = matched_mean(torch.from_numpy(main.logits()), [to_left_view(torch.from_numpy(flipped.logits()), px)])
     assert torch.allclose(torch.from_numpy(both.logits()), want, atol=1e-4)
     assert np.array_equal(both.logits(ENSEMBLE), main.logits()) and np.array_equal(both.logits(0), main.logits(0))
-    assert np.array_equal(both.disparity(), main.disparity()) and np.array_equal(both.attention(), main.attention())
-    assert not main.mirror and both.mirror
+    assert np.array_equal(both.attention(), main.attention()) and not main.mirror and both.mirror
+    # disparity: the mean of the main pass's and the mirrored pass's right-view estimate at x - d
+    d_main, d_flip = main._out.disparity[0], flipped._out.disparity[0]
+    scale = main._disparity_scale() * d_main.shape[-1] / 640
+    assert torch.allclose(both._out.disparity[0], 0.5 * (d_main + to_left_view(d_flip, d_main[0] * scale)), atol=1e-5)
+    assert both.disparity().shape == (480, 640) and not np.array_equal(both.disparity(), main.disparity())
 
 
 def test_exported_weights_carry_the_mirror_choice(lite_checkpoint, tmp_path, capsys):
@@ -81,13 +85,16 @@ def test_on_the_shipped_weights_the_mirrored_read_finds_the_same_objects():
     fr = ds.load(ds.frames[0])
     p = Predictor.load("lite", extra_sizes=[], mirror=True)
     p.set_stereo_pair(fr.left, fr.right, fr.camera)
-    raw = Predictor.load("lite", extra_sizes=[])
+    raw = Predictor.load("lite", extra_sizes=[], mirror=False)
     raw.set_stereo_pair(*mirrored_pair(fr.left, fr.right), fr.camera)
     ref, mirrored = torch.from_numpy(p.logits(p.mask_read)), torch.from_numpy(raw.logits())
-    assert p._out.disparity.shape[-2:] == ref.shape[-2:]  # the main pass's, in network units
-    px = p._out.disparity[0, 0] * p._disparity_scale() * ref.shape[-1] / fr.left.shape[1]
+    plain = Predictor.load("lite", extra_sizes=[], mirror=False)
+    plain.set_stereo_pair(fr.left, fr.right, fr.camera)
+    d = plain._out.disparity  # the main pass's, in network units
+    assert d.shape[-2:] == ref.shape[-2:]
+    px = d[0, 0] * p._disparity_scale() * ref.shape[-1] / fr.left.shape[1]
     warped = to_left_view(mirrored, px)
-    assert torch.allclose(warped, p._size_reads[0], atol=1e-4)
+    assert torch.allclose(warped, p._size_reads[0], atol=1e-3)  # float rounding of the px scale
     kept = list(p.instances(0.5).query_ids)
     assert len(kept) >= 4
 
