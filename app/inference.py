@@ -31,8 +31,8 @@ class NetworkInput:
 
     @property
     def label(self) -> str:
-        """'240x320+192x256 + mirrored': the form the app shows and keys evaluations by."""
-        return format_sizes(self.sizes) + (" + mirrored" if self.mirror else "")
+        """'240x320+192x256+mirrored': the form the app shows and keys evaluations by."""
+        return format_sizes(self.sizes) + ("+mirrored" if self.mirror else "")
 
 
 @dataclass(frozen=True)

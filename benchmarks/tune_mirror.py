@@ -49,7 +49,7 @@ def main() -> None:
                     for r in evaluate(predictor, root, sensor, with_sgbm=False, progress=False,
                                       baseline=None)["per_frame"]]
             cells = [np.nanmean([r[key] for r in rows]) * scale for _, key, scale in COLUMNS]
-            read = sizes + (" + mirrored" if mirror else "")
+            read = sizes + ("+mirrored" if mirror else "")
             print(f"{sensor:>10} {read:>36} " + " ".join(f"{c:8.2f}" for c in cells) + f"  ({len(rows)} frames)",
                   flush=True)
 

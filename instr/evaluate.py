@@ -159,6 +159,6 @@ def format_table(res: dict) -> str:
         if res.get("mask_read") == ENSEMBLE:
             layer = f", masks the matched mean of all decoder layers (matched to decoder layer {res['mask_layer']})"
         extra = "".join(f" + {format_size(sz)}" for sz in res.get("extra_sizes", []))
-        extra += " + mirrored" if res.get("mirror") else ""
+        extra += " + the mirrored pair" if res.get("mirror") else ""
         lines.append(f"network input {format_size(res['input_size'])}{extra}{layer}")
     return "\n".join(lines)

@@ -15,8 +15,8 @@ added to lite's three-input read scored +1.6 (rc_visard) and +1.1 (ZED) mIoU, F1
 second mirrored pass at 288x384 lost 1.1 mIoU on ZED against one (the warp carries the
 disparity's errors at object edges into the masks), and weighting the mirrored masks by a
 left-right disparity check gained nothing over using them everywhere. The mean of the two views'
-disparities lowered the object EPE from 3.59 to 3.24 px (rc_visard) and 7.07 to 6.52 px (ZED) and
-the table's plane RMS from 67 to 59 mm and 72 to 61 mm on the same frames; averaging only where
+disparities lowered the object EPE from 3.59 to 3.24 px (rc_visard) and 7.07 to 6.38 px (ZED) and
+the table's plane RMS from 67 to 60 mm and 72 to 63 mm on the same frames; averaging only where
 the two agree within 1 or 3 px changed almost nothing, so the gain is on the pixels where one view
 is wrong.
 """

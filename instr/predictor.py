@@ -234,7 +234,8 @@ class Predictor:
 
     def _mirrored_read(self, main: tuple[int, int], disparity: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The mirrored pair at the main input, in the left view: (Q, h, w) its default read, and
-        its right-view disparity where each left pixel matches (x - d(x)), like ``disparity``.
+        its right-view disparity where each left pixel matches (x - d(x)), like ``disparity`` (the
+        main pass's own where that match lies outside the right view).
 
         disparity: (1, 1, h', w') the main pass's, in network units."""
         assert self._left is not None and self._right is not None
@@ -244,8 +245,11 @@ class Predictor:
         d = disparity if disparity.shape[-2:] == main else \
             F.interpolate(disparity, size=main, mode="bilinear", align_corners=False)
         read = to_left_view(read, d[0, 0] * to_px * main[1])
-        right_view = to_left_view(mirrored[0], disparity[0, 0] * to_px * disparity.shape[-1])
-        return read, right_view[None]
+        px = disparity[0, 0] * to_px * disparity.shape[-1]
+        right_view = to_left_view(mirrored[0], px)
+        # left pixels whose match lies left of the right view have no second estimate: keep the main one
+        inside = torch.arange(px.shape[-1], dtype=px.dtype) - px >= 0
+        return read, torch.where(inside, right_view, disparity[0])[None]
 
     # ---------------------------------------------------------------------------------- output
     @property

@@ -165,7 +165,7 @@ def test_weights_extra_sizes_are_the_apps_default_network_input(lite_checkpoint,
     # with the mirrored pass (the shipped lite's read) the default names it, and a single size drops it
     mirrored = ModelService(Predictor.load(out, extra_sizes=[], mirror=True))
     labels = [c.label for c in mirrored.input_choices]
-    assert labels == ["240x320 + mirrored", "240x320", "192x256", "288x384"]
+    assert labels == ["240x320+mirrored", "240x320", "192x256", "288x384"]
     b = mirrored.predict(*stereo_pair, cam)
     assert b.network.mirror and np.array_equal(b.sizes_logits, mirrored.predictor.logits())
     plain = mirrored.predict(*stereo_pair, cam, mirrored.input_choices[1])

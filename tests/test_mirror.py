@@ -64,7 +64,10 @@ def test_a_predictor_averages_the_mirrored_read_into_its_default_read(lite_check
     # disparity: the mean of the main pass's and the mirrored pass's right-view estimate at x - d
     d_main, d_flip = main._out.disparity[0], flipped._out.disparity[0]
     scale = main._disparity_scale() * d_main.shape[-1] / 640
-    assert torch.allclose(both._out.disparity[0], 0.5 * (d_main + to_left_view(d_flip, d_main[0] * scale)), atol=1e-5)
+    px = d_main[0] * scale
+    inside = torch.arange(px.shape[-1], dtype=px.dtype) - px >= 0  # elsewhere no second estimate
+    second = torch.where(inside, to_left_view(d_flip, px), d_main)
+    assert torch.allclose(both._out.disparity[0], 0.5 * (d_main + second), atol=1e-5)
     assert both.disparity().shape == (480, 640) and not np.array_equal(both.disparity(), main.disparity())
 
 
