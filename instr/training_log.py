@@ -63,7 +63,7 @@ def plot_log(csv_path: str | Path, png_path: str | Path, title: str = "") -> Pat
         raise ValueError(f"{csv_path}: no rows to plot")
     steps = [r["step"] for r in rows]
     fig, (ax_loss, ax_val) = plt.subplots(1, 2, figsize=(11, 4))
-    for key, label in (("mask", "mask (dice, 3 layers)"), ("disp", "disparity (Huber px, all estimates)")):
+    for key, label in (("mask", "mask (dice, summed over the decoder layers)"), ("disp", "disparity (Huber px, all estimates)")):
         ax_loss.plot(steps, _smooth([r.get(key, float("nan")) for r in rows], 50), label=label)
     ax_loss.set_yscale("log")
     ax_loss.set_xlabel("step")
