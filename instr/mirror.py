@@ -4,14 +4,15 @@ Flipping both views left-right and swapping them gives a rectified pair again: t
 camera sits to the left of the flipped left camera, at the same baseline and focal length. It shows
 the mirrored scene, which is as likely as the scene itself for table-tops (nothing in our data has
 a handedness), so the network sees a new view of the same objects at the cost of one more pass.
-Its masks are in the (flipped) right view: flipped back, they are brought to the left view by
-sampling the right view at x - d(x) with the main pass's left disparity (``disparity.warp_right``),
-then averaged into the default read like another input size (``layer_ensemble.matched_mean``).
-The pass also estimates the right view's disparity; sampled where each left pixel matches, it is a
-second estimate of the same surface point, and the predictor's disparity is the mean of the two.
+The pass also estimates the right view's disparity; sampled where each left pixel matches (x - d(x)
+with the main pass's disparity), it is a second estimate of the same surface point, and the
+predictor's disparity is the mean of the two. Its masks are in the (flipped) right view: flipped
+back, they are brought to the left view by sampling the right view at x - d(x) with that mean
+(``disparity.warp_right``), then averaged into the default read like another input size
+(``layer_ensemble.matched_mean``).
 
 Why: on 72 rendered training-split frames (never validation), one mirrored pass at the main input
-added to lite's three-input read scored +1.6 (rc_visard) and +1.1 (ZED) mIoU, F1 +1.0 / +0.8. A
+added to lite's three-input read scored +1.6 (rc_visard) and +1.3 (ZED) mIoU, F1 +1.0 / +0.9. A
 second mirrored pass at 288x384 lost 1.1 mIoU on ZED against one (the warp carries the
 disparity's errors at object edges into the masks), and weighting the mirrored masks by a
 left-right disparity check gained nothing over using them everywhere. The mean of the two views'

@@ -139,10 +139,10 @@ class Predictor:
 
     def set_mirror(self, mirror: bool | None) -> None:
         """From the next ``set_stereo_pair`` on, also run the network on the mirrored pair (both views
-        flipped and swapped, ``instr/mirror.py``) at the main input and average its masks, warped back
-        to the left view with the main pass's disparity, into the default read like an extra size;
-        ``disparity`` becomes the mean of both views' estimates. Explicit layers and attention stay
-        the main input's. None: the weights' own (``presets.mirror_pass``)."""
+        flipped and swapped, ``instr/mirror.py``) at the main input: ``disparity`` becomes the mean of
+        both views' estimates, and the mirrored masks, warped back to the left view with it, are
+        averaged into the default read like an extra size's. Explicit layers and attention stay the
+        main input's. None: the weights' own (``presets.mirror_pass``)."""
         self.mirror = mirror_pass(self.config, mirror)
 
     @classmethod
@@ -233,23 +233,25 @@ class Predictor:
         return F.interpolate(read[None], size=main, mode="bilinear", align_corners=False)[0], out.disparity.float()
 
     def _mirrored_read(self, main: tuple[int, int], disparity: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """The mirrored pair at the main input, in the left view: (Q, h, w) its default read, and
-        its right-view disparity where each left pixel matches (x - d(x)), like ``disparity`` (the
-        main pass's own where that match lies outside the right view).
+        """The mirrored pair at the main input, in the left view: (Q, h, w) its default read, warped
+        with the two views' mean disparity, and its right-view disparity where each left pixel
+        matches (x - d(x)), like ``disparity`` (the main pass's own where that match lies outside the
+        right view).
 
         disparity: (1, 1, h', w') the main pass's, in network units."""
         assert self._left is not None and self._right is not None
         left, right = mirrored_pair(self._left, self._right)
         read, mirrored = self._extra_read(preprocess(left, self.input_size), preprocess(right, self.input_size), main)
         to_px = self._disparity_scale() / self.camera.width  # network units -> pixels per unit of map width
-        d = disparity if disparity.shape[-2:] == main else \
-            F.interpolate(disparity, size=main, mode="bilinear", align_corners=False)
-        read = to_left_view(read, d[0, 0] * to_px * main[1])
         px = disparity[0, 0] * to_px * disparity.shape[-1]
         right_view = to_left_view(mirrored[0], px)
         # left pixels whose match lies left of the right view have no second estimate: keep the main one
         inside = torch.arange(px.shape[-1], dtype=px.dtype) - px >= 0
-        return read, torch.where(inside, right_view, disparity[0])[None]
+        second = torch.where(inside, right_view, disparity[0])[None]
+        fused = 0.5 * (disparity + second)
+        d = fused if fused.shape[-2:] == main else F.interpolate(fused, size=main, mode="bilinear", align_corners=False)
+        read = to_left_view(read, d[0, 0] * to_px * main[1])
+        return read, second
 
     # ---------------------------------------------------------------------------------- output
     @property

@@ -45,9 +45,10 @@ def test_maps_of_the_mirrored_pair_land_where_the_disparity_says():
 
 
 def test_a_predictor_averages_the_mirrored_read_into_its_default_read(lite_checkpoint, stereo_pair):
-    """mirror=True: the default read is the matched mean of the main read and the mirrored pair's
-    read warped with the main pass's disparity, and its disparity the mean of both views'; explicit
-    layers and attention are the main input's."""
+    """mirror=True: the disparity is the mean of the main pass's and the mirrored pass's right-view
+    estimate at x - d (the main one alone where that falls outside the right view), and the default
+    read the matched mean of the main read and the mirrored pair's read warped with that disparity;
+    explicit layers and attention are the main input's."""
     left, right = stereo_pair
     main = Predictor.load(lite_checkpoint, input_size=(96, 128), layer=ENSEMBLE)
     both = Predictor.load(lite_checkpoint, input_size=(96, 128), layer=ENSEMBLE, mirror=True)
@@ -55,20 +56,18 @@ def test_a_predictor_averages_the_mirrored_read_into_its_default_read(lite_check
     main.set_stereo_pair(left, right)
     both.set_stereo_pair(left, right)
     flipped.set_stereo_pair(*mirrored_pair(left, right))
-    px = torch.nn.functional.interpolate(torch.from_numpy(main.disparity())[None, None], size=(96, 128),
-                                         mode="bilinear", align_corners=False)[0, 0] * 128 / 640
-    want = matched_mean(torch.from_numpy(main.logits()), [to_left_view(torch.from_numpy(flipped.logits()), px)])
+    d_main, d_flip = main._out.disparity[0], flipped._out.disparity[0]  # (1, 96, 128) network units
+    to_px = main._disparity_scale() * d_main.shape[-1] / 640
+    px = d_main[0] * to_px
+    inside = torch.arange(px.shape[-1], dtype=px.dtype) - px >= 0  # elsewhere no second estimate
+    fused = 0.5 * (d_main + torch.where(inside, to_left_view(d_flip, px), d_main))
+    assert torch.allclose(both._out.disparity[0], fused, atol=1e-5)
+    assert both.disparity().shape == (480, 640) and not np.array_equal(both.disparity(), main.disparity())
+    warped = to_left_view(torch.from_numpy(flipped.logits()), fused[0] * to_px)
+    want = matched_mean(torch.from_numpy(main.logits()), [warped])
     assert torch.allclose(torch.from_numpy(both.logits()), want, atol=1e-4)
     assert np.array_equal(both.logits(ENSEMBLE), main.logits()) and np.array_equal(both.logits(0), main.logits(0))
     assert np.array_equal(both.attention(), main.attention()) and not main.mirror and both.mirror
-    # disparity: the mean of the main pass's and the mirrored pass's right-view estimate at x - d
-    d_main, d_flip = main._out.disparity[0], flipped._out.disparity[0]
-    scale = main._disparity_scale() * d_main.shape[-1] / 640
-    px = d_main[0] * scale
-    inside = torch.arange(px.shape[-1], dtype=px.dtype) - px >= 0  # elsewhere no second estimate
-    second = torch.where(inside, to_left_view(d_flip, px), d_main)
-    assert torch.allclose(both._out.disparity[0], 0.5 * (d_main + second), atol=1e-5)
-    assert both.disparity().shape == (480, 640) and not np.array_equal(both.disparity(), main.disparity())
 
 
 def test_exported_weights_carry_the_mirror_choice(lite_checkpoint, tmp_path, capsys):
@@ -91,9 +90,7 @@ def test_on_the_shipped_weights_the_mirrored_read_finds_the_same_objects():
     raw = Predictor.load("lite", extra_sizes=[], mirror=False)
     raw.set_stereo_pair(*mirrored_pair(fr.left, fr.right), fr.camera)
     ref, mirrored = torch.from_numpy(p.logits(p.mask_read)), torch.from_numpy(raw.logits())
-    plain = Predictor.load("lite", extra_sizes=[], mirror=False)
-    plain.set_stereo_pair(fr.left, fr.right, fr.camera)
-    d = plain._out.disparity  # the main pass's, in network units
+    d = p._out.disparity  # both views' mean, in network units: what the masks are warped with
     assert d.shape[-2:] == ref.shape[-2:]
     px = d[0, 0] * p._disparity_scale() * ref.shape[-1] / fr.left.shape[1]
     warped = to_left_view(mirrored, px)
