@@ -46,6 +46,11 @@ def preprocess(rgb: np.ndarray, size: tuple[int, int]) -> torch.Tensor:
     return ((x - MEAN) / STD).unsqueeze(0)
 
 
+def batch_item(out: INSTROutput, i: int) -> INSTROutput:
+    """Batch element ``i`` of a pass's outputs, as a batch of one."""
+    return INSTROutput(out.logits[i:i + 1], out.layers, out.disparity[i:i + 1], [a[i:i + 1] for a in out.attention])
+
+
 @dataclass
 class Prediction:
     """Everything at the input resolution. instances: (H, W) uint8, 0 = background, k+1 = masks[k];
@@ -196,15 +201,23 @@ class Predictor:
         with self.lock, torch.inference_mode(), autocast(self.precision, self.device):
             self.model.adapt_to_intrinsics(self._camera.focal_640, self._camera.baseline)
             single = decode == "mask" and self.mask_read != ENSEMBLE
-            out = self._network(*self._pair, decode=[self.mask_layer] if single else "all")
+            left, right = self._pair
+            mirror_now = extra_too and self.mirror
+            if mirror_now:  # the mirrored pair rides in the main pass's batch (same size and camera)
+                assert self._left is not None and self._right is not None
+                ml, mr = (preprocess(v, self.input_size) for v in mirrored_pair(self._left, self._right))
+                left, right = torch.cat([left, ml]), torch.cat([right, mr])
+            both = self._network(left, right, decode=[self.mask_layer] if single else "all")
+            out = batch_item(both, 0)
             reads, mirror_disparity = self._size_reads, self._mirror_disparity
             if extra_too:
                 main = tuple(out.logits.shape[-2:])
-                reads = [self._extra_read(preprocess(self._left, size), preprocess(self._right, size), main)[0]
+                reads = [self._read(self._network(preprocess(self._left, size), preprocess(self._right, size),
+                                                  self._read_decode()), main)
                          for size in self.extra_sizes]
                 mirror_disparity = None
-                if self.mirror:
-                    read, mirror_disparity = self._mirrored_read(main, out.disparity.float())
+                if mirror_now:
+                    read, mirror_disparity = self._mirrored_read(main, out.disparity.float(), batch_item(both, 1))
                     reads.append(read)
         disparity = out.disparity.float()
         if mirror_disparity is not None:  # the two views' estimates of the same left-view pixel
@@ -216,42 +229,40 @@ class Predictor:
         self.latency_ms = (time.perf_counter() - t0) * 1000
 
     def _network(self, left: torch.Tensor, right: torch.Tensor, decode: str | list[int]) -> INSTROutput:
-        """One pass over preprocessed (1, 3, h, w) views, in the layout this precision runs in."""
+        """One pass over preprocessed (B, 3, h, w) views, in the layout this precision runs in."""
         left, right = left.to(self.device), right.to(self.device)
         if self.precision == "bf16":
             left, right = (t.contiguous(memory_format=torch.channels_last) for t in (left, right))
         return self.model(left, right, decode=decode)
 
-    def _extra_read(self, left: torch.Tensor, right: torch.Tensor,
-                    main: tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor]:
-        """The default read (``mask_read``) of another network input, (Q, h, w) resized to the main
-        input's (h, w), and that pass's (1, 1, h', w') disparity in network units."""
-        out = self._network(left, right, decode="all" if self.mask_read == ENSEMBLE else [self.mask_layer])
+    def _read_decode(self) -> str | list[int]:
+        """The decoder layers the default read (``mask_read``) needs."""
+        return "all" if self.mask_read == ENSEMBLE else [self.mask_layer]
+
+    def _read(self, out: INSTROutput, main: tuple[int, int]) -> torch.Tensor:
+        """(Q, h, w) the default read (``mask_read``) of a batch-1 pass, resized to the main input's (h, w)."""
         logits = out.logits[0].float()
         layer = out.layers.index(self.mask_layer)
         read = ensemble_logits(logits, layer) if self.mask_read == ENSEMBLE else logits[layer]
-        return F.interpolate(read[None], size=main, mode="bilinear", align_corners=False)[0], out.disparity.float()
+        return F.interpolate(read[None], size=main, mode="bilinear", align_corners=False)[0]
 
-    def _mirrored_read(self, main: tuple[int, int], disparity: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """The mirrored pair at the main input, in the left view: (Q, h, w) its default read, warped
+    def _mirrored_read(self, main: tuple[int, int], disparity: torch.Tensor,
+                       mirrored: INSTROutput) -> tuple[torch.Tensor, torch.Tensor]:
+        """The mirrored pair's pass, brought to the left view: (Q, h, w) its default read, warped
         with the two views' mean disparity, and its right-view disparity where each left pixel
         matches (x - d(x)), like ``disparity`` (the main pass's own where that match lies outside the
         right view).
 
         disparity: (1, 1, h', w') the main pass's, in network units."""
-        assert self._left is not None and self._right is not None
-        left, right = mirrored_pair(self._left, self._right)
-        read, mirrored = self._extra_read(preprocess(left, self.input_size), preprocess(right, self.input_size), main)
         to_px = self._disparity_scale() / self.camera.width  # network units -> pixels per unit of map width
         px = disparity[0, 0] * to_px * disparity.shape[-1]
-        right_view = to_left_view(mirrored[0], px)
+        right_view = to_left_view(mirrored.disparity[0].float(), px)
         # left pixels whose match lies left of the right view have no second estimate: keep the main one
         inside = torch.arange(px.shape[-1], dtype=px.dtype) - px >= 0
         second = torch.where(inside, right_view, disparity[0])[None]
         fused = 0.5 * (disparity + second)
         d = fused if fused.shape[-2:] == main else F.interpolate(fused, size=main, mode="bilinear", align_corners=False)
-        read = to_left_view(read, d[0, 0] * to_px * main[1])
-        return read, second
+        return to_left_view(self._read(mirrored, main), d[0, 0] * to_px * main[1]), second
 
     # ---------------------------------------------------------------------------------- output
     @property

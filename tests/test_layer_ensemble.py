@@ -118,9 +118,10 @@ def test_extra_sizes_average_their_reads_into_the_default_read(lite_checkpoint, 
     assert np.array_equal(both.instances(0.0, min_area=0).instances, inst.instances)
     single = Predictor.load(lite_checkpoint, input_size=(96, 128), layer=-1, extra_sizes=[(64, 96)])
     single.set_stereo_pair(left, right)
-    calls = []
-    single._extra_read = lambda *a: calls.append(a)  # decoding more layers of the same pair: no extra passes
-    assert single._require().layers == [2] and single.logits(0).shape == (15, 96, 128) and calls == []
+    calls, network = [], single._network
+    single._network = lambda left, *a, **k: calls.append(tuple(left.shape)) or network(left, *a, **k)
+    assert single._require().layers == [2] and single.logits(0).shape == (15, 96, 128)
+    assert calls == [(1, 3, 96, 128)]  # decoding more layers of the same pair: the main pass only
     with pytest.raises(ValueError, match="multiples of 16"):
         both.set_extra_sizes([(100, 100)])
     both.set_extra_sizes([])

@@ -66,8 +66,10 @@ def test_a_predictor_averages_the_mirrored_read_into_its_default_read(lite_check
     warped = to_left_view(torch.from_numpy(flipped.logits()), fused[0] * to_px)
     want = matched_mean(torch.from_numpy(main.logits()), [warped])
     assert torch.allclose(torch.from_numpy(both.logits()), want, atol=1e-4)
-    assert np.array_equal(both.logits(ENSEMBLE), main.logits()) and np.array_equal(both.logits(0), main.logits(0))
-    assert np.array_equal(both.attention(), main.attention()) and not main.mirror and both.mirror
+    # the main input's, up to the rounding of running the mirrored pair in the same batch
+    assert np.allclose(both.logits(ENSEMBLE), main.logits(), atol=1e-4)
+    assert np.allclose(both.logits(0), main.logits(0), atol=1e-4)
+    assert np.allclose(both.attention(), main.attention(), atol=1e-5) and not main.mirror and both.mirror
 
 
 def test_exported_weights_carry_the_mirror_choice(lite_checkpoint, tmp_path, capsys):
