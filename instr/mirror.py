@@ -13,9 +13,10 @@ back, they are brought to the left view by sampling the right view at x - d(x) w
 
 Why: on 72 rendered training-split frames (never validation), one mirrored pass at the main input
 added to lite's three-input read scored +1.6 (rc_visard) and +1.3 (ZED) mIoU, F1 +1.0 / +0.9. A
-second mirrored pass at 288x384 lost 1.1 mIoU on ZED against one (the warp carries the
-disparity's errors at object edges into the masks), and weighting the mirrored masks by a
-left-right disparity check gained nothing over using them everywhere. The mean of the two views'
+second mirrored pass at 288x384 lost 1.1 mIoU on ZED against one (0.6 with the masks warped by
+the two views' mean disparity; the warp carries the disparity's errors at object edges into the
+masks), and weighting the mirrored masks by a left-right disparity check gained nothing over
+using them everywhere. The mean of the two views'
 disparities lowered the object EPE from 3.59 to 3.24 px (rc_visard) and 7.07 to 6.38 px (ZED) and
 the table's plane RMS from 67 to 60 mm and 72 to 63 mm on the same frames; averaging only where
 the two agree within 1 or 3 px changed almost nothing, so the gain is on the pixels where one view
