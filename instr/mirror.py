@@ -26,6 +26,7 @@ is wrong.
 from __future__ import annotations
 
 import numpy as np
+import torch
 from torch import Tensor
 
 from .disparity import warp_right
@@ -47,3 +48,17 @@ def to_left_view(mirrored: Tensor, disparity_px: Tensor) -> Tensor:
     """
     right_view = mirrored.flip(-1)
     return warp_right(right_view[None], disparity_px[None, None].to(right_view.dtype), padding="border")[0]
+
+
+def second_estimate(mirrored_disparity: Tensor, disparity: Tensor, px_per_unit: float) -> Tensor:
+    """The mirrored pass's disparity as a second estimate for each left pixel.
+
+    mirrored_disparity, disparity: (1, 1, h, w) the mirrored pass's and the main pass's, in the
+    same units; px_per_unit: pixels of this width per unit. Returns (1, 1, h, w): the right view's
+    disparity where each left pixel matches (x - d(x)), or the main estimate where that match lies
+    left of the right view (no second estimate exists there).
+    """
+    px = disparity[0, 0] * px_per_unit
+    right_view = to_left_view(mirrored_disparity[0], px)
+    inside = torch.arange(px.shape[-1], dtype=px.dtype, device=px.device) - px >= 0
+    return torch.where(inside, right_view, disparity[0])[None]

@@ -80,6 +80,11 @@ class INSTROutput:
     attention: list[Tensor] = field(default_factory=list)
     disparity_estimates: dict[str, Tensor] = field(default_factory=dict)
 
+    def item(self, i: int) -> INSTROutput:
+        """Batch element ``i`` as a batch of one (logits, disparity and attention)."""
+        return INSTROutput(self.logits[i:i + 1], self.layers, self.disparity[i:i + 1],
+                           [a[i:i + 1] for a in self.attention])
+
 
 class INSTR(nn.Module):
     """Instance Stereo Transformer. Parameter names follow the released checkpoint."""

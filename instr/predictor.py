@@ -23,7 +23,7 @@ from .fusion import channels_last_stem, fuse_for_inference, inplace_batchnorm
 from .image_io import ImageError, to_rgb_uint8
 from .layer_ensemble import ENSEMBLE, ensemble_logits, matched_mean
 from .memory import keep_freed_memory
-from .mirror import mirrored_pair, to_left_view
+from .mirror import mirrored_pair, second_estimate, to_left_view
 from .model import INSTR, INSTROutput
 from .palette import instance_colors
 from .postprocess import Instances, default_min_area, instances_from_logits
@@ -44,11 +44,6 @@ def preprocess(rgb: np.ndarray, size: tuple[int, int]) -> torch.Tensor:
         rgb = np.array(Image.fromarray(rgb).resize((w, h), Image.BILINEAR))
     x = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1).float() / 255
     return ((x - MEAN) / STD).unsqueeze(0)
-
-
-def batch_item(out: INSTROutput, i: int) -> INSTROutput:
-    """Batch element ``i`` of a pass's outputs, as a batch of one."""
-    return INSTROutput(out.logits[i:i + 1], out.layers, out.disparity[i:i + 1], [a[i:i + 1] for a in out.attention])
 
 
 @dataclass
@@ -208,7 +203,7 @@ class Predictor:
                 ml, mr = (preprocess(v, self.input_size) for v in mirrored_pair(self._left, self._right))
                 left, right = torch.cat([left, ml]), torch.cat([right, mr])
             both = self._network(left, right, decode=[self.mask_layer] if single else "all")
-            out = batch_item(both, 0)
+            out = both.item(0)
             reads, mirror_disparity = self._size_reads, self._mirror_disparity
             if extra_too:
                 main = tuple(out.logits.shape[-2:])
@@ -217,7 +212,7 @@ class Predictor:
                          for size in self.extra_sizes]
                 mirror_disparity = None
                 if mirror_now:
-                    read, mirror_disparity = self._mirrored_read(main, out.disparity.float(), batch_item(both, 1))
+                    read, mirror_disparity = self._mirrored_read(main, out.disparity.float(), both.item(1))
                     reads.append(read)
         disparity = out.disparity.float()
         if mirror_disparity is not None:  # the two views' estimates of the same left-view pixel
@@ -255,11 +250,7 @@ class Predictor:
 
         disparity: (1, 1, h', w') the main pass's, in network units."""
         to_px = self._disparity_scale() / self.camera.width  # network units -> pixels per unit of map width
-        px = disparity[0, 0] * to_px * disparity.shape[-1]
-        right_view = to_left_view(mirrored.disparity[0].float(), px)
-        # left pixels whose match lies left of the right view have no second estimate: keep the main one
-        inside = torch.arange(px.shape[-1], dtype=px.dtype) - px >= 0
-        second = torch.where(inside, right_view, disparity[0])[None]
+        second = second_estimate(mirrored.disparity.float(), disparity, to_px * disparity.shape[-1])
         fused = 0.5 * (disparity + second)
         d = fused if fused.shape[-2:] == main else F.interpolate(fused, size=main, mode="bilinear", align_corners=False)
         return to_left_view(self._read(mirrored, main), d[0, 0] * to_px * main[1]), second

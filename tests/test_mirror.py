@@ -9,7 +9,7 @@ import numpy as np
 import torch
 
 from instr.layer_ensemble import ENSEMBLE, match_queries, matched_mean
-from instr.mirror import mirrored_pair, to_left_view
+from instr.mirror import mirrored_pair, second_estimate, to_left_view
 from instr.predictor import Predictor
 from instr.stios import StiosDataset
 
@@ -42,6 +42,18 @@ def test_maps_of_the_mirrored_pair_land_where_the_disparity_says():
     assert torch.allclose(half[0, :, 16], torch.full((h,), 0.5)) and torch.allclose(half[0, :, 17], torch.full((h,), 0.5))
     edge = torch.arange(w, dtype=torch.float32).expand(h, w)[None].flip(-1)  # the right view's column index
     assert torch.allclose(to_left_view(edge, torch.full((h, w), d))[0, 0, :3], torch.zeros(3))
+
+
+def test_the_second_estimate_is_the_right_views_disparity_at_each_match():
+    """Right-view disparity 5 everywhere, left-view disparity 3: left pixels x >= 3 match inside the
+    right view and get 5; x < 3 match left of it and keep their own 3."""
+    h, w = 2, 12
+    right_view = torch.full((1, 1, h, w), 5.0)
+    out = second_estimate(right_view.flip(-1), torch.full((1, 1, h, w), 3.0), 1.0)
+    assert torch.equal(out[0, 0, :, 3:], torch.full((h, w - 3), 5.0))
+    assert torch.equal(out[0, 0, :, :3], torch.full((h, 3), 3.0))
+    half = second_estimate(right_view.flip(-1), torch.full((1, 1, h, w), 1.5), 2.0)  # 3 px at 2 px per unit
+    assert torch.equal(half[0, 0, :, :3], torch.full((h, 3), 1.5)) and torch.equal(half[0, 0, :, 3:], torch.full((h, w - 3), 5.0))
 
 
 def test_a_predictor_averages_the_mirrored_read_into_its_default_read(lite_checkpoint, stereo_pair):
