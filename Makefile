@@ -21,11 +21,12 @@ bench:
 # Model training in the background (model card, "Training"). The last run, `make train` (finished at
 # step 4000 and not shipped: its six layers' mean scored below lite's three on training-split frames;
 # run again, it resumes at step 4000 and stops at once): the lite_deep preset (lite with 6 decoder
-# layers instead of 3), fine-tuned from the shipped lite weights, which fill every tensor but the three new decoder layers (layers 0-2 predict exactly what lite did at
-# step 0), with lite's recipe (layer1/layer2 frozen, peak lr 1.5e-4, cosine over 4000 steps) on
-# phase 5's 14,400 frames (phase 4's render and a fresh one, joined by symlinks in $(CACHE)/trainmix5),
-# in $(CACHE)/runs/deep_p1. Why: phases 5-7 (more frames of the same generator, a higher lr with the
-# early levels training, a broader generator) no longer lifted both held-out sets at lite's size.
+# layers instead of 3), fine-tuned from the shipped lite weights, which fill every tensor but the
+# three new decoder layers (layers 0-2 predict exactly what lite did at step 0), with lite's recipe
+# (layer1/layer2 frozen, peak lr 1.5e-4, cosine over 4000 steps) on phase 5's 14,400 frames (phase
+# 4's render and a fresh one, joined by symlinks in $(CACHE)/trainmix5), in $(CACHE)/runs/deep_p1.
+# Why: phases 5-7 (more frames of the same generator, a higher lr with the early levels training, a
+# broader generator) no longer lifted both held-out sets at lite's size.
 # A run resumes from its own checkpoint; renders resume too (--resume), so an interrupted `make
 # train` just runs again. Pre-rendered frames with fresh augmentation train 2x faster than rendering
 # on the fly here (benchmarks/bench_training.py). `make train-phase7` ... `-phase2` are lite's runs.

@@ -29,6 +29,11 @@ class NetworkInput:
     sizes: tuple[tuple[int, int], ...]
     mirror: bool = False
 
+    @classmethod
+    def of(cls, predictor: Predictor) -> NetworkInput:
+        """What ``predictor`` is set to run on."""
+        return cls((predictor.input_size, *predictor.extra_sizes), predictor.mirror)
+
     @property
     def label(self) -> str:
         """'240x320+192x256+mirrored': the form the app shows and keys evaluations by."""
@@ -156,7 +161,7 @@ class ModelService:
     def __init__(self, predictor: Predictor):
         self.predictor = predictor
         # what the predictor was set up with (the weights' or the command line's): the first choice
-        self.default_input = NetworkInput((predictor.input_size, *predictor.extra_sizes), predictor.mirror)
+        self.default_input = NetworkInput.of(predictor)
         self._lock = threading.Lock()
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="instr-infer")
 
@@ -197,7 +202,7 @@ class ModelService:
                 disparity=p.disparity(), depth=p.depth(), latency_ms=p.latency_ms,
                 guide=p.guide().numpy() if p.snap_edges else None, mask_layer=p.mask_layer, mask_read=p.mask_read,
                 sizes_logits=p.logits().copy() if p.extra_sizes or p.mirror else None,
-                network=NetworkInput((p.input_size, *p.extra_sizes), p.mirror),
+                network=NetworkInput.of(p),
             )
 
     def use_input(self, network: NetworkInput | None) -> None:

@@ -204,11 +204,9 @@ def cmd_export(args: argparse.Namespace) -> int:
     if args.mirror is not None:
         config = {**config, "mirror_read": args.mirror}
     save_checkpoint(args.out, model, config, meta)
-    k = config.get("mask_layer")
-    if config.get("mask_ensemble"):
-        layer = ", masks the matched mean of all decoder layers" + ("" if k is None else f" (matched to decoder layer {k})")
-    else:
-        layer = "" if k is None else f", masks from decoder layer {k}"
+    from .presets import read_phrase
+
+    layer = read_phrase(bool(config.get("mask_ensemble")), config.get("mask_layer"))
     if config.get("extra_sizes"):
         layer += ", also at " + ", ".join(f"{h}x{w}" for h, w in config["extra_sizes"])
     if config.get("mirror_read"):

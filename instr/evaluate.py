@@ -16,7 +16,7 @@ from .baseline import PlaneBaseline, classical_instances
 from .layer_ensemble import ENSEMBLE
 from .metrics import disparity_errors, false_instances, gt_masks, stios_scores, table_flatness, xie_scores
 from .predictor import Predictor
-from .presets import format_size
+from .presets import format_size, read_phrase
 from .sgbm import sgbm_disparity
 from .stios import StiosDataset, StiosError
 
@@ -155,9 +155,7 @@ def format_table(res: dict) -> str:
                  f"{d.get('sgbm_table_rms_mm', float('nan')):.1f} mm  |  instances {res['num_pred']:.1f} for "
                  f"{res['num_gt']:.1f} objects, not an object {res.get('num_false', float('nan')):.2f} per frame")
     if "input_size" in res:
-        layer = f", masks from decoder layer {res['mask_layer']}" if "mask_layer" in res else ""
-        if res.get("mask_read") == ENSEMBLE:
-            layer = f", masks the matched mean of all decoder layers (matched to decoder layer {res['mask_layer']})"
+        layer = read_phrase(res.get("mask_read") == ENSEMBLE, res.get("mask_layer"))
         extra = "".join(f" + {format_size(sz)}" for sz in res.get("extra_sizes", []))
         extra += " + the mirrored pair" if res.get("mirror") else ""
         lines.append(f"network input {format_size(res['input_size'])}{extra}{layer}")

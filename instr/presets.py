@@ -160,6 +160,15 @@ def mask_layer(config: dict[str, Any], n_layers: int, requested: int | str | Non
     return int(layer) % n_layers
 
 
+def read_phrase(ensemble: bool, layer: int | None) -> str:
+    """How command output names where masks come from: ', masks from decoder layer K', ', masks
+    the matched mean of all decoder layers (matched to decoder layer K)', or '' for no stored layer."""
+    if ensemble:
+        return ", masks the matched mean of all decoder layers" + ("" if layer is None else
+                                                                  f" (matched to decoder layer {layer})")
+    return "" if layer is None else f", masks from decoder layer {layer}"
+
+
 def mask_read(config: dict[str, Any], n_layers: int, requested: int | str | None = None) -> int | str:
     """What a predictor's masks come from by default: ``ENSEMBLE`` (the matched mean of every decoder
     layer, ``instr/layer_ensemble.py``) when requested, or with nothing requested when the config says
