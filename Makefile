@@ -2,7 +2,7 @@
 VENV ?= .venv
 PY := $(VENV)/bin/python
 
-.PHONY: app test setup lint bench train train-phase2 train-phase3 train-phase4 train-phase5 train-phase6 train-phase7 eval
+.PHONY: app test setup lint bench tune-set train train-phase2 train-phase3 train-phase4 train-phase5 train-phase6 train-phase7 eval
 
 setup:
 	VENV=$(VENV) bash .ci/setup.sh
@@ -103,6 +103,15 @@ train-phase2: setup
 		--data $(CACHE)/trainset --steps $(PHASE2_STEPS) --seed 31 --threads 2 --workers 0 --val-data $(CACHE)/val \
 		--val-every 500 >> $(CACHE)/runs/lite/train.log 2>&1 & echo "training in the background: tail -f $(CACHE)/runs/lite/train.log"
 
+# Training-split frames for the tuning scripts (benchmarks/tune_*.py): 72 rendered frames, 36 per
+# sensor, in $(CACHE)/tune and $(CACHE)/tune2, never validation. `make tune-set` renders them if missing.
+TUNE_RENDER = $(VENV)/bin/instr render --surfaces 2 --frames-per-surface 9 --split train
+tune-set: setup
+	test -d $(CACHE)/tune/zed || ( $(TUNE_RENDER) --out $(CACHE)/tune --sensor rc_visard --seed 777 && \
+		$(TUNE_RENDER) --out $(CACHE)/tune --sensor zed --seed 778 )
+	test -d $(CACHE)/tune2/zed || ( $(TUNE_RENDER) --out $(CACHE)/tune2 --sensor rc_visard --seed 779 && \
+		$(TUNE_RENDER) --out $(CACHE)/tune2 --sensor zed --seed 780 )
+
 # Score weights the way the model card does: `instr eval` at 480x640 on both validation sensors
 # and the second held-out domain (rendered once into $(CACHE) if missing), each beside the classical
 # baseline, plus the demo frames. Tables and JSON land in $(CACHE)/eval/$(TAG)_<set>_<sensor>.*
@@ -128,4 +137,4 @@ eval: setup
 		|| exit 2; done; done
 	for s in rc_visard zed; do $(VENV)/bin/instr eval --data assets/demo --sensor $$s $(EVAL_ARGS) \
 		--json $(CACHE)/eval/$(TAG)_demo_$$s.json > $(CACHE)/eval/$(TAG)_demo_$$s.txt || exit 2; done
-	tail -n 7 $(CACHE)/eval/$(TAG)_*.txt
+	tail -n 8 $(CACHE)/eval/$(TAG)_*.txt

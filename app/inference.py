@@ -201,7 +201,7 @@ class ModelService:
                 attention=np.stack([a[0].numpy() for a in out.attention]),
                 disparity=p.disparity(), depth=p.depth(), latency_ms=p.latency_ms,
                 guide=p.guide().numpy() if p.snap_edges else None, mask_layer=p.mask_layer, mask_read=p.mask_read,
-                sizes_logits=p.logits().copy() if p.extra_sizes or p.mirror else None,
+                sizes_logits=p.logits().copy() if p.reads_combined else None,
                 network=NetworkInput.of(p),
             )
 

@@ -5,7 +5,8 @@
 For each evaluated set and sensor (files TAG_<set>_<sensor>.json): mIoU / F1, the classical
 baseline's mIoU / F1 from the same run, boundary F, the smallest per-surface margin over the
 baseline, non-object instances per frame, disparity EPE on object pixels beside SGBM's, and the
-table plane's RMS residual. Markdown, so rows can go into the model card as they are.
+table plane's RMS residual as measured and stated at 0.6 m (metrics.table_flatness). Markdown, so
+rows can go into the model card as they are.
 
     python benchmarks/compare_evals.py SHIPPED [PREVIOUS] --detail
 
@@ -43,7 +44,8 @@ def row(tag: str, res: dict) -> str:
     return (f"| {tag} | {size} | {_f(res['miou'])} / {_f(res['f1'])} | {_f(base.get('miou'))} / {_f(base.get('f1'))} "
             f"| {_f(res['uois']['boundary_f'])} | {_f(min(margins) if margins else None)} "
             f"| {_f(res.get('num_false'), 2)} | {_f(d.get('instr_epe'), 2)} / {_f(d.get('sgbm_epe'), 2)} "
-            f"| {_f(d.get('instr_table_rms_mm'), 0)} / {_f(d.get('sgbm_table_rms_mm'), 0)} |")
+            f"| {_f(d.get('instr_table_rms_mm'), 0)} / {_f(d.get('sgbm_table_rms_mm'), 0)} "
+            f"| {_f(d.get('instr_table_rms_06_mm'), 1)} / {_f(d.get('sgbm_table_rms_06_mm'), 1)} |")
 
 
 def detail(tags: list[str], folder: Path) -> None:
@@ -73,8 +75,8 @@ def detail(tags: list[str], folder: Path) -> None:
             for k, v in surf.items() if k in b["per_surface"]))
     print("\nPer surface (INSTR / baseline mIoU, margin): " + "; ".join(margins) + ".\n")
     print("| set | sensor | " + " | ".join(f"{t} EPE / >3 px" for t in tags) + " | OpenCV SGBM (coverage) | table RMS "
-          + " / ".join(tags) + " / SGBM mm |")
-    print("|---|---|" + "---|" * (len(tags) + 2))
+          + " / ".join(tags) + " / SGBM mm | at 0.6 m, mm | table depth m |")
+    print("|---|---|" + "---|" * (len(tags) + 4))
     for split, sensor in SETS:
         found = _results(tags, folder, split, sensor)
         if not found:
@@ -84,7 +86,9 @@ def detail(tags: list[str], folder: Path) -> None:
         print(f"| {split.replace('domain2', 'domain 2')} | {sensor} | "
               + " | ".join(f"{_f(d['instr_epe'], 2)} / {_f(d['instr_bad3'], 0)}%" for d in ds)
               + f" | {_f(d0['sgbm_epe'], 2)} / {_f(d0['sgbm_bad3'], 0)}% ({_f(d0['sgbm_coverage'], 0)}%) | "
-              + " / ".join(_f(d["instr_table_rms_mm"], 0) for d in ds) + f" / {_f(d0['sgbm_table_rms_mm'], 0)} |")
+              + " / ".join(_f(d["instr_table_rms_mm"], 0) for d in ds) + f" / {_f(d0['sgbm_table_rms_mm'], 0)} | "
+              + " / ".join(_f(d.get("instr_table_rms_06_mm"), 1) for d in ds)
+              + f" / {_f(d0.get('sgbm_table_rms_06_mm'), 1)} | {_f(d0.get('table_depth_m'), 2)} |")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -102,8 +106,8 @@ def main(argv: list[str] | None = None) -> int:
             continue
         print(f"\n{split} / {sensor}\n")
         print("| weights | input | mIoU / F1 | baseline | boundary F | min surface margin | false / frame "
-              "| EPE / SGBM px | table RMS / SGBM mm |")
-        print("|---|---|---|---|---|---|---|---|---|")
+              "| EPE / SGBM px | table RMS / SGBM mm | at 0.6 m / SGBM mm |")
+        print("|---|---|---|---|---|---|---|---|---|---|")
         print("\n".join(rows))
     return 0
 

@@ -56,12 +56,13 @@ def evaluate(predictor: Predictor, root: str | Path, sensor: str, with_sgbm: boo
             gt_disp = fr.camera.depth_to_disparity(fr.depth)
             objects = fr.gt > 0
             rec.update({f"disp_{k}": v for k, v in disparity_errors(predictor.disparity(), gt_disp, objects).items()})
-            rec["table_rms_m"] = table_flatness(predictor.depth(), fr.depth, fr.gt, fr.camera)["plane_rms_m"]
+            flat = table_flatness(predictor.depth(), fr.depth, fr.gt, fr.camera)
+            rec.update(table_rms_m=flat["plane_rms_m"], table_rms_06_m=flat["plane_rms_06_m"], table_depth_m=flat["depth_m"])
             if with_sgbm:
                 sg = sgbm_disparity(fr.left, fr.right, max_disparity=int(min(fr.left.shape[1] // 2, 256)))
                 rec.update({f"sgbm_{k}": v for k, v in disparity_errors(sg, gt_disp, objects & (sg > 0)).items()})
-                rec["sgbm_table_rms_m"] = table_flatness(fr.camera.disparity_to_depth(sg), fr.depth, fr.gt,
-                                                         fr.camera)["plane_rms_m"]
+                flat = table_flatness(fr.camera.disparity_to_depth(sg), fr.depth, fr.gt, fr.camera)
+                rec.update(sgbm_table_rms_m=flat["plane_rms_m"], sgbm_table_rms_06_m=flat["plane_rms_06_m"])
                 rec["sgbm_coverage"] = float((sg[objects] > 0).mean()) if objects.any() else float("nan")
         per_frame.append(rec)
         if on_frame:
@@ -118,7 +119,10 @@ def summarize(per_frame: list[dict], sensor: str) -> dict:
                       "sgbm_epe": _mean(per_frame, "sgbm_epe"), "sgbm_bad3": 100 * _mean(per_frame, "sgbm_bad3"),
                       "sgbm_coverage": 100 * _mean(per_frame, "sgbm_coverage"),
                       "instr_table_rms_mm": 1000 * _mean(per_frame, "table_rms_m"),
-                      "sgbm_table_rms_mm": 1000 * _mean(per_frame, "sgbm_table_rms_m")},
+                      "sgbm_table_rms_mm": 1000 * _mean(per_frame, "sgbm_table_rms_m"),
+                      "instr_table_rms_06_mm": 1000 * _mean(per_frame, "table_rms_06_m"),
+                      "sgbm_table_rms_06_mm": 1000 * _mean(per_frame, "sgbm_table_rms_06_m"),
+                      "table_depth_m": _mean(per_frame, "table_depth_m")},
         "precision": 100 * _mean(per_frame, "precision"),
         "recall": 100 * _mean(per_frame, "recall"),
         "num_pred": _mean(per_frame, "num_pred"),
@@ -151,9 +155,13 @@ def format_table(res: dict) -> str:
                  f"objects F>=75% {u['obj_f75']:.1f}")
     lines.append(f"disparity on objects: INSTR EPE {d['instr_epe']:.2f} px, >3px {d['instr_bad3']:.1f}%  |  "
                  f"SGBM EPE {d['sgbm_epe']:.2f} px, >3px {d['sgbm_bad3']:.1f}% (coverage {d['sgbm_coverage']:.0f}%)")
-    lines.append(f"table plane RMS: INSTR {d.get('instr_table_rms_mm', float('nan')):.1f} mm, SGBM "
-                 f"{d.get('sgbm_table_rms_mm', float('nan')):.1f} mm  |  instances {res['num_pred']:.1f} for "
-                 f"{res['num_gt']:.1f} objects, not an object {res.get('num_false', float('nan')):.2f} per frame")
+    nan = float("nan")
+    lines.append(f"table plane RMS: INSTR {d.get('instr_table_rms_mm', nan):.1f} mm, SGBM "
+                 f"{d.get('sgbm_table_rms_mm', nan):.1f} mm (tables {d.get('table_depth_m', nan):.2f} m away); "
+                 f"stated at 0.6 m: INSTR {d.get('instr_table_rms_06_mm', nan):.1f} mm, SGBM "
+                 f"{d.get('sgbm_table_rms_06_mm', nan):.1f} mm")
+    lines.append(f"instances {res['num_pred']:.1f} for {res['num_gt']:.1f} objects, not an object "
+                 f"{res.get('num_false', nan):.2f} per frame")
     if "input_size" in res:
         layer = read_phrase(res.get("mask_read") == ENSEMBLE, res.get("mask_layer"))
         extra = "".join(f" + {format_size(sz)}" for sz in res.get("extra_sizes", []))

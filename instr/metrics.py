@@ -131,6 +131,9 @@ def false_instances(instances: np.ndarray, gt: np.ndarray) -> int:
     return false
 
 
+FLATNESS_DEPTH_M = 0.6  # the depth the model-quality target states table flatness at
+
+
 def table_flatness(pred_depth: np.ndarray, gt_depth: np.ndarray, gt: np.ndarray, camera,
                    inlier_m: float = 0.003) -> dict[str, float]:
     """How flat the predicted point cloud is where the table is.
@@ -139,25 +142,34 @@ def table_flatness(pred_depth: np.ndarray, gt_depth: np.ndarray, gt: np.ndarray,
     dominant plane of the gt background (least squares, refit twice on its inliers). A plane is
     fitted to the predicted points of those pixels; returns the RMS of their distances to it
     ("plane_rms_m"), the pixels used and the mean gt depth there ("depth_m").
+
+    "plane_rms_06_m" states the same residuals at ``FLATNESS_DEPTH_M``: a disparity error dd moves
+    a point at depth z by z**2 / (f*b) * dd, so each pixel's residual is scaled by (0.6 / z)**2 (z its
+    gt depth) before the RMS. Rendered tables lie 0.3-3.6 m away, and one pixel of disparity error
+    is 1 cm of depth at 0.6 m but 5 cm at 1.4 m (ZED), so the raw RMS mostly says how far the table was.
     """
+    nan = {"plane_rms_m": float("nan"), "plane_rms_06_m": float("nan"), "depth_m": float("nan")}
     table = (gt == 0) & (gt_depth > 0)
     if table.sum() < 100:
-        return {"plane_rms_m": float("nan"), "pixels": 0, "depth_m": float("nan")}
+        return {**nan, "pixels": 0}
     pts, _ = camera.backproject(np.where(table, gt_depth, 0))
     inl = np.ones(len(pts), bool)
     for _ in range(3):
         if inl.sum() < 100:  # no dominant plane in the background (a wall-filling view, say)
-            return {"plane_rms_m": float("nan"), "pixels": 0, "depth_m": float("nan")}
+            return {**nan, "pixels": 0}
         normal, d = _fit_plane(pts[inl])
         inl = np.abs(pts @ normal + d) < max(inlier_m, 0.0)
     mask = np.zeros_like(table)
     mask[table] = inl
     mask &= pred_depth > 0
     if mask.sum() < 100:
-        return {"plane_rms_m": float("nan"), "pixels": int(mask.sum()), "depth_m": float("nan")}
-    pred_pts, _ = camera.backproject(np.where(mask, pred_depth, 0))
+        return {**nan, "pixels": int(mask.sum())}
+    pred_pts, pix = camera.backproject(np.where(mask, pred_depth, 0))
     normal, d = _fit_plane(pred_pts)
-    return {"plane_rms_m": float(np.sqrt(np.mean((pred_pts @ normal + d) ** 2))), "pixels": int(mask.sum()),
+    residual = pred_pts @ normal + d
+    scaled = residual * (FLATNESS_DEPTH_M / gt_depth[pix[:, 0], pix[:, 1]]) ** 2
+    return {"plane_rms_m": float(np.sqrt(np.mean(residual ** 2))),
+            "plane_rms_06_m": float(np.sqrt(np.mean(scaled ** 2))), "pixels": int(mask.sum()),
             "depth_m": float(gt_depth[mask].mean())}
 
 

@@ -278,6 +278,12 @@ class Predictor:
     def num_layers(self) -> int:
         return len(self._require().attention)
 
+    @property
+    def reads_combined(self) -> bool:
+        """Whether the last pair's default read averages further passes (extra input sizes or the
+        mirrored pair) into ``mask_read``: then it is the ``SIZES`` read, not one layer's."""
+        return bool(self._size_reads)
+
     def _require(self) -> INSTROutput:
         if self._out is None:
             raise RuntimeError("set_stereo_pair first")
@@ -287,7 +293,7 @@ class Predictor:
         """An index of a decoded layer (decoding every layer if it was not), or ``ENSEMBLE``."""
         out = self._require()
         if layer is None:
-            if self._size_reads:
+            if self.reads_combined:
                 return SIZES
             layer = self.mask_read
         if layer == ENSEMBLE:

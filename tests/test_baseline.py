@@ -103,6 +103,29 @@ def test_table_flatness_is_zero_on_gt_depth_and_grows_with_noise():
     assert table_flatness(noisy, fr.depth, fr.gt, cam)["plane_rms_m"] > 0.005
 
 
+def test_table_flatness_at_06_m_scales_each_residual_by_depth_squared():
+    """The same disparity error on a table twice as far gives 4x the residual, and the same
+    figure once stated at 0.6 m."""
+    import numpy as np
+
+    from instr.camera import Camera
+    from instr.metrics import table_flatness
+
+    cam = Camera.preset("rc_visard", 320, 240)
+    rng = np.random.default_rng(1)
+    noise = rng.normal(0, 0.5, (240, 320)).astype(np.float32)  # disparity error, px
+    gt = np.zeros((240, 320), np.int32)
+    res = {}
+    for z in (0.6, 1.2):  # a fronto-parallel table at depth z
+        depth = np.full((240, 320), z, np.float32)
+        pred = cam.disparity_to_depth(cam.depth_to_disparity(depth) + noise)
+        res[z] = table_flatness(pred, depth, gt, cam)
+    assert res[1.2]["plane_rms_m"] == pytest.approx(4 * res[0.6]["plane_rms_m"], rel=0.05)
+    assert res[0.6]["plane_rms_06_m"] == pytest.approx(res[0.6]["plane_rms_m"], rel=1e-6)
+    assert res[1.2]["plane_rms_06_m"] == pytest.approx(res[0.6]["plane_rms_06_m"], rel=0.05)
+    assert res[1.2]["depth_m"] == pytest.approx(1.2)
+
+
 def test_false_instances_counts_what_is_not_an_object():
     import numpy as np
 
