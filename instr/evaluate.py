@@ -122,7 +122,8 @@ def summarize(per_frame: list[dict], sensor: str) -> dict:
                       "sgbm_table_rms_mm": 1000 * _mean(per_frame, "sgbm_table_rms_m"),
                       "instr_table_rms_06_mm": 1000 * _mean(per_frame, "table_rms_06_m"),
                       "sgbm_table_rms_06_mm": 1000 * _mean(per_frame, "sgbm_table_rms_06_m"),
-                      "table_depth_m": _mean(per_frame, "table_depth_m")},
+                      "table_depth_m": _mean(per_frame, "table_depth_m"),
+                      "table_06_frames": sum(bool(np.isfinite(r.get("table_rms_06_m", np.nan))) for r in per_frame)},
         "precision": 100 * _mean(per_frame, "precision"),
         "recall": 100 * _mean(per_frame, "recall"),
         "num_pred": _mean(per_frame, "num_pred"),
@@ -158,8 +159,8 @@ def format_table(res: dict) -> str:
     nan = float("nan")
     lines.append(f"table plane RMS: INSTR {d.get('instr_table_rms_mm', nan):.1f} mm, SGBM "
                  f"{d.get('sgbm_table_rms_mm', nan):.1f} mm (tables {d.get('table_depth_m', nan):.2f} m away); "
-                 f"stated at 0.6 m: INSTR {d.get('instr_table_rms_06_mm', nan):.1f} mm, SGBM "
-                 f"{d.get('sgbm_table_rms_06_mm', nan):.1f} mm")
+                 f"where it is 0.5-0.7 m away ({d.get('table_06_frames', 0)} frames): INSTR "
+                 f"{d.get('instr_table_rms_06_mm', nan):.1f} mm, SGBM {d.get('sgbm_table_rms_06_mm', nan):.1f} mm")
     lines.append(f"instances {res['num_pred']:.1f} for {res['num_gt']:.1f} objects, not an object "
                  f"{res.get('num_false', nan):.2f} per frame")
     if "input_size" in res:

@@ -131,7 +131,7 @@ def false_instances(instances: np.ndarray, gt: np.ndarray) -> int:
     return false
 
 
-FLATNESS_DEPTH_M = 0.6  # the depth the model-quality target states table flatness at
+FLATNESS_DEPTH_M, FLATNESS_BAND_M = 0.6, 0.1  # table flatness "at about 0.6 m": gt depth 0.5-0.7 m
 
 
 def table_flatness(pred_depth: np.ndarray, gt_depth: np.ndarray, gt: np.ndarray, camera,
@@ -143,10 +143,11 @@ def table_flatness(pred_depth: np.ndarray, gt_depth: np.ndarray, gt: np.ndarray,
     fitted to the predicted points of those pixels; returns the RMS of their distances to it
     ("plane_rms_m"), the pixels used and the mean gt depth there ("depth_m").
 
-    "plane_rms_06_m" states the same residuals at ``FLATNESS_DEPTH_M``: a disparity error dd moves
-    a point at depth z by z**2 / (f*b) * dd, so each pixel's residual is scaled by (0.6 / z)**2 (z its
-    gt depth) before the RMS. Rendered tables lie 0.3-3.6 m away, and one pixel of disparity error
-    is 1 cm of depth at 0.6 m but 5 cm at 1.4 m (ZED), so the raw RMS mostly says how far the table was.
+    "plane_rms_06_m": the same, on the table pixels whose gt depth lies within ``FLATNESS_BAND_M``
+    of ``FLATNESS_DEPTH_M`` (their own plane fit; NaN with fewer than 500 such pixels), the
+    flatness "at about 0.6 m" that the model-quality target names. Rendered tables lie 0.3-3.6 m
+    away, and one pixel of disparity error is 1 cm of depth at 0.6 m but 5 cm at 1.4 m (ZED), so
+    the RMS over the whole table mostly says how far its far end was.
     """
     nan = {"plane_rms_m": float("nan"), "plane_rms_06_m": float("nan"), "depth_m": float("nan")}
     table = (gt == 0) & (gt_depth > 0)
@@ -164,13 +165,17 @@ def table_flatness(pred_depth: np.ndarray, gt_depth: np.ndarray, gt: np.ndarray,
     mask &= pred_depth > 0
     if mask.sum() < 100:
         return {**nan, "pixels": int(mask.sum())}
-    pred_pts, pix = camera.backproject(np.where(mask, pred_depth, 0))
-    normal, d = _fit_plane(pred_pts)
-    residual = pred_pts @ normal + d
-    scaled = residual * (FLATNESS_DEPTH_M / gt_depth[pix[:, 0], pix[:, 1]]) ** 2
-    return {"plane_rms_m": float(np.sqrt(np.mean(residual ** 2))),
-            "plane_rms_06_m": float(np.sqrt(np.mean(scaled ** 2))), "pixels": int(mask.sum()),
-            "depth_m": float(gt_depth[mask].mean())}
+    band = mask & (np.abs(gt_depth - FLATNESS_DEPTH_M) <= FLATNESS_BAND_M)
+    return {"plane_rms_m": _plane_rms(camera.backproject(np.where(mask, pred_depth, 0))[0]),
+            "plane_rms_06_m": _plane_rms(camera.backproject(np.where(band, pred_depth, 0))[0])
+            if band.sum() >= 500 else float("nan"),
+            "pixels": int(mask.sum()), "depth_m": float(gt_depth[mask].mean())}
+
+
+def _plane_rms(points: np.ndarray) -> float:
+    """RMS distance of (N, 3) points to their least-squares plane."""
+    normal, d = _fit_plane(points)
+    return float(np.sqrt(np.mean((points @ normal + d) ** 2)))
 
 
 def _fit_plane(points: np.ndarray) -> tuple[np.ndarray, float]:

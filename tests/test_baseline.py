@@ -103,27 +103,30 @@ def test_table_flatness_is_zero_on_gt_depth_and_grows_with_noise():
     assert table_flatness(noisy, fr.depth, fr.gt, cam)["plane_rms_m"] > 0.005
 
 
-def test_table_flatness_at_06_m_scales_each_residual_by_depth_squared():
-    """The same disparity error on a table twice as far gives 4x the residual, and the same
-    figure once stated at 0.6 m."""
-    import numpy as np
-
+def test_table_flatness_at_06_m_uses_the_table_pixels_about_06_m_away():
+    """A table tilted away from 0.4 to 1.2 m with the same disparity noise everywhere: the RMS over
+    the whole table grows with its far end, the figure at 0.5-0.7 m is that band's own; a table
+    nowhere near 0.6 m has none."""
     from instr.camera import Camera
     from instr.metrics import table_flatness
 
     cam = Camera.preset("rc_visard", 320, 240)
-    rng = np.random.default_rng(1)
-    noise = rng.normal(0, 0.5, (240, 320)).astype(np.float32)  # disparity error, px
+    noise = np.random.default_rng(1).normal(0, 0.5, (240, 320)).astype(np.float32)  # disparity error, px
     gt = np.zeros((240, 320), np.int32)
-    res = {}
-    for z in (0.6, 1.2):  # a fronto-parallel table at depth z
-        depth = np.full((240, 320), z, np.float32)
-        pred = cam.disparity_to_depth(cam.depth_to_disparity(depth) + noise)
-        res[z] = table_flatness(pred, depth, gt, cam)
-    assert res[1.2]["plane_rms_m"] == pytest.approx(4 * res[0.6]["plane_rms_m"], rel=0.05)
-    assert res[0.6]["plane_rms_06_m"] == pytest.approx(res[0.6]["plane_rms_m"], rel=1e-6)
-    assert res[1.2]["plane_rms_06_m"] == pytest.approx(res[0.6]["plane_rms_06_m"], rel=0.05)
-    assert res[1.2]["depth_m"] == pytest.approx(1.2)
+    # a plane has inverse depth linear in the image coordinates: far at the top, near at the bottom
+    rows = 1 / np.linspace(1 / 1.2, 1 / 0.4, 240, dtype=np.float32)[:, None]
+    tilted = np.broadcast_to(rows, (240, 320)).copy()
+    pred = cam.disparity_to_depth(cam.depth_to_disparity(tilted) + noise)
+    res = table_flatness(pred, tilted, gt, cam)
+    band = np.abs(tilted - 0.6) <= 0.1
+    pts = cam.backproject(np.where(band, pred, 0))[0]
+    c = pts.mean(0)
+    n = np.linalg.svd(pts - c, full_matrices=False)[2][-1]
+    assert res["plane_rms_06_m"] == pytest.approx(float(np.sqrt(np.mean(((pts - c) @ n) ** 2))), rel=1e-4)
+    assert res["plane_rms_m"] > 1.1 * res["plane_rms_06_m"]
+    far = np.full((240, 320), 1.2, np.float32)
+    assert np.isnan(table_flatness(cam.disparity_to_depth(cam.depth_to_disparity(far) + noise), far, gt,
+                                   cam)["plane_rms_06_m"])
 
 
 def test_false_instances_counts_what_is_not_an_object():
