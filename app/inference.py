@@ -52,7 +52,9 @@ class PredictionBundle:
     ``ENSEMBLE`` (the matched mean of every layer, in mask_layer's query order; ``Predictor.mask_read``).
     sizes_logits: (Q, h, w) that read averaged over the extra network inputs when the call ran any
     (``Predictor.set_extra_sizes``, ``set_mirror``): what asking for ``mask_read`` (or None) then
-    shows, else None. network: what the call ran the network on.
+    shows, else None. network: what the call ran the network on. disagreement: (H, W) how far the
+    main and mirrored passes' disparities disagree, in px (NaN where only one exists), when the
+    call ran the mirrored pass (``Predictor.disparity_disagreement``), else None.
     """
 
     left: np.ndarray
@@ -68,6 +70,7 @@ class PredictionBundle:
     mask_read: int | str | None = None  # None: mask_layer
     sizes_logits: np.ndarray | None = None
     network: NetworkInput | None = None
+    disagreement: np.ndarray | None = None
     _cache: dict = field(default_factory=dict, compare=False, repr=False)
 
     def _layer(self, layer: int | str | None) -> int | str:
@@ -202,7 +205,7 @@ class ModelService:
                 disparity=p.disparity(), depth=p.depth(), latency_ms=p.latency_ms,
                 guide=p.guide().numpy() if p.snap_edges else None, mask_layer=p.mask_layer, mask_read=p.mask_read,
                 sizes_logits=p.logits().copy() if p.reads_combined else None,
-                network=NetworkInput.of(p),
+                network=NetworkInput.of(p), disagreement=p.disparity_disagreement(),
             )
 
     def use_input(self, network: NetworkInput | None) -> None:

@@ -95,6 +95,11 @@ class TabUI:
             self.cloud_colors = gui.add_dropdown("Colours", ["rgb", "instances"], initial_value="rgb")
             self.reference_cloud = gui.add_dropdown("Reference cloud", ["none", "sgbm", "gt"], initial_value="none")
             self.max_depth = gui.add_slider("Max depth (m)", 0.2, 10.0, 0.1, 3.0)
+            self.max_disagreement = gui.add_slider(
+                "Max disagreement (px)", 0.0, 20.0, 0.5, 0.0,
+                hint="Hide the points whose disparity the main and the mirrored pass disagree on by more than "
+                     "this, and those only one of them sees (0: every point). Needs a +mirrored Network input "
+                     "(Camera tab).")
 
         with tabs.add_tab("Eval", viser.Icon.CHART_BAR):
             run_eval = gui.add_button("Evaluate this sensor (STIOS protocol)")
@@ -113,13 +118,15 @@ class TabUI:
             head=None if self.head.value == "mean" else int(self.head.value), query=int(self.query.value),
             show_errors=self.errors.value, map_kind=self.map_kind.value, map_min=lo, map_max=hi,
             mode=self.settings_mode, point_size=self.point_size.value, cloud_colors=self.cloud_colors.value,
-            reference_cloud=self.reference_cloud.value, max_depth=self.max_depth.value)
+            reference_cloud=self.reference_cloud.value, max_depth=self.max_depth.value,
+            max_disagreement=self.max_disagreement.value)
 
     # ----------------------------------------------------------------------------- wiring
     def _wire(self, prev_next, up_left, up_right, up_cam, run_uploads, apply_cam, run_eval) -> None:
         redraw = lambda _: self.redraw()  # noqa: E731
         for h in (self.opacity, self.threshold, self.errors, self.map_kind, self.map_range, self.layer, self.head,
-                  self.query, self.point_size, self.cloud_colors, self.reference_cloud, self.max_depth):
+                  self.query, self.point_size, self.cloud_colors, self.reference_cloud, self.max_depth,
+                  self.max_disagreement):
             h.on_update(redraw)
         self.threshold.on_update(lambda _: self.update_panels())
         self.layer.on_update(lambda _: self.update_panels())

@@ -69,6 +69,7 @@ class DisplaySettings:
     cloud_colors: str = "rgb"
     reference_cloud: str = "none"  # "sgbm", "gt" or "none"
     max_depth: float = 3.0
+    max_disagreement: float = 0.0  # px; > 0 hides the points whose two views disagree more (0: all points)
 
 
 def panel_layout(shape: tuple[int, int]) -> dict[str, ImagePlane]:
@@ -196,6 +197,8 @@ def show_cloud(client: viser.ClientHandle, state: ClientState, s: DisplaySetting
     stride = max(1, int(np.sqrt(fr.left.shape[0] * fr.left.shape[1] / 150_000)))
     mask = np.zeros(depth.shape, bool)
     mask[::stride, ::stride] = True
+    if s.max_disagreement > 0 and b.disagreement is not None:
+        mask &= b.disagreement <= s.max_disagreement  # NaN: only one view saw the point, hidden too
     pts, pix = cam.backproject(depth, mask)
     if s.cloud_colors == "instances":
         inst = b.instances(s.score_threshold, s.layer)

@@ -77,11 +77,13 @@ def cmd_predict(args: argparse.Namespace) -> int:
     camera = camera_arg(args.camera, left.shape[1], left.shape[0])
     predictor = Predictor.load(args.weights, precision=args.precision, input_size=args.input_size,
                                layer=args.layer, extra_sizes=args.extra_sizes, mirror=args.mirror)
+    if args.max_disagreement is not None and not predictor.mirror:
+        raise ValueError("--max-disagreement needs the mirrored pass: add --mirror (these weights do not read it)")
     predictor.set_stereo_pair(left, right, camera)
     pred = predictor.predict(score_threshold=args.score_threshold)
-    points, colors = predictor.point_cloud()
+    points, colors = predictor.point_cloud(max_disagreement=args.max_disagreement)
     out = Path(args.out)
-    files = write_prediction(out, Path(args.left).stem, pred, points, colors)
+    files = write_prediction(out, Path(args.left).stem, pred, points, colors, predictor.disparity_disagreement())
     if args.rerun:
         from .rerun_log import log_prediction_file
 
@@ -231,6 +233,9 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--extra-sizes", type=sizes_arg, metavar="HxW,...", help=EXTRA_SIZES_HELP)
     pr.add_argument("--mirror", action=argparse.BooleanOptionalAction, default=None, help=MIRROR_HELP)
     pr.add_argument("--layer", type=parse_layer, help=LAYER_HELP)
+    pr.add_argument("--max-disagreement", type=float, metavar="PX",
+                    help="leave out of the point cloud the pixels whose main and mirrored passes' disparities "
+                         "disagree by more than PX, and those only the left view sees (needs the mirrored pass)")
     pr.add_argument("--rerun", metavar="FILE.rrd", help="also log the prediction to a rerun recording")
     pr.set_defaults(func=cmd_predict)
 

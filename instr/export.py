@@ -23,9 +23,11 @@ def write_ply(path: Path, points: np.ndarray, colors: np.ndarray) -> None:
     tmp.replace(path)
 
 
-def write_prediction(out: Path, stem: str, pred: Prediction, points: np.ndarray, colors: np.ndarray) -> list[Path]:
+def write_prediction(out: Path, stem: str, pred: Prediction, points: np.ndarray, colors: np.ndarray,
+                     disagreement: np.ndarray | None = None) -> list[Path]:
     """Files: <stem>_instances.png (uint8 ids, 0 = background), <stem>_masks.npz (masks, scores,
-    query_ids), <stem>_disparity.npy / .png, <stem>_depth.npy, <stem>_points.ply."""
+    query_ids), <stem>_disparity.npy / .png, <stem>_depth.npy, <stem>_points.ply, and with the
+    mirrored pass <stem>_disagreement.npy (px, NaN where one view alone sees the pixel)."""
     out.mkdir(parents=True, exist_ok=True)
     paths = {
         "instances": out / f"{stem}_instances.png",
@@ -41,4 +43,7 @@ def write_prediction(out: Path, stem: str, pred: Prediction, points: np.ndarray,
     np.save(paths["depth"], pred.depth)
     atomic_write_bytes(paths["disparity_png"], encode_png(colorize(pred.disparity)))
     write_ply(paths["points"], points, colors)
+    if disagreement is not None:
+        paths["disagreement"] = out / f"{stem}_disagreement.npy"
+        np.save(paths["disagreement"], disagreement)
     return list(paths.values())

@@ -21,6 +21,11 @@ disparities lowered the object EPE from 3.59 to 3.24 px (rc_visard) and 7.07 to 
 the table's plane RMS from 67 to 60 mm and 72 to 63 mm on the same frames; averaging only where
 the two agree within 1 or 3 px changed almost nothing, so the gain is on the pixels where one view
 is wrong.
+
+How far the two estimates disagree (``disagreement``) is a per-pixel confidence, like a classical
+left-right check. On the same frames, pixels whose estimates disagree by more than 8 px have an
+EPE of 9.2 (rc_visard) / 11.6 px (ZED) and 78-79% of them are off by more than 3 px, against 1.8-3.3
+px and 15-33% where they agree within 0.5-2 px; the app can hide the points that disagree.
 """
 
 from __future__ import annotations
@@ -62,3 +67,15 @@ def second_estimate(mirrored_disparity: Tensor, disparity: Tensor, px_per_unit: 
     right_view = to_left_view(mirrored_disparity[0], px)
     inside = torch.arange(px.shape[-1], dtype=px.dtype, device=px.device) - px >= 0
     return torch.where(inside, right_view, disparity[0])[None]
+
+
+def disagreement(disparity_px: Tensor, second_px: Tensor) -> Tensor:
+    """|main - second estimate| per left pixel, NaN where the match x - d(x) lies left of the right
+    view (no second estimate there: ``second_estimate`` fell back to the main one).
+
+    disparity_px, second_px: (h, w) the main pass's disparity and ``second_estimate``'s, in pixels
+    of this width. Returns (h, w), in those pixels.
+    """
+    inside = torch.arange(disparity_px.shape[-1], dtype=disparity_px.dtype, device=disparity_px.device) \
+        - disparity_px >= 0
+    return torch.where(inside, (disparity_px - second_px).abs(), torch.full_like(disparity_px, float("nan")))

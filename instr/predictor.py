@@ -23,7 +23,7 @@ from .fusion import channels_last_stem, fuse_for_inference, inplace_batchnorm
 from .image_io import ImageError, to_rgb_uint8
 from .layer_ensemble import ENSEMBLE, ensemble_logits, matched_mean
 from .memory import keep_freed_memory
-from .mirror import mirrored_pair, second_estimate, to_left_view
+from .mirror import disagreement, mirrored_pair, second_estimate, to_left_view
 from .model import INSTR, INSTROutput
 from .palette import instance_colors
 from .postprocess import Instances, default_min_area, instances_from_logits
@@ -119,6 +119,7 @@ class Predictor:
         self._size_reads: list[torch.Tensor] = []  # the extra inputs' default reads, at the main resolution
         self._sizes_read: torch.Tensor | None = None
         self._mirror_disparity: torch.Tensor | None = None  # the mirrored pass's, at the left pixels' matches
+        self._main_disparity: torch.Tensor | None = None  # the main pass's alone, when the mirrored one ran
         self.latency_ms = 0.0
         if self.precision == "bf16":
             self.model = self.model.to(memory_format=torch.channels_last)
@@ -219,6 +220,7 @@ class Predictor:
             disparity = 0.5 * (disparity + mirror_disparity)
         self._out = INSTROutput(out.logits.float(), out.layers, disparity, [a.float() for a in out.attention])
         self._size_reads, self._sizes_read, self._mirror_disparity = reads, None, mirror_disparity
+        self._main_disparity = None if mirror_disparity is None else out.disparity.float()
         self._probs_cache = {}
         self._ensemble = None
         self.latency_ms = (time.perf_counter() - t0) * 1000
@@ -375,6 +377,20 @@ class Predictor:
             d = F.interpolate(d, size=(h, w), mode="bilinear", align_corners=False)
         return (d[0, 0] * self._disparity_scale()).numpy().astype(np.float32)
 
+    def disparity_disagreement(self) -> np.ndarray | None:
+        """(H, W) float32 |main pass - mirrored pass| disparity in pixels of this camera, a per-pixel
+        confidence like a left-right check (``mirror.disagreement``); NaN where a left pixel's match
+        lies outside the right view, so only one estimate exists. None without the mirrored pass."""
+        self._require()
+        if self._main_disparity is None or self._mirror_disparity is None:
+            return None
+        h, w = self.camera.height, self.camera.width
+        main, second = (d if d.shape[-2:] == (h, w) else F.interpolate(d, size=(h, w), mode="bilinear",
+                                                                        align_corners=False)
+                        for d in (self._main_disparity, self._mirror_disparity))
+        scale = self._disparity_scale()
+        return disagreement(main[0, 0] * scale, second[0, 0] * scale).numpy().astype(np.float32)
+
     def _disparity_scale(self) -> float:
         """Network disparity units -> pixels of this camera at its width. The adapted network
         regresses the training camera's disparity for the depth it sees (depth = f_t*b_t / d_net):
@@ -407,14 +423,22 @@ class Predictor:
         return a[head].numpy()
 
     def point_cloud(self, colors: str = "rgb", max_depth: float | None = None, stride: int = 1,
-                    score_threshold: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+                    score_threshold: float = 0.5, max_disagreement: float | None = None
+                    ) -> tuple[np.ndarray, np.ndarray]:
         """(N, 3) float32 points (left camera frame, metres) and (N, 3) uint8 colours, from the
-        predicted disparity. colors: "rgb" (left image) or "instances"."""
+        predicted disparity. colors: "rgb" (left image) or "instances". max_disagreement (px): keep
+        only the points whose two views' estimates agree that well (``disparity_disagreement``;
+        ValueError without the mirrored pass)."""
         depth = self.depth()
         mask = np.zeros_like(depth, dtype=bool)
         mask[::stride, ::stride] = True
         if max_depth is not None:
             mask &= depth <= max_depth
+        if max_disagreement is not None:
+            dis = self.disparity_disagreement()
+            if dis is None:
+                raise ValueError("max_disagreement needs the mirrored pass (mirror=True)")
+            mask &= dis <= max_disagreement  # NaN (one estimate only) is dropped too
         points, pix = self.camera.backproject(depth, mask)
         if colors == "instances":
             inst = self.instances(score_threshold).instances

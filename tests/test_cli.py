@@ -46,6 +46,16 @@ def test_predict_writes_all_outputs(pair_files, lite_checkpoint, tmp_path):
     assert np.load(tmp_path / "left_disparity.npy").shape == (480, 640)
     assert cv2.imread(str(tmp_path / "left_disparity.png")).shape == (480, 640, 3)
     assert (tmp_path / "left_points.ply").stat().st_size > 1000
+    assert not (tmp_path / "left_disagreement.npy").exists()  # these weights do not read the mirrored pair
+    # with it: the two passes' disagreement, and a point cloud of the pixels they agree on
+    res = run("predict", d / "left.png", d / "right.png", "--weights", lite_checkpoint, "--mirror",
+              "--max-disagreement", "2", "--out", tmp_path / "m")
+    assert res.returncode == 0, res.stderr
+    dis = np.load(tmp_path / "m" / "left_disagreement.npy")
+    assert dis.shape == (480, 640) and np.isnan(dis[:, 0]).all()
+    res = run("predict", d / "left.png", d / "right.png", "--weights", lite_checkpoint, "--max-disagreement", "2",
+              "--out", tmp_path / "n")
+    assert res.returncode == 2 and "--max-disagreement needs the mirrored pass" in res.stderr
     # 16-bit grayscale inputs are converted, not rejected
     assert run("predict", d / "gray16.png", d / "gray16r.png", "--weights", lite_checkpoint, "--out",
                tmp_path / "g").returncode == 0

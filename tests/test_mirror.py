@@ -6,10 +6,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch
 
 from instr.layer_ensemble import ENSEMBLE, match_queries, matched_mean
-from instr.mirror import mirrored_pair, second_estimate, to_left_view
+from instr.mirror import disagreement, mirrored_pair, second_estimate, to_left_view
 from instr.predictor import Predictor
 from instr.stios import StiosDataset
 
@@ -118,3 +119,37 @@ def test_on_the_shipped_weights_the_mirrored_read_finds_the_same_objects():
 
     good, unwarped = ious(warped), ious(mirrored.flip(-1))
     assert np.median(good) > 0.75 and np.mean(good) > np.mean(unwarped) + 0.4, (good, unwarped)
+
+
+def test_disagreement_is_the_gap_between_the_estimates_and_nan_where_only_one_exists():
+    main = torch.full((3, 8), 2.5)
+    second = main + torch.linspace(-1, 1, 8)
+    out = disagreement(main, second)
+    assert torch.isnan(out[:, :3]).all()  # x - 2.5 < 0 for x <= 2: the match lies left of the right view
+    assert torch.allclose(out[:, 3:], (main - second).abs()[:, 3:])
+
+
+def test_on_the_shipped_weights_disagreement_marks_the_wrong_disparities():
+    """On every demo frame with gt depth, pixels whose two views disagree by more than 4 px are
+    off by far more than those that agree within 1 px; the point cloud can drop them."""
+    p = Predictor.load("lite", extra_sizes=[])
+    assert p.mirror
+    for sensor in ("rc_visard", "zed"):
+        ds = StiosDataset(DEMO, sensor)
+        for ref in ds.frames:
+            fr = ds.load(ref)
+            p.set_stereo_pair(fr.left, fr.right, fr.camera)
+            dis = p.disparity_disagreement()
+            assert dis.shape == fr.left.shape[:2] and np.isnan(dis[:, 0]).all()
+            assert 0.02 < np.isnan(dis).mean() < 0.3  # the left band only the left view sees
+            err = np.abs(p.disparity() - fr.camera.depth_to_disparity(fr.depth))
+            agree, apart = dis <= 1, dis > 4
+            assert agree.mean() > 0.05 and apart.mean() > 0.02
+            assert err[apart].mean() > 1.5 * err[agree].mean(), ref.key
+            pts, cols = p.point_cloud(max_disagreement=2.0)
+            assert len(pts) == len(cols) == int(((dis <= 2) & (p.depth() > 0)).sum())
+    single = Predictor.load("lite", extra_sizes=[], mirror=False)
+    single.set_stereo_pair(fr.left, fr.right, fr.camera)
+    assert single.disparity_disagreement() is None
+    with pytest.raises(ValueError, match="mirrored pass"):
+        single.point_cloud(max_disagreement=2.0)

@@ -1,0 +1,69 @@
+"""The 3-D view's disagreement filter as a user sees it: with the shipped weights (which read the
+mirrored pair) the cloud on screen loses the points whose two views disagree, the left band only
+the left camera sees first of all, and gets them back at 0."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from app.inference import ModelService
+from app.main import build_server
+from app.state import AppContext
+from instr.predictor import Predictor
+from instr.stios import StiosDataset
+
+from .pixels import dismiss_notifications, steady_screenshot
+from .test_app import free_port, prediction_drawn, wait_for
+
+DEMO = Path(__file__).resolve().parent.parent / "assets" / "demo"
+VIEWPORT = {"width": 1400, "height": 860}
+
+
+@pytest.fixture(scope="module")
+def shipped_app():
+    ctx = AppContext(ModelService(Predictor.load("lite")), {"demo": StiosDataset(DEMO)})
+    port = free_port()
+    server, tabs = build_server(ctx, "127.0.0.1", port)
+    yield tabs, f"http://127.0.0.1:{port}"
+    server.stop()
+
+
+def cloud_pixels(shot: np.ndarray) -> np.ndarray:
+    """(H, W) bool: scene pixels that are not the white background, left of the control panel and
+    clear of the axes gizmo (bottom left)."""
+    mask = shot[..., :3].min(-1) < 235
+    mask[:, 1050:] = False
+    mask[-80:, :80] = False
+    return mask
+
+
+def test_the_disagreement_slider_hides_the_points_the_views_disagree_on(shipped_app, browser):
+    tabs, url = shipped_app
+    page = browser.new_page(viewport=VIEWPORT)
+    before = set(tabs)
+    page.goto(url)
+    ui = wait_for(lambda: next((tabs[k] for k in tabs if k not in before), None), what="a new tab")
+    wait_for(lambda: prediction_drawn(ui), what="prediction")
+    b = ui.state.bundle
+    assert b.network.mirror and b.disagreement is not None
+    page.get_by_text("3D", exact=True).first.click()
+    page.get_by_role("button", name="3D").click()
+    wait_for(lambda: ui.settings_mode == "3D", what="3-D view")
+    dismiss_notifications(page)
+    full = cloud_pixels(steady_screenshot(page))
+    ui.max_disagreement.value = 1.0
+    filtered = cloud_pixels(steady_screenshot(page))
+    ui.max_disagreement.value = 0.0
+    again = cloud_pixels(steady_screenshot(page))
+    page.close()
+    kept = float(((b.disagreement <= 1.0) & (b.depth > 0)).mean())
+    assert kept < 0.8
+    assert filtered.sum() < 0.9 * full.sum()
+    assert abs(int(again.sum()) - int(full.sum())) < 0.01 * full.sum()
+    # the left band (NaN: only the left camera sees it) goes first: the cloud's left edge moves right
+    rows = slice(300, 560)
+    left_edge = lambda m: np.median([np.argmax(r) for r in m[rows] if r.any()])  # noqa: E731
+    assert left_edge(filtered) > left_edge(full) + 10
