@@ -6,6 +6,8 @@
     world/camera/gt              rr.SegmentationImage of the ground truth
     world/camera/errors          rr.SegmentationImage: 1 = false positive, 2 = false negative
     world/camera/depth           rr.DepthImage (uint16 millimetres, meter = 1000)
+    world/camera/disagreement    rr.Image: the main and mirrored passes' disparity disagreement, 0-8 px
+                                 turbo-coloured, black where one view alone sees the pixel
     world/points                 rr.Points3D
     attention/layer_k            rr.Tensor (query, height, width)
     metrics/*                    rr.Scalars
@@ -24,10 +26,11 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from .camera import Camera
-from .palette import PALETTE
+from .palette import PALETTE, colorize
 from .stios import YCB_OBJECTS
 
 APP_ID = "instr"
+DISAGREEMENT_RANGE_PX = 8.0  # beyond about 8 px the disparity is wrong on most pixels (model card)
 
 
 def default_blueprint() -> rrb.Blueprint:
@@ -120,6 +123,12 @@ def log_depth(rec: rr.RecordingStream, depth: np.ndarray) -> None:
     rec.log("world/camera/depth", rr.DepthImage(mm, meter=1000.0))
 
 
+def log_disagreement(rec: rr.RecordingStream, disagreement: np.ndarray) -> None:
+    """(H, W) px, NaN where only one view sees the pixel (``Predictor.disparity_disagreement``):
+    a colour image, so that the 3-D view does not back-project it as it would a depth image."""
+    rec.log("world/camera/disagreement", rr.Image(colorize(disagreement, 0.0, DISAGREEMENT_RANGE_PX)))
+
+
 def log_points(rec: rr.RecordingStream, points: np.ndarray, colors: np.ndarray) -> None:
     rec.log("world/points", rr.Points3D(points.astype(np.float32), colors=colors.astype(np.uint8), radii=0.002))
 
@@ -149,6 +158,9 @@ def log_prediction(rec: rr.RecordingStream, predictor, prediction, frame: int = 
     log_stereo(rec, predictor.left_image, predictor.right_image)
     log_instances(rec, prediction.instances)
     log_depth(rec, prediction.depth)
+    disagreement = predictor.disparity_disagreement()
+    if disagreement is not None:
+        log_disagreement(rec, disagreement)
     pts, cols = points if points is not None else predictor.point_cloud(stride=2)
     log_points(rec, pts, cols)
     for k in range(predictor.num_layers):

@@ -36,12 +36,14 @@ def test_predict_recording(tmp_path, stereo_pair, lite_checkpoint):
     (tmp_path / "r.png").write_bytes(encode_png(right))
     rrd = tmp_path / "predict.rrd"
     res = subprocess.run([sys.executable, "-m", "instr.cli", "predict", tmp_path / "l.png", tmp_path / "r.png",
-                          "--weights", lite_checkpoint, "--out", tmp_path / "o", "--rerun", rrd, "--score-threshold", "0"],
+                          "--weights", lite_checkpoint, "--out", tmp_path / "o", "--rerun", rrd, "--score-threshold", "0",
+                          "--mirror"],
                          capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr
     ent = entities(rrd)
     for path in ("/world/camera", "/world/camera/left", "/world/camera/right", "/world/camera/instances",
-                 "/world/camera/depth", "/world/points", "/attention/layer_0", "/attention/layer_2", "/world"):
+                 "/world/camera/depth", "/world/camera/disagreement", "/world/points", "/attention/layer_0",
+                 "/attention/layer_2", "/world"):
         assert path in ent, path
     meter = column(ent["/world/camera/depth"], "DepthImage:meter")
     assert pa.array(meter).flatten().to_pylist() == [1000.0]  # uint16 millimetres
@@ -50,6 +52,10 @@ def test_predict_recording(tmp_path, stereo_pair, lite_checkpoint):
     tensor = column(ent["/attention/layer_0"], "Tensor:data").to_pylist()[0][0]
     # the token grid of lite's default 240x320 input: 8x10 tokens of 32 px
     assert tensor["names"] == ["query", "height", "width"] and tensor["shape"] == [15, 8, 10]
+    fmt = column(ent["/world/camera/disagreement"], "Image:format").to_pylist()[0][0]
+    assert fmt["width"] == 640 and fmt["height"] == 480
+    dis = np.array(column(ent["/world/camera/disagreement"], "Image:buffer").to_pylist()[0][0]).reshape(480, 640, 3)
+    assert (dis[:, 0] == 0).all() and dis.max() > 0  # black where only the left view sees the pixel
     seg = np.array(column(ent["/world/camera/instances"], "SegmentationImage:buffer").to_pylist()[0][0])
     assert seg.size == 480 * 640 and seg.max() <= 15
     ctx = column(ent["/world"], "AnnotationContext:context").to_pylist()[0][0]
