@@ -94,6 +94,8 @@ class Recorder:
             inst = b.instances(0.5)
             rerun_log.log_instances(rec, inst.instances)
             rerun_log.log_depth(rec, b.depth)
+            if b.disagreement is not None:
+                rerun_log.log_disagreement(rec, b.disagreement)
             grid = np.zeros(b.depth.shape, bool)
             step = max(2, int(np.sqrt(b.depth.size / 20_000)))  # about 20k points (the depth image has them all)
             grid[::step, ::step] = True
