@@ -13,9 +13,11 @@ from instr.presets import format_sizes
 from instr.sgbm import sgbm_disparity
 
 from . import compose
+from .download import archive_name, prediction_zip
+from .eval_panel import EvalPanel
 from .inference import NetworkInput
 from .scene_view import MEAN_OF_LAYERS, DisplaySettings, layer_label, layer_value, refresh, show_mode
-from .state import AppContext, ClientState, FrameInput, eval_key
+from .state import AppContext, ClientState, FrameInput
 
 
 def notify_error(client: viser.ClientHandle, title: str, exc: BaseException) -> None:
@@ -73,6 +75,10 @@ class TabUI:
             self.map_kind = gui.add_dropdown("Map", ["disparity", "depth"], initial_value="disparity")
             self.map_range = gui.add_vector2("Map range (0 0 = auto)", (0.0, 0.0), step=0.1)
             self.metrics = gui.add_markdown("")
+            download = gui.add_button("Download prediction (.zip)", icon=viser.Icon.DOWNLOAD,
+                                      hint="The instances shown (this threshold and layer, without the ones "
+                                           "switched off), masks, disparity, depth, point cloud and camera, "
+                                           "as instr predict writes them")
             self.instance_folder = gui.add_folder("Instances")
             self.toggles: list = []
 
@@ -102,12 +108,10 @@ class TabUI:
                      "(Camera tab).")
 
         with tabs.add_tab("Eval", viser.Icon.CHART_BAR):
-            run_eval = gui.add_button("Evaluate this sensor (STIOS protocol)")
-            self.worst = gui.add_dropdown("Frames, worst first", ["-"])
-            self.eval_info = gui.add_markdown("")
+            self.eval = EvalPanel(self)
 
         self.settings_mode = "2D"
-        self._wire(prev_next, up_left, up_right, up_cam, run_uploads, apply_cam, run_eval)
+        self._wire(prev_next, up_left, up_right, up_cam, run_uploads, apply_cam, download)
         self._fill_sensors()
 
     # --------------------------------------------------------------------------- settings
@@ -122,7 +126,7 @@ class TabUI:
             max_disagreement=self.max_disagreement.value)
 
     # ----------------------------------------------------------------------------- wiring
-    def _wire(self, prev_next, up_left, up_right, up_cam, run_uploads, apply_cam, run_eval) -> None:
+    def _wire(self, prev_next, up_left, up_right, up_cam, run_uploads, apply_cam, download) -> None:
         redraw = lambda _: self.redraw()  # noqa: E731
         for h in (self.opacity, self.threshold, self.errors, self.map_kind, self.map_range, self.layer, self.head,
                   self.query, self.point_size, self.cloud_colors, self.reference_cloud, self.max_depth,
@@ -203,13 +207,20 @@ class TabUI:
             fr = self.state.frame
             if fr is not None:
                 self.set_frame(FrameInput(fr.left, fr.right, fr.camera, fr.gt, fr.depth, fr.label, fr.key))
-            self._fill_worst()
+            self.eval.fill()
 
-        @run_eval.on_click
+        @download.on_click
         def _(_) -> None:
-            self.run_eval()
-
-        self.worst.on_update(lambda _: self._jump_to_worst())
+            b, fr, s = self.state.bundle, self.state.frame, self.settings()
+            if b is None or fr is None:
+                self.client.add_notification("Nothing to download", "no prediction yet", color="yellow")
+                return
+            try:
+                data = prediction_zip(b, s.score_threshold, s.layer, set(self.state.hidden))
+            except Exception as exc:  # a disk or encoder failure is reported, the server keeps running
+                notify_error(self.client, "Download failed", exc)
+                return
+            self.client.send_file_download(archive_name(fr.key or fr.label), data, save_immediately=True)
 
     # ------------------------------------------------------------------------- browsing
     def _ds(self):
@@ -226,7 +237,7 @@ class TabUI:
         self.surface.options = surfaces
         self.surface.value = surfaces[0]
         self._fill_frames()
-        self._fill_worst()
+        self.eval.fill()
 
     def _fill_frames(self) -> None:
         names = [f.name for f in self._ds().frames if f.sensor == self.sensor.value and f.surface == self.surface.value]
@@ -357,64 +368,3 @@ class TabUI:
     def input_size(self) -> NetworkInput:
         """What this tab runs the network on (the "Network input" choice)."""
         return self._inputs[self.net_size.value]
-
-    # ----------------------------------------------------------------------------- eval
-    def _eval_key(self) -> str:
-        return eval_key(self.dataset.value, self.sensor.value, self.input_size().label)
-
-    def run_eval(self) -> None:
-        from instr.evaluate import evaluate
-
-        ds, sensor, key = self._ds(), self.sensor.value, self._eval_key()
-        note = self.client.add_notification("Evaluating", key, loading=True, with_close_button=False)
-
-        size = self.input_size()
-
-        def job():
-            with self.ctx.service._lock:
-                self.ctx.service.use_input(size)
-                return evaluate(self.ctx.service.predictor, ds.root, sensor, with_sgbm=False, progress=False)
-
-        def done(f) -> None:
-            note.remove()
-            try:
-                res = f.result()
-            except Exception as exc:
-                notify_error(self.client, "Evaluation failed", exc)
-                return
-            self.ctx.eval_results[key] = res["per_frame"]
-            self._fill_worst()
-
-        self.ctx.service._pool.submit(job).add_done_callback(done)
-
-    def _fill_worst(self) -> None:
-        """The frame list and summary of this dataset/sensor's evaluation, or why there is none."""
-        rows = self.ctx.eval_results.get(self._eval_key())
-        if not rows:
-            self.worst.options = ["-"]
-            has_gt = any(f.gt is not None for f in self._ds().frames if f.sensor == self.sensor.value)
-            self.eval_info.content = (f"not evaluated yet: {self._eval_key()}" if has_gt else
-                                      f"{self._eval_key()} has no ground truth: nothing to evaluate")
-            return
-        n = len(rows)
-        lines = [f"{self._eval_key()}, {n} frames:",
-                 f"INSTR mIoU **{100 * sum(r['iou'] for r in rows) / n:.1f}**, F1 **{100 * sum(r['f1'] for r in rows) / n:.1f}**"]
-        base = [r for r in rows if "baseline_iou" in r]
-        if base:
-            bi = 100 * sum(r["baseline_iou"] for r in base) / len(base)
-            bf = 100 * sum(r["baseline_f1"] for r in base) / len(base)
-            lines.append(f"classical baseline (SGBM + table plane) mIoU **{bi:.1f}**, F1 **{bf:.1f}**")
-        self.eval_info.content = "  \n".join(lines)
-        rows = sorted(rows, key=lambda r: r["iou"])
-        self.worst.options = ["-"] + [f"{r['frame']}  IoU {100 * r['iou']:.1f}" for r in rows]
-
-    def _jump_to_worst(self) -> None:
-        if self.worst.value == "-":
-            return
-        sensor, surface, name = self.worst.value.split()[0].split("/")
-        if self.sensor.value != sensor:
-            self.sensor.value = sensor
-        if self.surface.value != surface:
-            self.surface.value = surface
-        if self.frame.value != name:
-            self.frame.value = name

@@ -279,13 +279,13 @@ def test_network_input_choice_reruns_the_frame_and_keys_its_evaluation(app_serve
     assert list(ui.net_size.options) == ["240x320", "192x256", "288x384"] and ui.net_size.value == "240x320"
     assert ui.state.bundle.logits.shape[-2:] == (240, 320)
     ctx.eval_results[eval_key("demo", "rc_visard", "240x320")] = [{"frame": "rc_visard/demo/00", "iou": 0.5, "f1": 0.6}]
-    ui._fill_worst()
-    assert "at 240x320, 1 frames" in ui.eval_info.content
+    ui.eval.fill()
+    assert "at 240x320, 1 frames" in ui.eval.info.content
     ui.net_size.value = "192x256"
     wait_for(lambda: prediction_drawn(ui) and ui.state.bundle.logits.shape[-2:] == (192, 256), what="the re-run")
     page.get_by_text("Display", exact=True).first.click()
     page.get_by_text("ms at 192x256").wait_for(timeout=10000)  # what the user reads
-    assert ui.eval_info.content == "not evaluated yet: demo/rc_visard at 192x256"
+    assert ui.eval.info.content == "not evaluated yet: demo/rc_visard at 192x256"
     other, ui2 = open_tab(browser, tabs, url)  # another tab keeps the default
     assert ui2.state.bundle.logits.shape[-2:] == (240, 320)
     for pg in (page, other):
@@ -323,11 +323,11 @@ def test_panels_titles_legend_metrics_and_eval_follow_the_settings(app_server, b
     # an evaluation result belongs to its dataset/sensor; a sensor without gt says so
     ctx.eval_results[eval_key("demo", "rc_visard", ui.input_size().label)] = [{"frame": "rc_visard/demo/00", "iou": 0.5,
                                                                         "f1": 0.6}]
-    ui._fill_worst()
-    assert "mIoU **50.0**" in ui.eval_info.content
+    ui.eval.fill()
+    assert "mIoU **50.0**" in ui.eval.info.content
     ui.sensor.value = "middlebury"
-    wait_for(lambda: "has no ground truth" in ui.eval_info.content, what="stale eval cleared")
-    assert ui.worst.options == ("-",) or list(ui.worst.options) == ["-"]
+    wait_for(lambda: "has no ground truth" in ui.eval.info.content, what="stale eval cleared")
+    assert ui.eval.worst.options == ("-",) or list(ui.eval.worst.options) == ["-"]
     # a broken camera YAML names the file, the line and what is expected
     from instr.camera import Camera, CameraError
 
