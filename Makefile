@@ -137,4 +137,4 @@ eval: setup
 		|| exit 2; done; done
 	for s in rc_visard zed; do $(VENV)/bin/instr eval --data assets/demo --sensor $$s $(EVAL_ARGS) \
 		--json $(CACHE)/eval/$(TAG)_demo_$$s.json > $(CACHE)/eval/$(TAG)_demo_$$s.txt || exit 2; done
-	tail -n 8 $(CACHE)/eval/$(TAG)_*.txt
+	tail -n 9 $(CACHE)/eval/$(TAG)_*.txt

@@ -20,6 +20,7 @@ from .presets import format_size, read_phrase
 from .sgbm import sgbm_disparity
 from .stios import StiosDataset, StiosError
 
+AGREE_PX = 2.0  # the object EPE is also given where the main and mirrored passes agree this well
 PROTOCOL_SIZE = (480, 640)  # the published script compares 480x640 predictions with 480x640 gt
 
 
@@ -56,6 +57,12 @@ def evaluate(predictor: Predictor, root: str | Path, sensor: str, with_sgbm: boo
             gt_disp = fr.camera.depth_to_disparity(fr.depth)
             objects = fr.gt > 0
             rec.update({f"disp_{k}": v for k, v in disparity_errors(predictor.disparity(), gt_disp, objects).items()})
+            agree = predictor.disparity_disagreement()
+            if agree is not None:  # like SGBM's figure: only where the two views agree (its left-right check)
+                agree = agree <= AGREE_PX
+                rec.update({f"disp_agree_{k}": v for k, v in
+                            disparity_errors(predictor.disparity(), gt_disp, objects & agree).items()})
+                rec["disp_agree_coverage"] = float(agree[objects].mean()) if objects.any() else float("nan")
             flat = table_flatness(predictor.depth(), fr.depth, fr.gt, fr.camera)
             rec.update(table_rms_m=flat["plane_rms_m"], table_rms_06_m=flat["plane_rms_06_m"], table_depth_m=flat["depth_m"])
             if with_sgbm:
@@ -118,6 +125,9 @@ def summarize(per_frame: list[dict], sensor: str) -> dict:
         "disparity": {"instr_epe": _mean(per_frame, "disp_epe"), "instr_bad3": 100 * _mean(per_frame, "disp_bad3"),
                       "sgbm_epe": _mean(per_frame, "sgbm_epe"), "sgbm_bad3": 100 * _mean(per_frame, "sgbm_bad3"),
                       "sgbm_coverage": 100 * _mean(per_frame, "sgbm_coverage"),
+                      "instr_agree_epe": _mean(per_frame, "disp_agree_epe"),
+                      "instr_agree_bad3": 100 * _mean(per_frame, "disp_agree_bad3"),
+                      "instr_agree_coverage": 100 * _mean(per_frame, "disp_agree_coverage"),
                       "instr_table_rms_mm": 1000 * _mean(per_frame, "table_rms_m"),
                       "sgbm_table_rms_mm": 1000 * _mean(per_frame, "sgbm_table_rms_m"),
                       "instr_table_rms_06_mm": 1000 * _mean(per_frame, "table_rms_06_m"),
@@ -156,6 +166,9 @@ def format_table(res: dict) -> str:
                  f"objects F>=75% {u['obj_f75']:.1f}")
     lines.append(f"disparity on objects: INSTR EPE {d['instr_epe']:.2f} px, >3px {d['instr_bad3']:.1f}%  |  "
                  f"SGBM EPE {d['sgbm_epe']:.2f} px, >3px {d['sgbm_bad3']:.1f}% (coverage {d['sgbm_coverage']:.0f}%)")
+    if np.isfinite(d.get("instr_agree_epe", float("nan"))):
+        lines.append(f"  INSTR where its two views agree within {AGREE_PX:g} px: EPE {d['instr_agree_epe']:.2f} px, "
+                     f">3px {d['instr_agree_bad3']:.1f}% (coverage {d['instr_agree_coverage']:.0f}%)")
     nan = float("nan")
     lines.append(f"table plane RMS: INSTR {d.get('instr_table_rms_mm', nan):.1f} mm, SGBM "
                  f"{d.get('sgbm_table_rms_mm', nan):.1f} mm (tables {d.get('table_depth_m', nan):.2f} m away); "

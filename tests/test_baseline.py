@@ -72,8 +72,15 @@ def test_eval_scores_the_baseline_beside_instr(small_set, lite_checkpoint):
     assert all("baseline_iou" in r and "iou" in r for r in res["per_frame"])
     assert base["miou"] == pytest.approx(100 * np.mean([r["baseline_iou"] for r in res["per_frame"]]))
     assert "base mIoU" in format_table(res)
-    assert evaluate(Predictor.load(lite_checkpoint), small_set, "rc_visard", progress=False,
-                    baseline=None)["baseline"] is None
+    assert np.isnan(res["disparity"]["instr_agree_epe"])  # no mirrored pass: no agreement figure
+    mirrored = evaluate(Predictor.load(lite_checkpoint, mirror=True), small_set, "rc_visard", progress=False,
+                        baseline=None)
+    assert mirrored["baseline"] is None
+    d = mirrored["disparity"]
+    assert 0 < d["instr_agree_coverage"] <= 100 and np.isfinite(d["instr_agree_epe"])
+    # the figure is the EPE over the object pixels whose two views agree within AGREE_PX
+    assert all(r["disp_agree_pixels"] <= r["disp_pixels"] for r in mirrored["per_frame"])
+    assert "where its two views agree within 2 px" in format_table(mirrored)
 
 
 def test_cli_eval_json_has_the_baseline(small_set, lite_checkpoint, tmp_path):
