@@ -74,9 +74,9 @@ def detail(tags: list[str], folder: Path) -> None:
             f"{_f(v['miou'])} / {_f(b['per_surface'][k]['miou'])} ({v['miou'] - b['per_surface'][k]['miou']:+.1f})"
             for k, v in surf.items() if k in b["per_surface"]))
     print("\nPer surface (INSTR / baseline mIoU, margin): " + "; ".join(margins) + ".\n")
-    print("| set | sensor | " + " | ".join(f"{t} EPE / >3 px" for t in tags) + " | OpenCV SGBM (coverage) | table RMS "
-          + " / ".join(tags) + " / SGBM mm | at 0.6 m, mm | table depth m |")
-    print("|---|---|" + "---|" * (len(tags) + 4))
+    print("| set | sensor | " + " | ".join(f"{t} EPE / >3 px" for t in tags) + " | where the views agree (coverage) "
+          "| OpenCV SGBM (coverage) | table RMS " + " / ".join(tags) + " / SGBM mm | at 0.6 m, mm | table depth m |")
+    print("|---|---|" + "---|" * (len(tags) + 5))
     for split, sensor in SETS:
         found = _results(tags, folder, split, sensor)
         if not found:
@@ -85,6 +85,8 @@ def detail(tags: list[str], folder: Path) -> None:
         d0 = ds[0]
         print(f"| {split.replace('domain2', 'domain 2')} | {sensor} | "
               + " | ".join(f"{_f(d['instr_epe'], 2)} / {_f(d['instr_bad3'], 0)}%" for d in ds)
+              + f" | {_f(d0.get('instr_agree_epe'), 2)} / {_f(d0.get('instr_agree_bad3'), 0)}% "
+              f"({_f(d0.get('instr_agree_coverage'), 0)}%)"
               + f" | {_f(d0['sgbm_epe'], 2)} / {_f(d0['sgbm_bad3'], 0)}% ({_f(d0['sgbm_coverage'], 0)}%) | "
               + " / ".join(_f(d["instr_table_rms_mm"], 0) for d in ds) + f" / {_f(d0['sgbm_table_rms_mm'], 0)} | "
               + " / ".join(_f(d.get("instr_table_rms_06_mm"), 1) for d in ds)
