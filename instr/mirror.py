@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from torch import Tensor
 
 from .disparity import warp_right
@@ -79,3 +80,27 @@ def disagreement(disparity_px: Tensor, second_px: Tensor) -> Tensor:
     inside = torch.arange(disparity_px.shape[-1], dtype=disparity_px.dtype, device=disparity_px.device) \
         - disparity_px >= 0
     return torch.where(inside, (disparity_px - second_px).abs(), torch.full_like(disparity_px, float("nan")))
+
+
+def _resized(d: Tensor, size: tuple[int, int]) -> Tensor:
+    return d if d.shape[-2:] == size else F.interpolate(d, size=size, mode="bilinear", align_corners=False)
+
+
+def read_back(read: Tensor, mirrored_disparity: Tensor, disparity: Tensor, px_per_unit: float
+              ) -> tuple[Tensor, Tensor]:
+    """The mirrored pass's masks and disparity brought to the left view.
+
+    read: (Q, h, w) its mask read; mirrored_disparity, disparity: (1, 1, h', w') its and the main
+    pass's disparity, in the same units; px_per_unit: pixels per unit at a map one pixel wide (the
+    camera's px per unit / its width). Returns the read warped with the two views' mean disparity
+    (``to_left_view``) and the ``second_estimate``."""
+    second = second_estimate(mirrored_disparity, disparity, px_per_unit * disparity.shape[-1])
+    fused = _resized(0.5 * (disparity + second), tuple(read.shape[-2:]))
+    return to_left_view(read, fused[0, 0] * px_per_unit * read.shape[-1]), second
+
+
+def disagreement_at(disparity: Tensor, second: Tensor, size: tuple[int, int], px_per_unit: float) -> Tensor:
+    """``disagreement`` of (1, 1, h, w) main and second estimates brought to ``size`` (bilinear),
+    px_per_unit converting their units to pixels there. Returns (H, W)."""
+    main, other = (_resized(d, size)[0, 0] * px_per_unit for d in (disparity, second))
+    return disagreement(main, other)

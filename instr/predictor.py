@@ -23,7 +23,7 @@ from .fusion import channels_last_stem, fuse_for_inference, inplace_batchnorm
 from .image_io import ImageError, to_rgb_uint8
 from .layer_ensemble import ENSEMBLE, ensemble_logits, matched_mean
 from .memory import keep_freed_memory
-from .mirror import disagreement, mirrored_pair, second_estimate, to_left_view
+from .mirror import disagreement_at, mirrored_pair, read_back
 from .model import INSTR, INSTROutput
 from .palette import instance_colors
 from .postprocess import Instances, default_min_area, instances_from_logits
@@ -245,17 +245,11 @@ class Predictor:
 
     def _mirrored_read(self, main: tuple[int, int], disparity: torch.Tensor,
                        mirrored: INSTROutput) -> tuple[torch.Tensor, torch.Tensor]:
-        """The mirrored pair's pass, brought to the left view: (Q, h, w) its default read, warped
-        with the two views' mean disparity, and its right-view disparity where each left pixel
-        matches (x - d(x)), like ``disparity`` (the main pass's own where that match lies outside the
-        right view).
-
-        disparity: (1, 1, h', w') the main pass's, in network units."""
+        """The mirrored pair's pass, brought to the left view (``mirror.read_back``): (Q, h, w) its
+        default read and its right-view disparity at each left pixel's match. disparity: (1, 1, h',
+        w') the main pass's, in network units."""
         to_px = self._disparity_scale() / self.camera.width  # network units -> pixels per unit of map width
-        second = second_estimate(mirrored.disparity.float(), disparity, to_px * disparity.shape[-1])
-        fused = 0.5 * (disparity + second)
-        d = fused if fused.shape[-2:] == main else F.interpolate(fused, size=main, mode="bilinear", align_corners=False)
-        return to_left_view(self._read(mirrored, main), d[0, 0] * to_px * main[1]), second
+        return read_back(self._read(mirrored, main), mirrored.disparity.float(), disparity, to_px)
 
     # ---------------------------------------------------------------------------------- output
     @property
@@ -384,12 +378,9 @@ class Predictor:
         self._require()
         if self._main_disparity is None or self._mirror_disparity is None:
             return None
-        h, w = self.camera.height, self.camera.width
-        main, second = (d if d.shape[-2:] == (h, w) else F.interpolate(d, size=(h, w), mode="bilinear",
-                                                                        align_corners=False)
-                        for d in (self._main_disparity, self._mirror_disparity))
-        scale = self._disparity_scale()
-        return disagreement(main[0, 0] * scale, second[0, 0] * scale).numpy().astype(np.float32)
+        size = (self.camera.height, self.camera.width)
+        dis = disagreement_at(self._main_disparity, self._mirror_disparity, size, self._disparity_scale())
+        return dis.numpy().astype(np.float32)
 
     def _disparity_scale(self) -> float:
         """Network disparity units -> pixels of this camera at its width. The adapted network
