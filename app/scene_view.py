@@ -237,7 +237,7 @@ def show_mode(client: viser.ClientHandle, mode: str, shape: tuple[int, int]) -> 
     if mode == "2D":
         aim_camera(client, lambda: fit_camera(client, layout_bounds(shape)), FOV_2D)
     else:
-        aim_camera(client, lambda: ((0.0, 0.15, 0.35), (0.0, 0.0, -0.8)), FOV_3D)
+        aim_camera(client, lambda: ((0.0, 0.3, 0.35), (0.0, 0.0, -0.8)), FOV_3D)
 
 
 def refresh(client: viser.ClientHandle, state: ClientState, s: DisplaySettings) -> dict[str, np.ndarray]:
