@@ -4,7 +4,8 @@ The zip holds exactly what ``instr predict`` writes for one pair (``instr.export
 instance PNG, masks + scores, disparity, depth, point cloud, and with the mirrored pass the two
 views' disagreement), plus the camera as YAML, so a download and a command-line run read the same
 way. The instances are the ones shown: the current score threshold and decoder layer, without the
-ones the user switched off, renumbered 1..K in score order.
+ones the user switched off, renumbered 1..K in score order; the point cloud leaves out what the 3-D
+view's disagreement filter hides.
 """
 
 from __future__ import annotations
@@ -40,12 +41,17 @@ def archive_name(label: str) -> str:
 
 
 def prediction_zip(bundle: PredictionBundle, score_threshold: float, layer: int | str | None,
-                   hidden: set[int], stem: str = "left") -> bytes:
-    """The zip's bytes: ``write_prediction``'s files for the shown instances, and camera.yaml."""
+                   hidden: set[int], max_disagreement: float = 0.0, stem: str = "left") -> bytes:
+    """The zip's bytes: ``write_prediction``'s files for the shown instances, and camera.yaml.
+    max_disagreement > 0 (px) leaves the points whose two views disagree more out of the PLY, as
+    the 3-D view hides them (and ``instr predict --max-disagreement``)."""
     inst = shown_instances(bundle.instances(score_threshold, layer, with_masks=True), hidden)
     pred = Prediction(inst.instances, inst.masks, inst.scores, inst.query_ids, bundle.disparity, bundle.depth,
                       bundle.camera, bundle.latency_ms)
-    points, pix = bundle.camera.backproject(bundle.depth)
+    keep = None
+    if max_disagreement > 0 and bundle.disagreement is not None:
+        keep = bundle.disagreement <= max_disagreement  # NaN (one view only) is left out too
+    points, pix = bundle.camera.backproject(bundle.depth, keep)
     colors = bundle.left[pix[:, 0], pix[:, 1]]
     buf = io.BytesIO()
     with tempfile.TemporaryDirectory() as tmp:

@@ -77,8 +77,9 @@ class TabUI:
             self.metrics = gui.add_markdown("")
             download = gui.add_button("Download prediction (.zip)", icon=viser.Icon.DOWNLOAD,
                                       hint="The instances shown (this threshold and layer, without the ones "
-                                           "switched off), masks, disparity, depth, point cloud and camera, "
-                                           "as instr predict writes them")
+                                           "switched off), masks, disparity, depth, point cloud (without the "
+                                           "points the 3D tab's disagreement filter hides) and camera, as "
+                                           "instr predict writes them")
             self.instance_folder = gui.add_folder("Instances")
             self.toggles: list = []
 
@@ -216,7 +217,7 @@ class TabUI:
                 self.client.add_notification("Nothing to download", "no prediction yet", color="yellow")
                 return
             try:
-                data = prediction_zip(b, s.score_threshold, s.layer, set(self.state.hidden))
+                data = prediction_zip(b, s.score_threshold, s.layer, set(self.state.hidden), s.max_disagreement)
             except Exception as exc:  # a disk or encoder failure is reported, the server keeps running
                 notify_error(self.client, "Download failed", exc)
                 return

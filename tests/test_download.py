@@ -35,6 +35,7 @@ def test_the_download_button_saves_what_the_tab_shows(shipped_app, browser, tmp_
     inst = b.instances(0.5, None)
     assert len(inst.query_ids) >= 4  # the demo frame's objects
     hidden = int(inst.query_ids[0])
+    ui.max_disagreement.value = 2.0  # the 3-D view's filter: the PLY leaves those points out too
     page.get_by_text("Display", exact=True).first.click()
     page.get_by_text(f"#1 q{hidden} score").click()  # switch the best instance off, as a user would
     wait_for(lambda: ui.state.hidden == {hidden}, timeout=10, what="the instance switched off")
@@ -52,6 +53,10 @@ def test_the_download_button_saves_what_the_tab_shows(shipped_app, browser, tmp_
         masks = np.load(io.BytesIO(zf.read("left_masks.npz")))
         disparity = np.load(io.BytesIO(zf.read("left_disparity.npy")))
         camera = Camera.from_yaml_text(zf.read("camera.yaml"))
+        ply = zf.read("left_points.ply")
+    header = ply[:ply.index(b"end_header")].decode()
+    vertices = int(next(ln.split()[-1] for ln in header.splitlines() if ln.startswith("element vertex")))
+    assert vertices == int(((b.disagreement <= 2.0) & (b.depth > 0)).sum()) < b.depth.size
     expected = shown_instances(b.instances(0.5, None, with_masks=True), {hidden})
     assert np.array_equal(png, expected.instances) and png.max() == len(inst.query_ids) - 1
     assert hidden not in masks["query_ids"].tolist() and len(masks["scores"]) == len(inst.query_ids) - 1
