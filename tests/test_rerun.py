@@ -76,6 +76,30 @@ def test_annotator_edits_recorded(tmp_path):
     assert rec.error is None
 
 
+def test_app_session_logs_each_artifact_of_a_tab_prediction(tmp_path, stereo_pair, lite_checkpoint):
+    """The app's recorder (a background thread) writes what a tab's prediction shows, the mirrored
+    pass's disagreement included, and closes the file readable."""
+    from types import SimpleNamespace
+
+    from app.inference import ModelService
+    from app.recording import Recorder
+    from instr.camera import Camera
+    from instr.predictor import Predictor
+
+    left, right = stereo_pair
+    cam = Camera.preset("rc_visard", 640, 480)
+    bundle = ModelService(Predictor.load(lite_checkpoint, mirror=True)).predict(left, right, cam)
+    assert bundle.disagreement is not None
+    rec = Recorder(tmp_path / "session.rrd")
+    rec.log_bundle(SimpleNamespace(bundle=bundle, frame=SimpleNamespace(gt=None)))
+    rec.close(timeout=60)
+    assert rec.error is None
+    ent = entities(tmp_path / "session.rrd")
+    for path in ("/world/camera", "/world/camera/left", "/world/camera/instances", "/world/camera/depth",
+                 "/world/camera/disagreement", "/world/points", "/attention/layer_0"):
+        assert path in ent, (path, sorted(ent))
+
+
 def test_recording_failure_is_reported_not_fatal(tmp_path):
     from app.recording import Recorder
 

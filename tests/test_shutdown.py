@@ -15,7 +15,6 @@ from annotator.session import FrameSession
 from app.main import DEMO
 
 from .test_app import ARGS, CHROMIUM, free_port, wait_for
-from .test_rerun import entities
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
@@ -30,7 +29,7 @@ def test_signal_with_tabs_open_exits_cleanly(tmp_path, lite_checkpoint, sig, mod
     shutil.copytree(DEMO / "rc_visard", root / "rc_visard")
     port = free_port()
     cmd = [sys.executable, "-m", "app.main", "--port", str(port), "--weights", str(lite_checkpoint),
-           "--sessions", str(tmp_path / "sessions")] + (["--annotate", str(root)] if mode == "annotate" else ["--mirror"])
+           "--sessions", str(tmp_path / "sessions")] + (["--annotate", str(root)] if mode == "annotate" else [])
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         wait_for(lambda: "INSTR app on" in (proc.stdout.readline() or ""), timeout=120, what="server start")
@@ -51,9 +50,6 @@ def test_signal_with_tabs_open_exits_cleanly(tmp_path, lite_checkpoint, sig, mod
     rrds = list((tmp_path / "sessions").glob("*.rrd"))
     assert len(rrds) == 1
     rr.chunk.RrdReader(str(rrds[0])).store()  # raises "Legacy RRD without footer" for an unclosed file
-    if mode == "app":  # the session holds what the tabs showed, the mirrored pass's disagreement included
-        ent = entities(rrds[0])
-        assert "/world/camera/depth" in ent and "/world/camera/disagreement" in ent, sorted(ent)
     if mode == "annotate":
         t0 = time.time()
         FrameSession(root / "rc_visard" / "demo", "00", (480, 640)).close()  # the lock is free at once
