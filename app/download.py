@@ -48,10 +48,7 @@ def prediction_zip(bundle: PredictionBundle, score_threshold: float, layer: int 
     inst = shown_instances(bundle.instances(score_threshold, layer, with_masks=True), hidden)
     pred = Prediction(inst.instances, inst.masks, inst.scores, inst.query_ids, bundle.disparity, bundle.depth,
                       bundle.camera, bundle.latency_ms)
-    keep = None
-    if max_disagreement > 0 and bundle.disagreement is not None:
-        keep = bundle.disagreement <= max_disagreement  # NaN (one view only) is left out too
-    points, pix = bundle.camera.backproject(bundle.depth, keep)
+    points, pix = bundle.camera.backproject(bundle.depth, bundle.agreeing(max_disagreement))
     colors = bundle.left[pix[:, 0], pix[:, 1]]
     buf = io.BytesIO()
     with tempfile.TemporaryDirectory() as tmp:

@@ -73,6 +73,13 @@ class PredictionBundle:
     disagreement: np.ndarray | None = None
     _cache: dict = field(default_factory=dict, compare=False, repr=False)
 
+    def agreeing(self, max_disagreement: float) -> np.ndarray | None:
+        """(H, W) bool: the pixels whose two views' disparities agree within ``max_disagreement`` px
+        (those only one view sees are left out too); None when no filter applies (0, or no mirrored pass)."""
+        if max_disagreement <= 0 or self.disagreement is None:
+            return None
+        return self.disagreement <= max_disagreement
+
     def _layer(self, layer: int | str | None) -> int | str:
         if layer is None:
             layer = self.mask_layer if self.mask_read is None else self.mask_read

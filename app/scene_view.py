@@ -197,8 +197,9 @@ def show_cloud(client: viser.ClientHandle, state: ClientState, s: DisplaySetting
     stride = max(1, int(np.sqrt(fr.left.shape[0] * fr.left.shape[1] / 150_000)))
     mask = np.zeros(depth.shape, bool)
     mask[::stride, ::stride] = True
-    if s.max_disagreement > 0 and b.disagreement is not None:
-        mask &= b.disagreement <= s.max_disagreement  # NaN: only one view saw the point, hidden too
+    agreeing = b.agreeing(s.max_disagreement)
+    if agreeing is not None:
+        mask &= agreeing
     pts, pix = cam.backproject(depth, mask)
     if s.cloud_colors == "instances":
         inst = b.instances(s.score_threshold, s.layer)

@@ -56,14 +56,15 @@ def evaluate(predictor: Predictor, root: str | Path, sensor: str, with_sgbm: boo
         if fr.depth is not None:
             gt_disp = fr.camera.depth_to_disparity(fr.depth)
             objects = fr.gt > 0
-            rec.update({f"disp_{k}": v for k, v in disparity_errors(predictor.disparity(), gt_disp, objects).items()})
-            agree = predictor.disparity_disagreement()
-            if agree is not None:  # like SGBM's figure: only where the two views agree (its left-right check)
-                agree = agree <= AGREE_PX
-                rec.update({f"disp_agree_{k}": v for k, v in
-                            disparity_errors(predictor.disparity(), gt_disp, objects & agree).items()})
+            disp = predictor.disparity()
+            rec.update({f"disp_{k}": v for k, v in disparity_errors(disp, gt_disp, objects).items()})
+            disagreement = predictor.disparity_disagreement()
+            if disagreement is not None:  # like SGBM's figure: only where the two views agree (its left-right check)
+                agree = disagreement <= AGREE_PX
+                rec.update({f"disp_agree_{k}": v for k, v in disparity_errors(disp, gt_disp, objects & agree).items()})
                 rec["disp_agree_coverage"] = float(agree[objects].mean()) if objects.any() else float("nan")
-            flat = table_flatness(predictor.depth(), fr.depth, fr.gt, fr.camera)
+            # Predictor.depth() of the same disparity, without computing it again
+            flat = table_flatness(predictor.camera.disparity_to_depth(disp), fr.depth, fr.gt, fr.camera)
             rec.update(table_rms_m=flat["plane_rms_m"], table_rms_06_m=flat["plane_rms_06_m"], table_depth_m=flat["depth_m"])
             if with_sgbm:
                 sg = sgbm_disparity(fr.left, fr.right, max_disparity=int(min(fr.left.shape[1] // 2, 256)))

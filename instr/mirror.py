@@ -56,6 +56,12 @@ def to_left_view(mirrored: Tensor, disparity_px: Tensor) -> Tensor:
     return warp_right(right_view[None], disparity_px[None, None].to(right_view.dtype), padding="border")[0]
 
 
+def _has_match(disparity_px: Tensor) -> Tensor:
+    """(h, w) bool: the left pixel's match x - d(x) lies inside the right view (disparity in pixels)."""
+    return torch.arange(disparity_px.shape[-1], dtype=disparity_px.dtype, device=disparity_px.device) \
+        - disparity_px >= 0
+
+
 def second_estimate(mirrored_disparity: Tensor, disparity: Tensor, px_per_unit: float) -> Tensor:
     """The mirrored pass's disparity as a second estimate for each left pixel.
 
@@ -66,8 +72,7 @@ def second_estimate(mirrored_disparity: Tensor, disparity: Tensor, px_per_unit: 
     """
     px = disparity[0, 0] * px_per_unit
     right_view = to_left_view(mirrored_disparity[0], px)
-    inside = torch.arange(px.shape[-1], dtype=px.dtype, device=px.device) - px >= 0
-    return torch.where(inside, right_view, disparity[0])[None]
+    return torch.where(_has_match(px), right_view, disparity[0])[None]
 
 
 def disagreement(disparity_px: Tensor, second_px: Tensor) -> Tensor:
@@ -77,9 +82,8 @@ def disagreement(disparity_px: Tensor, second_px: Tensor) -> Tensor:
     disparity_px, second_px: (h, w) the main pass's disparity and ``second_estimate``'s, in pixels
     of this width. Returns (h, w), in those pixels.
     """
-    inside = torch.arange(disparity_px.shape[-1], dtype=disparity_px.dtype, device=disparity_px.device) \
-        - disparity_px >= 0
-    return torch.where(inside, (disparity_px - second_px).abs(), torch.full_like(disparity_px, float("nan")))
+    return torch.where(_has_match(disparity_px), (disparity_px - second_px).abs(),
+                       torch.full_like(disparity_px, float("nan")))
 
 
 def _resized(d: Tensor, size: tuple[int, int]) -> Tensor:
