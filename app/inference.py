@@ -5,7 +5,7 @@ from __future__ import annotations
 import hashlib
 import threading
 from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -24,20 +24,22 @@ MAX_SIDE = 4096  # larger uploads are refused with a notification
 @dataclass(frozen=True)
 class NetworkInput:
     """What a tab runs the network on: the main input size, then extra sizes whose masks are averaged
-    in (``Predictor.set_extra_sizes``), and whether the mirrored pair is too (``Predictor.set_mirror``)."""
+    in (``Predictor.set_extra_sizes``), whether the mirrored pair is too (``Predictor.set_mirror``),
+    and whether its disparity is then refined photometrically (``Predictor.set_refine``)."""
 
     sizes: tuple[tuple[int, int], ...]
     mirror: bool = False
+    refine: bool = False
 
     @classmethod
     def of(cls, predictor: Predictor) -> NetworkInput:
         """What ``predictor`` is set to run on."""
-        return cls((predictor.input_size, *predictor.extra_sizes), predictor.mirror)
+        return cls((predictor.input_size, *predictor.extra_sizes), predictor.mirror, predictor.refine is not None)
 
     @property
     def label(self) -> str:
-        """'240x320+192x256+mirrored': the form the app shows and keys evaluations by."""
-        return format_sizes(self.sizes) + ("+mirrored" if self.mirror else "")
+        """'240x320+192x256+mirrored+refined': the form the app shows and keys evaluations by."""
+        return format_sizes(self.sizes) + ("+mirrored" if self.mirror else "") + ("+refined" if self.refine else "")
 
 
 @dataclass(frozen=True)
@@ -191,9 +193,12 @@ class ModelService:
 
     @property
     def input_choices(self) -> list[NetworkInput]:
-        """Network inputs a tab may choose: the default first, then each single size alone."""
+        """Network inputs a tab may choose: the default first (then without its photometric
+        refinement, if it has one), then each single size alone."""
+        default = self.default_input
+        choices = [default, *([replace(default, refine=False)] if default.refine else [])]
         singles = [NetworkInput((s,)) for s in input_size_choices(self.predictor.config)]
-        return [self.default_input, *(c for c in singles if c != self.default_input)]
+        return [*choices, *(c for c in singles if c not in choices)]
 
     def predict(self, left: np.ndarray, right: np.ndarray, camera: Camera,
                 network: NetworkInput | None = None) -> PredictionBundle:
@@ -221,6 +226,7 @@ class ModelService:
         self.predictor.set_input_size(network.sizes[0])
         self.predictor.set_extra_sizes(list(network.sizes[1:]))
         self.predictor.set_mirror(network.mirror)
+        self.predictor.set_refine(network.refine)
 
     def shutdown(self) -> None:
         """No new work; a prediction that is running finishes on its own thread."""

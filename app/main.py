@@ -13,7 +13,7 @@ from pathlib import Path
 import viser
 
 from instr.checkpoint import CheckpointError
-from instr.cli import EXTRA_SIZES_HELP, INPUT_SIZE_HELP, MIRROR_HELP, size_arg, sizes_arg
+from instr.cli import EXTRA_SIZES_HELP, INPUT_SIZE_HELP, MIRROR_HELP, REFINE_HELP, size_arg, sizes_arg
 from instr.predictor import Predictor
 from instr.stios import StiosDataset, StiosError
 
@@ -95,6 +95,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--input-size", type=size_arg, metavar="HxW", help=INPUT_SIZE_HELP)
     ap.add_argument("--extra-sizes", type=sizes_arg, metavar="HxW,...", help=EXTRA_SIZES_HELP)
     ap.add_argument("--mirror", action=argparse.BooleanOptionalAction, default=None, help=MIRROR_HELP)
+    ap.add_argument("--refine", action=argparse.BooleanOptionalAction, default=None, help=REFINE_HELP)
     ap.add_argument("--eval-json", metavar="FILE", help="an `instr eval --json` result: frames listed worst first")
     ap.add_argument("--annotate", metavar="ROOT", help="open the annotator on a STIOS-layout folder")
     ap.add_argument("--rerun", metavar="FILE.rrd", help="record the session to this file")
@@ -106,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
         # BatchNorm folded for every preset: the fastest path that computes the same function (the
         # library default keeps paper fp32 bit-close to the published arithmetic for its parity test)
         predictor = Predictor.load(args.weights, precision=args.precision, fuse=True, input_size=args.input_size,
-                                   extra_sizes=args.extra_sizes, mirror=args.mirror)
+                                   extra_sizes=args.extra_sizes, mirror=args.mirror, refine=args.refine)
         datasets = {"demo": StiosDataset(DEMO)}
         if args.data:
             datasets[Path(args.data).name or "data"] = StiosDataset(args.data)
@@ -122,7 +123,8 @@ def main(argv: list[str] | None = None) -> int:
             res = json.loads(Path(args.eval_json).read_text())
             name = Path(args.data).name if args.data else "demo"
             main = tuple(res.get("input_size") or predictor.input_size)  # older results: the default
-            network = NetworkInput((main, *(tuple(s) for s in res.get("extra_sizes", []))), bool(res.get("mirror")))
+            network = NetworkInput((main, *(tuple(s) for s in res.get("extra_sizes", []))), bool(res.get("mirror")),
+                                   bool(res.get("refine")))
             ctx.eval_results[eval_key(name, res["sensor"], network.label)] = res["per_frame"]
         except (OSError, ValueError, KeyError) as exc:
             print(f"instr-app: error: cannot read {args.eval_json}: {exc}", file=sys.stderr)

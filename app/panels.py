@@ -9,6 +9,7 @@ import viser
 from instr.camera import CAMERA_PRESETS, Camera, CameraError
 from instr.correlation import max_disparity_for
 from instr.image_io import ImageError, decode_image
+from instr.photometric import RefineSettings
 from instr.presets import format_sizes
 from instr.sgbm import sgbm_disparity
 
@@ -23,6 +24,14 @@ from .state import AppContext, ClientState, FrameInput
 def notify_error(client: viser.ClientHandle, title: str, exc: BaseException) -> None:
     msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
     client.add_notification(title, msg, color="red", auto_close_seconds=8.0)
+
+
+def refine_note(refine: RefineSettings | None) -> str:
+    """What "+refined" in the Network input names, for weights that refine their disparity."""
+    if refine is None:
+        return ""
+    return (f"; +refined moves each pixel's disparity to the best-matching right-view patch within "
+            f"{refine.radius} px of the network's (instr/photometric.py, about 0.1 s)")
 
 
 class TabUI:
@@ -66,7 +75,7 @@ class TabUI:
                              "default" + (", 192x256 the fast choice" if "192x256" in sizes[1:] else "")
                              + ". With a + the network also runs at the other sizes (and, mirrored, on both "
                              "views flipped and swapped) and the masks are their matched mean (one more pass "
-                             "each).")
+                             "each)" + refine_note(ctx.service.predictor.refine) + ".")
 
         with tabs.add_tab("Display", viser.Icon.EYE):
             self.opacity = gui.add_slider("Mask opacity", 0.0, 1.0, 0.05, 0.5)

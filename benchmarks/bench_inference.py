@@ -39,17 +39,21 @@ CONFIGS = {
     "paper bf16": {"preset": "paper", "mode": "predictor", "precision": "bf16", "corr": "shift"},
     # lite as shipped: what its config reads (the layer mean at 240x320, averaged with the layer
     # means at the weights' extra_sizes and, when its config says mirror_read, of the mirrored pair:
-    # instr/layer_ensemble.py, instr/mirror.py); then the three inputs without the mirrored pass, one
-    # network input only, the last layer only, and the fast input it was trained at
+    # instr/layer_ensemble.py, instr/mirror.py; the disparity refined photometrically when it says
+    # photometric_refine: instr/photometric.py); then without the refinement, the three inputs
+    # without the mirrored pass, one network input only, the last layer only, and the fast input it
+    # was trained at (all of these unrefined)
     "lite fp32": {"preset": "lite", "mode": "predictor", "precision": "fp32"},
     "lite bf16": {"preset": "lite", "mode": "predictor", "precision": "bf16"},
-    "lite fp32, 3 inputs, not mirrored": {"preset": "lite", "mode": "predictor", "precision": "fp32", "mirror": False},
+    "lite fp32, not refined": {"preset": "lite", "mode": "predictor", "precision": "fp32", "refine": False},
+    "lite fp32, 3 inputs, not mirrored": {"preset": "lite", "mode": "predictor", "precision": "fp32", "mirror": False,
+                                          "refine": False},
     "lite fp32, 240x320 only": {"preset": "lite", "mode": "predictor", "precision": "fp32", "extra": [],
-                                "mirror": False},
+                                "mirror": False, "refine": False},
     "lite fp32, 240x320, last layer only": {"preset": "lite", "mode": "predictor", "precision": "fp32",
-                                            "extra": [], "mirror": False, "layer": -1},
+                                            "extra": [], "mirror": False, "layer": -1, "refine": False},
     "lite fp32 192x256 only (fast)": {"preset": "lite", "mode": "predictor", "precision": "fp32",
-                                      "size": (192, 256), "extra": [], "mirror": False},
+                                      "size": (192, 256), "extra": [], "mirror": False, "refine": False},
     "OpenCV SGBM 3-way": {"mode": "sgbm"},
 }
 
@@ -98,7 +102,8 @@ def make_predictor(cfg: dict, paper_weights: str | None, lite_weights: str | Non
         if lite_weights != "none" and Path(path).is_file():  # "none": the current preset, random weights
             model, config, _ = load_model(path)
     return Predictor(model, config, precision=precision, fuse=cfg.get("fuse"), input_size=cfg.get("size"),
-                     layer=cfg.get("layer"), extra_sizes=cfg.get("extra"), mirror=cfg.get("mirror"))
+                     layer=cfg.get("layer"), extra_sizes=cfg.get("extra"), mirror=cfg.get("mirror"),
+                     refine=cfg.get("refine"))
 
 
 def vm_hwm_mb() -> float:
@@ -126,7 +131,7 @@ def make_call(name: str, paper_weights: str | None, lite_weights: str | None):
     if cfg["mode"] == "published":
         from published_equivalent import published_forward
 
-        from instr.predictor import preprocess
+        from instr.preprocess import preprocess
 
         # a plain model: a Predictor's would carry our inference rewrites and allocator setting
         model = paper_model(paper_weights)

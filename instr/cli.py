@@ -62,6 +62,8 @@ EXTRA_SIZES_HELP = ("further network inputs whose masks are averaged with --inpu
                     "the shipped lite reads 192x256,288x384 besides 240x320)")
 MIRROR_HELP = ("also read the mirrored pair (both views flipped and swapped, one more network pass) into the "
                "masks, warped back with the disparity (default: the weights' own; the shipped lite does)")
+REFINE_HELP = ("move each pixel's disparity to the best-matching right-view patch within a few pixels of the "
+               "network's (instr/photometric.py; default: the weights' own; the shipped lite does)")
 INPUT_SIZE_HELP = ("network input HxW, multiples of 16 (default: the weights' own, 240x320 for lite; "
                    "192x256 is lite's fast choice; the paper preset only runs at 480x640)")
 
@@ -76,7 +78,8 @@ def cmd_predict(args: argparse.Namespace) -> int:
         raise ImageError(f"left is {left.shape[1]}x{left.shape[0]} but right is {right.shape[1]}x{right.shape[0]}")
     camera = camera_arg(args.camera, left.shape[1], left.shape[0])
     predictor = Predictor.load(args.weights, precision=args.precision, input_size=args.input_size,
-                               layer=args.layer, extra_sizes=args.extra_sizes, mirror=args.mirror)
+                               layer=args.layer, extra_sizes=args.extra_sizes, mirror=args.mirror,
+                               refine=args.refine)
     if args.max_disagreement is not None and not predictor.mirror:
         raise ValueError("--max-disagreement needs the mirrored pass: add --mirror (these weights do not read it)")
     predictor.set_stereo_pair(left, right, camera)
@@ -163,7 +166,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
     predictor = Predictor.load(args.weights, precision=args.precision, snap_edges=not args.no_snap,
                                input_size=args.input_size, layer=args.layer, extra_sizes=args.extra_sizes,
-                               mirror=args.mirror)
+                               mirror=args.mirror, refine=args.refine)
     from .baseline import PlaneBaseline
 
     res = evaluate(predictor, args.data, args.sensor, with_sgbm=not args.no_sgbm, limit=args.limit,
@@ -205,6 +208,10 @@ def cmd_export(args: argparse.Namespace) -> int:
         config = {**config, "extra_sizes": [list(sz) for sz in extra_sizes(config, args.extra_sizes)]}
     if args.mirror is not None:
         config = {**config, "mirror_read": args.mirror}
+    if args.refine is not None:
+        from .photometric import RefineSettings
+
+        config = {**config, "photometric_refine": RefineSettings().to_config() if args.refine else False}
     save_checkpoint(args.out, model, config, meta)
     from .presets import read_phrase
 
@@ -213,6 +220,8 @@ def cmd_export(args: argparse.Namespace) -> int:
         layer += ", also at " + ", ".join(f"{h}x{w}" for h, w in config["extra_sizes"])
     if config.get("mirror_read"):
         layer += ", also mirrored"
+    if config.get("photometric_refine"):
+        layer += ", disparity refined photometrically"
     print(f"wrote {args.out} ({meta['steps']} steps{', EMA weights' if ema is not None else ''}{layer})")
     return 0
 
@@ -232,6 +241,7 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--input-size", type=size_arg, metavar="HxW", help=INPUT_SIZE_HELP)
     pr.add_argument("--extra-sizes", type=sizes_arg, metavar="HxW,...", help=EXTRA_SIZES_HELP)
     pr.add_argument("--mirror", action=argparse.BooleanOptionalAction, default=None, help=MIRROR_HELP)
+    pr.add_argument("--refine", action=argparse.BooleanOptionalAction, default=None, help=REFINE_HELP)
     pr.add_argument("--layer", type=parse_layer, help=LAYER_HELP)
     pr.add_argument("--max-disagreement", type=float, metavar="PX",
                     help="leave out of the point cloud the pixels whose main and mirrored passes' disparities "
@@ -307,6 +317,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "matched to the mask layer (instr/layer_ensemble.py; benchmarks/tune_layer.py)")
     ex.add_argument("--mirror", action=argparse.BooleanOptionalAction, default=None,
                     help="store whether predictors also read the mirrored pair into their masks (instr/mirror.py)")
+    ex.add_argument("--refine", action=argparse.BooleanOptionalAction, default=None,
+                    help="store whether predictors refine the disparity photometrically, with the default settings "
+                         "(instr/photometric.py; benchmarks/tune_refine.py)")
     ex.set_defaults(func=cmd_export)
 
     ev = sub.add_parser("eval", help="STIOS protocol on a STIOS-layout folder")
@@ -322,6 +335,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--input-size", type=size_arg, metavar="HxW", help=INPUT_SIZE_HELP)
     ev.add_argument("--extra-sizes", type=sizes_arg, metavar="HxW,...", help=EXTRA_SIZES_HELP)
     ev.add_argument("--mirror", action=argparse.BooleanOptionalAction, default=None, help=MIRROR_HELP)
+    ev.add_argument("--refine", action=argparse.BooleanOptionalAction, default=None, help=REFINE_HELP)
     ev.add_argument("--layer", type=parse_layer, help=LAYER_HELP)
     ev.add_argument("--rerun", metavar="FILE.rrd")
     ev.set_defaults(func=cmd_eval)

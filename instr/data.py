@@ -12,7 +12,7 @@ from torch.utils.data import Dataset, IterableDataset, get_worker_info
 from .augment import augment_view
 from .camera import Camera
 from .correlation import TRAIN_BASELINE, TRAIN_FOCAL
-from .predictor import preprocess
+from .preprocess import preprocess
 from .stios import StiosDataset
 from .synth.generate import random_camera, render_frame
 

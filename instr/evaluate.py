@@ -77,7 +77,8 @@ def evaluate(predictor: Predictor, root: str | Path, sensor: str, with_sgbm: boo
             on_frame(rec)
     return {**summarize(per_frame, sensor), "input_size": list(predictor.input_size),
             "mask_layer": predictor.mask_layer, "mask_read": predictor.mask_read,
-            "extra_sizes": [list(sz) for sz in predictor.extra_sizes], "mirror": predictor.mirror}
+            "extra_sizes": [list(sz) for sz in predictor.extra_sizes], "mirror": predictor.mirror,
+            "refine": predictor.refine.to_config() if predictor.refine else None}
 
 
 def score_baseline(instances: np.ndarray, gt: np.ndarray) -> dict[str, float]:
@@ -181,5 +182,8 @@ def format_table(res: dict) -> str:
         layer = read_phrase(res.get("mask_read") == ENSEMBLE, res.get("mask_layer"))
         extra = "".join(f" + {format_size(sz)}" for sz in res.get("extra_sizes", []))
         extra += " + the mirrored pair" if res.get("mirror") else ""
-        lines.append(f"network input {format_size(res['input_size'])}{extra}{layer}")
+        refine = res.get("refine")
+        refine = (f"; disparity refined photometrically (radius {refine['radius']} px, window {refine['window']})"
+                  if refine else "")
+        lines.append(f"network input {format_size(res['input_size'])}{extra}{layer}{refine}")
     return "\n".join(lines)

@@ -14,7 +14,6 @@ from typing import Any
 import numpy as np
 import torch
 import torch.nn.functional as F
-from PIL import Image
 
 from .camera import Camera
 from .correlation import TRAIN_BASELINE, TRAIN_FOCAL
@@ -23,29 +22,18 @@ from .fusion import channels_last_stem, fuse_for_inference, inplace_batchnorm
 from .image_io import ImageError, to_rgb_uint8
 from .layer_ensemble import ENSEMBLE, ensemble_logits, matched_mean
 from .memory import keep_freed_memory
-from .mirror import disagreement_at, mirrored_pair, read_back
+from .mirror import mirrored_pair, read_back
 from .model import INSTR, INSTROutput
+from .pair_disparity import PairDisparity
 from .palette import instance_colors
+from .photometric import RefineSettings
 from .postprocess import Instances, default_min_area, instances_from_logits
 from .precision import autocast, cast_weights_bf16, resolve_precision
+from .preprocess import preprocess
 from .presets import extra_sizes, inference_size, mask_layer, mask_read, mirror_pass
 from .weights import load_model
 
 SIZES = "sizes"  # the key of the default read averaged over the extra inputs (sizes, mirrored pair)
-MEAN = torch.tensor([0.485, 0.456, 0.406]).view(3, 1, 1)
-STD = torch.tensor([0.229, 0.224, 0.225]).view(3, 1, 1)
-
-
-def preprocess(rgb: np.ndarray, size: tuple[int, int]) -> torch.Tensor:
-    """HxWx3 uint8 -> (1, 3, h, w) normalised float32, as the published ``process_im``: PIL bilinear
-    resize (antialiased) on uint8, then to_tensor and ImageNet normalisation in float32."""
-    h, w = size
-    if rgb.shape[:2] != (h, w):
-        rgb = np.array(Image.fromarray(rgb).resize((w, h), Image.BILINEAR))
-    x = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1).float() / 255
-    return ((x - MEAN) / STD).unsqueeze(0)
-
-
 @dataclass
 class Prediction:
     """Everything at the input resolution. instances: (H, W) uint8, 0 = background, k+1 = masks[k];
@@ -67,7 +55,8 @@ class Predictor:
     def __init__(self, model: INSTR, config: dict[str, Any], device: str = "cpu", precision: str = "fp32",
                  name: str = "", fuse: bool | None = None, snap_edges: bool = True,
                  input_size: tuple[int, int] | None = None, layer: int | str | None = None,
-                 extra_sizes: list[tuple[int, int]] | None = None, mirror: bool | None = None) -> None:
+                 extra_sizes: list[tuple[int, int]] | None = None, mirror: bool | None = None,
+                 refine: bool | None = None) -> None:
         """fuse: fold BatchNorm into the convs and the axial attention (``instr/fusion.py``; the same
         function up to float rounding, faster; the model is then for inference only). None (default)
         fuses except for the paper preset in fp32, which stays bit-close to the published arithmetic
@@ -84,7 +73,9 @@ class Predictor:
         extra_sizes: further network inputs whose masks are averaged into the default read
         (``set_extra_sizes``); None: the weights' own (the config's ``extra_sizes``), []: none.
         mirror: also read the mirrored pair into the default read (``set_mirror``); None: the
-        weights' own (the config's ``mirror_read``)."""
+        weights' own (the config's ``mirror_read``).
+        refine: refine ``disparity`` photometrically around the network's (``set_refine``); None:
+        the weights' own (the config's ``photometric_refine``)."""
         keep_freed_memory()  # no page faults on each pass's large activations (instr/memory.py)
         self.snap_edges = snap_edges
         self.model = model.eval().to(device)
@@ -105,6 +96,7 @@ class Predictor:
         self.set_input_size(input_size)
         self.set_extra_sizes(extra_sizes)
         self.set_mirror(mirror)
+        self.set_refine(refine)
         n_layers = len(self.model.transformer.decoder.layers)
         self.mask_layer = mask_layer(config, n_layers, layer)
         self.mask_read = mask_read(config, n_layers, layer)
@@ -119,7 +111,7 @@ class Predictor:
         self._size_reads: list[torch.Tensor] = []  # the extra inputs' default reads, at the main resolution
         self._sizes_read: torch.Tensor | None = None
         self._mirror_disparity: torch.Tensor | None = None  # the mirrored pass's, at the left pixels' matches
-        self._main_disparity: torch.Tensor | None = None  # the main pass's alone, when the mirrored one ran
+        self._disparities: PairDisparity | None = None  # this pair's disparity outputs
         self.latency_ms = 0.0
         if self.precision == "bf16":
             self.model = self.model.to(memory_format=torch.channels_last)
@@ -146,16 +138,25 @@ class Predictor:
         main input's. None: the weights' own (``presets.mirror_pass``)."""
         self.mirror = mirror_pass(self.config, mirror)
 
+    def set_refine(self, refine: bool | None) -> None:
+        """Whether ``disparity`` (and depth, point clouds) moves each pixel's network estimate to the
+        best-matching right-view patch within a few pixels (``instr/photometric.py``), from the next
+        ``set_stereo_pair`` on. None: the weights' own (the config's ``photometric_refine``, with its
+        settings); True without stored settings: ``RefineSettings()``."""
+        stored = RefineSettings.from_config(self.config.get("photometric_refine"))
+        self.refine = stored if refine is None else ((stored or RefineSettings()) if refine else None)
+
     @classmethod
     def load(cls, weights: str | Path = "lite", device: str = "cpu", precision: str = "fp32",
              fuse: bool | None = None, snap_edges: bool = True,
              input_size: tuple[int, int] | None = None, layer: int | str | None = None,
-             extra_sizes: list[tuple[int, int]] | None = None, mirror: bool | None = None) -> Predictor:
+             extra_sizes: list[tuple[int, int]] | None = None, mirror: bool | None = None,
+             refine: bool | None = None) -> Predictor:
         """Shipped weights by name ("lite"), our checkpoint, or the released .pth (raw or Lightning)."""
         model, config, _ = load_model(weights)
         return cls(model, config, device=device, precision=precision, name=str(weights), fuse=fuse,
                    snap_edges=snap_edges, input_size=input_size, layer=layer, extra_sizes=extra_sizes,
-                   mirror=mirror)
+                   mirror=mirror, refine=refine)
 
     # ----------------------------------------------------------------------------------- input
     def set_stereo_pair(self, left: np.ndarray, right: np.ndarray, camera: Camera | None = None,
@@ -220,7 +221,10 @@ class Predictor:
             disparity = 0.5 * (disparity + mirror_disparity)
         self._out = INSTROutput(out.logits.float(), out.layers, disparity, [a.float() for a in out.attention])
         self._size_reads, self._sizes_read, self._mirror_disparity = reads, None, mirror_disparity
-        self._main_disparity = None if mirror_disparity is None else out.disparity.float()
+        self._disparities = PairDisparity(
+            disparity, None if mirror_disparity is None else out.disparity.float(), mirror_disparity,
+            self._disparity_scale(), (self.camera.height, self.camera.width), self.left_image, self.right_image,
+            self.refine)
         self._probs_cache = {}
         self._ensemble = None
         self.latency_ms = (time.perf_counter() - t0) * 1000
@@ -363,24 +367,19 @@ class Predictor:
     def disparity(self) -> np.ndarray:
         """(H, W) float32 disparity in pixels of this camera at the input resolution: the main
         pass's, or with the mirrored pass (``mirror``) the mean of the left view's estimate and the
-        right view's at each left pixel's match, which are two estimates of the same surface point."""
-        out = self._require()
-        d = out.disparity
-        h, w = self.camera.height, self.camera.width
-        if d.shape[-2:] != (h, w):
-            d = F.interpolate(d, size=(h, w), mode="bilinear", align_corners=False)
-        return (d[0, 0] * self._disparity_scale()).numpy().astype(np.float32)
+        right view's at each left pixel's match, which are two estimates of the same surface point;
+        with ``refine``, then moved to the best-matching right patch near it (``instr/photometric.py``)."""
+        self._require()
+        assert self._disparities is not None
+        return self._disparities.disparity()
 
     def disparity_disagreement(self) -> np.ndarray | None:
         """(H, W) float32 |main pass - mirrored pass| disparity in pixels of this camera, a per-pixel
         confidence like a left-right check (``mirror.disagreement``); NaN where a left pixel's match
         lies outside the right view, so only one estimate exists. None without the mirrored pass."""
         self._require()
-        if self._main_disparity is None or self._mirror_disparity is None:
-            return None
-        size = (self.camera.height, self.camera.width)
-        dis = disagreement_at(self._main_disparity, self._mirror_disparity, size, self._disparity_scale())
-        return dis.numpy().astype(np.float32)
+        assert self._disparities is not None
+        return self._disparities.disagreement()
 
     def _disparity_scale(self) -> float:
         """Network disparity units -> pixels of this camera at its width. The adapted network

@@ -24,7 +24,7 @@ from .data import RenderedStream, StiosTrainSet, training_disparity
 from .efficientnet import load_imagenet_backbone
 from .ema import WeightAverage
 from .metrics import stios_scores
-from .predictor import MEAN, STD, preprocess
+from .preprocess import MEAN, STD, preprocess
 from .presets import build_model, get_config, inference_size
 from .stios import StiosDataset
 from .training_log import append_log, truncate_log

@@ -170,6 +170,17 @@ def test_weights_extra_sizes_are_the_apps_default_network_input(lite_checkpoint,
     assert b.network.mirror and np.array_equal(b.sizes_logits, mirrored.predictor.logits())
     plain = mirrored.predict(*stereo_pair, cam, mirrored.input_choices[1])
     assert plain.sizes_logits is None and not mirrored.predictor.mirror
+    # with the photometric refinement (the shipped lite's too) the default names it, and the second
+    # choice is the same read without it: the network's own disparity, the masks unchanged
+    refined = ModelService(Predictor.load(out, extra_sizes=[], mirror=True, refine=True))
+    labels = [c.label for c in refined.input_choices]
+    assert labels == ["240x320+mirrored+refined", "240x320+mirrored", "240x320", "192x256", "288x384"]
+    b = refined.predict(*stereo_pair, cam)
+    unrefined = refined.predict(*stereo_pair, cam, refined.input_choices[1])
+    assert b.network.refine and not unrefined.network.refine and refined.predictor.refine is None
+    assert np.array_equal(b.sizes_logits, unrefined.sizes_logits)
+    assert not np.array_equal(b.disparity, unrefined.disparity)
+    assert np.array_equal(b.depth, b.camera.disparity_to_depth(b.disparity))
 
 
 def test_gallery_and_overlays_shapes(stereo_pair):

@@ -16,7 +16,7 @@ from instr.efficientnet import (
     make_levels,
     unit_scale_levels,
 )
-from instr.predictor import MEAN, STD
+from instr.preprocess import MEAN, STD
 from instr.presets import build_model, get_config
 from instr.synth.generate import render_dataset
 from instr.train import TrainOptions, train

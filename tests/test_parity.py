@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from instr.fusion import fuse_for_inference
-from instr.predictor import preprocess
+from instr.preprocess import preprocess
 from instr.presets import build_model
 
 from .conftest import REFERENCE, reference_module

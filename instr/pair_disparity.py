@@ -1,0 +1,60 @@
+"""One stereo pair's disparity outputs at the input resolution, each computed once on first use.
+
+The network's estimate lives at its own (stride-1 of the network input) resolution and in units
+of the training camera (``instr/disparity.py``). ``PairDisparity`` turns it into what a user
+asks a ``Predictor`` for: the disparity in pixels of the user's camera at the image's size (the
+main pass's, or the mean of the main and mirrored passes' estimates, ``instr/mirror.py``), refined
+photometrically when asked (``instr/photometric.py``), and the two passes' disagreement.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from .mirror import disagreement_at
+from .photometric import RefineSettings, refine_disparity, to_gray
+
+
+@dataclass
+class PairDisparity:
+    """combined: (1, 1, h, w) the predictor's network-unit disparity (the main pass's, or its mean
+    with the mirrored one); main / mirrored: the two passes' own estimates when the mirrored pass
+    ran (the mirrored one at each left pixel's match), else None; scale: network units -> pixels
+    of the camera at the image's width; size: the image's (H, W); left / right: the HxWx3 uint8
+    views, for the refinement; refine: its settings, or None for the network's disparity."""
+
+    combined: torch.Tensor
+    main: torch.Tensor | None
+    mirrored: torch.Tensor | None
+    scale: float
+    size: tuple[int, int]
+    left: np.ndarray
+    right: np.ndarray
+    refine: RefineSettings | None = None
+    _cache: dict[str, np.ndarray | None] = field(default_factory=dict, repr=False)
+
+    def disparity(self) -> np.ndarray:
+        """(H, W) float32 px (a copy: callers may write to it)."""
+        if "disparity" not in self._cache:
+            d = self.combined
+            if d.shape[-2:] != self.size:
+                d = F.interpolate(d, size=self.size, mode="bilinear", align_corners=False)
+            disp = (d[0, 0] * self.scale).numpy().astype(np.float32)
+            if self.refine is not None:
+                disp = refine_disparity(to_gray(self.left), to_gray(self.right), disp, self.refine)[0]
+            self._cache["disparity"] = disp
+        return self._cache["disparity"].copy()
+
+    def disagreement(self) -> np.ndarray | None:
+        """(H, W) float32 |main - mirrored| px, NaN where only the left view sees the pixel
+        (``mirror.disagreement``); None without the mirrored pass."""
+        if self.main is None or self.mirrored is None:
+            return None
+        if "disagreement" not in self._cache:
+            dis = disagreement_at(self.main, self.mirrored, self.size, self.scale)
+            self._cache["disagreement"] = dis.numpy().astype(np.float32)
+        return self._cache["disagreement"].copy()

@@ -1,0 +1,98 @@
+"""Photometric disparity refinement (instr/photometric.py): it finds the true match near a wrong
+prior on a rendered frame, keeps the prior where it cannot, and how predictors and the CLI use it."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from instr.camera import Camera
+from instr.cli import main as cli_main
+from instr.photometric import RefineSettings, refine_disparity, to_gray
+from instr.predictor import Predictor
+
+
+@pytest.fixture(scope="module")
+def rendered():
+    from instr.synth.generate import render_frame
+
+    return render_frame(11, Camera.preset("rc_visard", 640, 480))
+
+
+def test_a_prior_a_few_pixels_off_moves_onto_the_rendered_frames_true_disparity(rendered):
+    fr = rendered
+    gt = fr.camera.depth_to_disparity(fr.depth)
+    xs = np.arange(gt.shape[1])[None]
+    prior = (gt + 2.5 + 0.5 * np.sin(xs / 30.0)).astype(np.float32)  # off by 2-3 px, smoothly, as a network is
+    refined, moved = refine_disparity(to_gray(fr.left), to_gray(fr.right), prior)
+    valid = gt > 0
+    before = np.abs(prior - gt)[valid & moved]
+    after = np.abs(refined - gt)[valid & moved]
+    assert moved[valid].mean() > 0.4  # the rest: faint texture under sensor noise (ZNCC < 0.5)
+    assert np.median(before) > 2.0 and np.median(after) < 0.3  # sub-pixel, and onto the match
+    assert np.array_equal(refined[~moved], prior[~moved])  # where it did not move, the prior stays
+
+
+def test_blank_views_and_priors_beyond_the_search_keep_the_prior(rendered):
+    fr = rendered
+    blank = np.full(fr.left.shape[:2], 128, np.float32)
+    prior = np.full(blank.shape, 20.0, np.float32)
+    refined, moved = refine_disparity(blank, blank, prior)
+    assert not moved.any() and np.array_equal(refined, prior)
+    gt = fr.camera.depth_to_disparity(fr.depth)
+    far = (gt + 30).astype(np.float32)  # the match lies 30 px away, beyond the 8 px searched
+    refined, moved = refine_disparity(to_gray(fr.left), to_gray(fr.right), far)
+    assert moved[gt > 0].mean() < 0.2  # some patches look alike by chance; none moves past the search
+    assert np.abs(refined - far).max() <= 8.5
+
+
+def test_nan_priors_stay_nan_and_settings_round_trip_through_a_config():
+    left = np.random.default_rng(1).uniform(0, 255, (40, 60)).astype(np.float32)
+    prior = np.full(left.shape, 3.0, np.float32)
+    prior[5, 7] = np.nan
+    refined, moved = refine_disparity(left, left, prior)
+    assert np.isnan(refined[5, 7]) and not moved[5, 7]
+    s = RefineSettings(radius=6, window=11, min_zncc=0.6, min_texture=1.5)
+    assert RefineSettings.from_config(s.to_config()) == s
+    assert RefineSettings.from_config(True) == RefineSettings()
+    assert RefineSettings.from_config(False) is None and RefineSettings.from_config(None) is None
+
+
+def test_a_predictor_refines_when_its_weights_or_the_caller_say_so(lite_checkpoint, stereo_pair):
+    left, right = stereo_pair
+    plain = Predictor.load(lite_checkpoint)
+    assert plain.refine is None  # a random checkpoint's config stores no refinement
+    plain.set_stereo_pair(left, right)
+    net = plain.disparity()
+    refined = Predictor.load(lite_checkpoint, refine=True)
+    assert refined.refine == RefineSettings()
+    refined.set_stereo_pair(left, right)
+    d = refined.disparity()
+    expected, _ = refine_disparity(to_gray(left), to_gray(right), net)
+    assert np.array_equal(d, expected) and not np.array_equal(d, net)
+    d[:] = 0  # callers get a copy of the cached map
+    assert np.array_equal(refined.disparity(), expected)
+    assert np.array_equal(refined.depth(), refined.camera.disparity_to_depth(expected))
+
+
+def test_export_stores_the_refinement_and_eval_reports_it(lite_checkpoint, tmp_path, capsys):
+    from instr.stios import write_camera, write_frame
+    from instr.synth.generate import render_frame
+
+    out = tmp_path / "refined.pt"
+    assert cli_main(["export-weights", str(lite_checkpoint), str(out), "--refine"]) == 0
+    assert "refined photometrically" in capsys.readouterr().out
+    assert Predictor.load(out).refine == RefineSettings()
+    assert Predictor.load(out, refine=False).refine is None
+    cam = Camera.preset("rc_visard", 640, 480)
+    fr = render_frame(3, cam)
+    write_camera(tmp_path / "data", "rc_visard", cam)
+    write_frame(tmp_path / "data", "rc_visard", "surface_00", "00", fr.left, fr.right, fr.gt, fr.depth)
+    res_json = tmp_path / "res.json"
+    assert cli_main(["eval", "--data", str(tmp_path / "data"), "--sensor", "rc_visard", "--weights", str(out),
+                     "--json", str(res_json), "--no-baseline", "--no-sgbm", "--input-size", "192x256",
+                     "--extra-sizes", "none", "--no-mirror"]) == 0
+    assert "disparity refined photometrically (radius 8 px, window 13)" in capsys.readouterr().out
+    assert json.loads(res_json.read_text())["refine"] == RefineSettings().to_config()
