@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import threading
+import time
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 
@@ -208,13 +209,16 @@ class ModelService:
         with self._lock:
             p = self.predictor
             self.use_input(network)
+            t0 = time.perf_counter()
             p.set_stereo_pair(left, right, camera, decode="all")
             out = p._require()
+            disparity = p.disparity()  # refined here when the read refines: part of what the user waits for
+            latency_ms = (time.perf_counter() - t0) * 1000
             return PredictionBundle(
                 left=p.left_image, right=p.right_image, camera=p.camera,
                 logits=out.logits[0].numpy().copy(),
                 attention=np.stack([a[0].numpy() for a in out.attention]),
-                disparity=p.disparity(), depth=p.depth(), latency_ms=p.latency_ms,
+                disparity=disparity, depth=p.camera.disparity_to_depth(disparity), latency_ms=latency_ms,
                 guide=p.guide().numpy() if p.snap_edges else None, mask_layer=p.mask_layer, mask_read=p.mask_read,
                 sizes_logits=p.logits().copy() if p.reads_combined else None,
                 network=NetworkInput.of(p), disagreement=p.disparity_disagreement(),

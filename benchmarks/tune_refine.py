@@ -1,7 +1,8 @@
 """Choose the photometric disparity refinement (instr/photometric.py) on rendered TRAINING-split frames.
 
     python benchmarks/tune_refine.py ~/.cache/instr/tune [~/.cache/instr/tune2 ...] [--weights lite]
-        [--radius 6 8 10] [--window 9 11 13] [--min-zncc 0.5 0.7] [--min-texture 2] [--threads 2]
+        [--radius 6 8 10] [--window 9 11 13] [--min-zncc 0.5 0.7] [--min-texture 2] [--max-speckle 0 1]
+        [--threads 2]
 
 Each frame runs the weights' default read once without refinement; every setting is then applied
 to that same disparity, as ``Predictor.disparity`` applies it. Per sensor and setting, frame means
@@ -50,12 +51,13 @@ def main() -> None:
     ap.add_argument("--window", type=int, nargs="+", default=[9, 11, 13])
     ap.add_argument("--min-zncc", type=float, nargs="+", default=[0.5, 0.7])
     ap.add_argument("--min-texture", type=float, nargs="+", default=[2.0])
+    ap.add_argument("--max-speckle", type=float, nargs="+", default=[0.0, 1.0])
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     predictor = Predictor.load(args.weights, refine=False)
-    settings = [RefineSettings(r, w, z, t) for r, w, z, t in
-                itertools.product(args.radius, args.window, args.min_zncc, args.min_texture)]
+    settings = [RefineSettings(*values) for values in itertools.product(
+        args.radius, args.window, args.min_zncc, args.min_texture, args.max_speckle)]
     rows: dict[tuple[str, RefineSettings | None], list[list[float]]] = defaultdict(list)
     for root in args.roots:
         ds = StiosDataset(root)
@@ -71,12 +73,13 @@ def main() -> None:
                 t0 = time.perf_counter()
                 refined, moved = refine_disparity(left, right, disp, s)
                 rows[(ref.sensor, s)].append(frame_row(refined, moved, fr, (time.perf_counter() - t0) * 1000))
-    print(f"{'sensor':>10} {'radius':>6} {'window':>6} {'zncc':>5} {'texture':>7} " + " ".join(f"{c:>9}" for c in COLUMNS))
+    head = ["sensor", "radius", "window", "zncc", "texture", "speckle"]
+    print(" ".join(f"{h:>{10 if k == 0 else 7}}" for k, h in enumerate(head)) + " " + " ".join(f"{c:>9}" for c in COLUMNS))
     for (sensor, s), r in sorted(rows.items(), key=lambda kv: (kv[0][0], kv[0][1] is not None,
                                                                tuple(kv[0][1].to_config().values()) if kv[0][1] else ())):
         a = np.array(r)
-        head = f"{sensor:>10} " + (f"{s.radius:>6} {s.window:>6} {s.min_zncc:>5.2f} {s.min_texture:>7.1f}" if s else
-                                   f"{'none':>6} {'':>6} {'':>5} {'':>7}")
+        head = f"{sensor:>10} " + (f"{s.radius:>7} {s.window:>7} {s.min_zncc:>7.2f} {s.min_texture:>7.1f} {s.max_speckle:>7.1f}"
+                                   if s else f"{'none':>7} {'':>7} {'':>7} {'':>7} {'':>7}")
         cells = " ".join(f"{np.nanmean(a[:, k]):9.2f}" for k in range(a.shape[1]))
         print(f"{head} {cells}  ({len(a)} frames)", flush=True)
 

@@ -12,7 +12,10 @@ around a prior (the network's disparity), not a stereo matcher: it never looks f
 - the best ZNCC is below ``min_zncc`` (no patch looks alike);
 - the left patch's intensity standard deviation is below ``min_texture`` grey levels (a blank
   surface matches everywhere);
-- the match falls outside the right view.
+- the match falls outside the right view;
+- its move differs by more than ``max_speckle`` px from the median move of its 5x5 neighbourhood
+  (pixels that kept the prior count as 0): an isolated chance match, which a point cloud would
+  show as a speck floating off its surface.
 
 Pure numpy / OpenCV functions at the image's resolution: OpenCV's box filters and remap ran 2-4x
 faster here than torch's pooling and grid_sample. ``Predictor.disparity`` calls it when the
@@ -44,6 +47,7 @@ class RefineSettings:
     window: int = 13
     min_zncc: float = 0.5
     min_texture: float = 2.0
+    max_speckle: float = 1.0  # 0: no speckle check
 
     @classmethod
     def from_config(cls, value: dict | bool | None) -> RefineSettings | None:
@@ -55,7 +59,7 @@ class RefineSettings:
 
     def to_config(self) -> dict:
         return {"radius": self.radius, "window": self.window, "min_zncc": self.min_zncc,
-                "min_texture": self.min_texture}
+                "min_texture": self.min_texture, "max_speckle": self.max_speckle}
 
 
 def to_gray(rgb: np.ndarray) -> np.ndarray:
@@ -112,5 +116,9 @@ def refine_disparity(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
     offset = torch.where(peaked, 0.5 * (s0 - s2) / torch.where(peaked, curvature, -1.0), 0.0).clamp(-0.5, 0.5)
     accepted = ((best > 0) & (best < len(shifts) - 1) & (best_score >= settings.min_zncc)).numpy()
     accepted &= (std_l >= settings.min_texture) & np.isfinite(disparity)
-    refined = np.where(accepted, prior + shifts[best.numpy()] + offset.numpy(), disparity)
+    move = shifts[best.numpy()] + offset.numpy()
+    if settings.max_speckle > 0:
+        around = cv2.medianBlur(np.where(accepted, move, 0).astype(np.float32), 5)
+        accepted &= np.abs(move - around) <= settings.max_speckle
+    refined = np.where(accepted, prior + move, disparity)
     return refined.astype(np.float32), accepted

@@ -393,10 +393,14 @@ class Predictor:
 
     def predict(self, score_threshold: float = 0.5, min_area: int | None = None,
                 layer: int | str | None = None) -> Prediction:
+        """Instances and disparity of the last pair; latency_ms: ``set_stereo_pair``'s network time
+        plus this call's (instances, and the disparity's refinement the first time it is asked for)."""
+        t0 = time.perf_counter()
         inst = self.instances(score_threshold, min_area, layer)
         disp = self.disparity()
         return Prediction(inst.instances, inst.masks, inst.scores, inst.query_ids, disp,
-                          self.camera.disparity_to_depth(disp), self.camera, self.latency_ms)
+                          self.camera.disparity_to_depth(disp), self.camera,
+                          self.latency_ms + (time.perf_counter() - t0) * 1000)
 
     def attention(self, layer: int | str | None = None, head: int | None = None) -> np.ndarray:
         """(Q, h, w) cross-attention of a decoder layer (None or ``ENSEMBLE``: ``mask_layer``, whose
