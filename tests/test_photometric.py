@@ -96,3 +96,32 @@ def test_export_stores_the_refinement_and_eval_reports_it(lite_checkpoint, tmp_p
                      "--extra-sizes", "none", "--no-mirror"]) == 0
     assert "disparity refined photometrically (radius 8 px, window 13)" in capsys.readouterr().out
     assert json.loads(res_json.read_text())["refine"] == RefineSettings().to_config()
+
+
+def test_the_shipped_weights_refine_and_it_lowers_the_object_error_on_every_demo_frame():
+    """The shipped read refines (its config says so) and, on each demo frame with gt depth, the
+    refined disparity has a lower object EPE than the network's own (measured: 0.28-9.13 against
+    0.87-9.60 px; the frames were not used to choose the refinement)."""
+    from pathlib import Path
+
+    from instr.metrics import disparity_errors
+    from instr.stios import StiosDataset
+
+    shipped = Predictor.load("lite")
+    assert shipped.refine == RefineSettings()
+    network = Predictor.load("lite", refine=False)
+    demo = StiosDataset(Path(__file__).resolve().parent.parent / "assets" / "demo")
+    ratios = []
+    for ref in demo.frames:
+        fr = demo.load(ref)
+        if fr.gt is None or fr.depth is None:
+            continue
+        network.set_stereo_pair(fr.left, fr.right, fr.camera)
+        net = network.disparity()
+        refined, _ = refine_disparity(to_gray(fr.left), to_gray(fr.right), net, shipped.refine)
+        gt = fr.camera.depth_to_disparity(fr.depth)
+        before = disparity_errors(net, gt, fr.gt > 0)["epe"]
+        after = disparity_errors(refined, gt, fr.gt > 0)["epe"]
+        assert after < before, ref.key
+        ratios.append(after / before)
+    assert len(ratios) >= 4 and np.mean(ratios) < 0.8
