@@ -86,7 +86,8 @@ def cmd_predict(args: argparse.Namespace) -> int:
     pred = predictor.predict(score_threshold=args.score_threshold)
     points, colors = predictor.point_cloud(max_disagreement=args.max_disagreement)
     out = Path(args.out)
-    files = write_prediction(out, Path(args.left).stem, pred, points, colors, predictor.disparity_disagreement())
+    files = write_prediction(out, Path(args.left).stem, pred, points, colors, predictor.disparity_disagreement(),
+                             predictor.network_disparity() if predictor.refine is not None else None)
     if args.rerun:
         from .rerun_log import log_prediction_file
 

@@ -58,6 +58,9 @@ def evaluate(predictor: Predictor, root: str | Path, sensor: str, with_sgbm: boo
             objects = fr.gt > 0
             disp = predictor.disparity()
             rec.update({f"disp_{k}": v for k, v in disparity_errors(disp, gt_disp, objects).items()})
+            if predictor.refine is not None:  # the network's own, beside its refinement
+                net = disparity_errors(predictor.network_disparity(), gt_disp, objects)
+                rec.update({f"disp_network_{k}": v for k, v in net.items()})
             disagreement = predictor.disparity_disagreement()
             if disagreement is not None:  # like SGBM's figure: only where the two views agree (its left-right check)
                 agree = disagreement <= AGREE_PX
@@ -127,6 +130,8 @@ def summarize(per_frame: list[dict], sensor: str) -> dict:
         "disparity": {"instr_epe": _mean(per_frame, "disp_epe"), "instr_bad3": 100 * _mean(per_frame, "disp_bad3"),
                       "sgbm_epe": _mean(per_frame, "sgbm_epe"), "sgbm_bad3": 100 * _mean(per_frame, "sgbm_bad3"),
                       "sgbm_coverage": 100 * _mean(per_frame, "sgbm_coverage"),
+                      "instr_network_epe": _mean(per_frame, "disp_network_epe"),
+                      "instr_network_bad3": 100 * _mean(per_frame, "disp_network_bad3"),
                       "instr_agree_epe": _mean(per_frame, "disp_agree_epe"),
                       "instr_agree_bad3": 100 * _mean(per_frame, "disp_agree_bad3"),
                       "instr_agree_coverage": 100 * _mean(per_frame, "disp_agree_coverage"),
@@ -168,6 +173,9 @@ def format_table(res: dict) -> str:
                  f"objects F>=75% {u['obj_f75']:.1f}")
     lines.append(f"disparity on objects: INSTR EPE {d['instr_epe']:.2f} px, >3px {d['instr_bad3']:.1f}%  |  "
                  f"SGBM EPE {d['sgbm_epe']:.2f} px, >3px {d['sgbm_bad3']:.1f}% (coverage {d['sgbm_coverage']:.0f}%)")
+    if np.isfinite(d.get("instr_network_epe", float("nan"))):
+        lines.append(f"  the network's own disparity, before the photometric refinement: EPE {d['instr_network_epe']:.2f} px, "
+                     f">3px {d['instr_network_bad3']:.1f}%")
     if np.isfinite(d.get("instr_agree_epe", float("nan"))):
         lines.append(f"  INSTR where its two views agree within {AGREE_PX:g} px: EPE {d['instr_agree_epe']:.2f} px, "
                      f">3px {d['instr_agree_bad3']:.1f}% (coverage {d['instr_agree_coverage']:.0f}%)")

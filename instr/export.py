@@ -24,10 +24,12 @@ def write_ply(path: Path, points: np.ndarray, colors: np.ndarray) -> None:
 
 
 def write_prediction(out: Path, stem: str, pred: Prediction, points: np.ndarray, colors: np.ndarray,
-                     disagreement: np.ndarray | None = None) -> list[Path]:
+                     disagreement: np.ndarray | None = None,
+                     network_disparity: np.ndarray | None = None) -> list[Path]:
     """Files: <stem>_instances.png (uint8 ids, 0 = background), <stem>_masks.npz (masks, scores,
-    query_ids), <stem>_disparity.npy / .png, <stem>_depth.npy, <stem>_points.ply, and with the
-    mirrored pass <stem>_disagreement.npy (px, NaN where one view alone sees the pixel)."""
+    query_ids), <stem>_disparity.npy / .png, <stem>_depth.npy, <stem>_points.ply, with the
+    mirrored pass <stem>_disagreement.npy (px, NaN where one view alone sees the pixel), and with
+    the photometric refinement <stem>_network_disparity.npy (px, the network's before it)."""
     out.mkdir(parents=True, exist_ok=True)
     paths = {
         "instances": out / f"{stem}_instances.png",
@@ -46,4 +48,7 @@ def write_prediction(out: Path, stem: str, pred: Prediction, points: np.ndarray,
     if disagreement is not None:
         paths["disagreement"] = out / f"{stem}_disagreement.npy"
         np.save(paths["disagreement"], disagreement)
+    if network_disparity is not None:
+        paths["network_disparity"] = out / f"{stem}_network_disparity.npy"
+        np.save(paths["network_disparity"], network_disparity)
     return list(paths.values())

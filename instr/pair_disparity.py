@@ -37,16 +37,22 @@ class PairDisparity:
     refine: RefineSettings | None = None
     _cache: dict[str, np.ndarray | None] = field(default_factory=dict, repr=False)
 
-    def disparity(self) -> np.ndarray:
-        """(H, W) float32 px (a copy: callers may write to it)."""
-        if "disparity" not in self._cache:
+    def network(self) -> np.ndarray:
+        """(H, W) float32 px: the network's disparity, before any refinement (a copy)."""
+        if "network" not in self._cache:
             d = self.combined
             if d.shape[-2:] != self.size:
                 d = F.interpolate(d, size=self.size, mode="bilinear", align_corners=False)
-            disp = (d[0, 0] * self.scale).numpy().astype(np.float32)
-            if self.refine is not None:
-                disp = refine_disparity(to_gray(self.left), to_gray(self.right), disp, self.refine)[0]
-            self._cache["disparity"] = disp
+            self._cache["network"] = (d[0, 0] * self.scale).numpy().astype(np.float32)
+        return self._cache["network"].copy()
+
+    def disparity(self) -> np.ndarray:
+        """(H, W) float32 px, refined when ``refine`` says so (a copy: callers may write to it)."""
+        if self.refine is None:
+            return self.network()
+        if "disparity" not in self._cache:
+            self._cache["disparity"] = refine_disparity(to_gray(self.left), to_gray(self.right), self.network(),
+                                                        self.refine)[0]
         return self._cache["disparity"].copy()
 
     def disagreement(self) -> np.ndarray | None:

@@ -373,6 +373,13 @@ class Predictor:
         assert self._disparities is not None
         return self._disparities.disparity()
 
+    def network_disparity(self) -> np.ndarray:
+        """(H, W) float32 px: ``disparity`` before the photometric refinement (the same map when
+        ``refine`` is None), to compare the two."""
+        self._require()
+        assert self._disparities is not None
+        return self._disparities.network()
+
     def disparity_disagreement(self) -> np.ndarray | None:
         """(H, W) float32 |main pass - mirrored pass| disparity in pixels of this camera, a per-pixel
         confidence like a left-right check (``mirror.disagreement``); NaN where a left pixel's match

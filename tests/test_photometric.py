@@ -72,6 +72,8 @@ def test_a_predictor_refines_when_its_weights_or_the_caller_say_so(lite_checkpoi
     d = refined.disparity()
     expected, _ = refine_disparity(to_gray(left), to_gray(right), net)
     assert np.array_equal(d, expected) and not np.array_equal(d, net)
+    assert np.array_equal(refined.network_disparity(), net)  # the map before the refinement
+    assert np.array_equal(plain.network_disparity(), net)
     d[:] = 0  # callers get a copy of the cached map
     assert np.array_equal(refined.disparity(), expected)
     assert np.array_equal(refined.depth(), refined.camera.disparity_to_depth(expected))
@@ -94,8 +96,28 @@ def test_export_stores_the_refinement_and_eval_reports_it(lite_checkpoint, tmp_p
     assert cli_main(["eval", "--data", str(tmp_path / "data"), "--sensor", "rc_visard", "--weights", str(out),
                      "--json", str(res_json), "--no-baseline", "--no-sgbm", "--input-size", "192x256",
                      "--extra-sizes", "none", "--no-mirror"]) == 0
-    assert "disparity refined photometrically (radius 8 px, window 13)" in capsys.readouterr().out
-    assert json.loads(res_json.read_text())["refine"] == RefineSettings().to_config()
+    printed = capsys.readouterr().out
+    assert "disparity refined photometrically (radius 8 px, window 13)" in printed
+    assert "the network's own disparity, before the photometric refinement" in printed
+    res = json.loads(res_json.read_text())
+    assert res["refine"] == RefineSettings().to_config()
+    plain_json = tmp_path / "plain.json"  # the same frame unrefined: its EPE is the network figure above
+    assert cli_main(["eval", "--data", str(tmp_path / "data"), "--sensor", "rc_visard", "--weights", str(out),
+                     "--json", str(plain_json), "--no-baseline", "--no-sgbm", "--input-size", "192x256",
+                     "--extra-sizes", "none", "--no-mirror", "--no-refine"]) == 0
+    plain = json.loads(plain_json.read_text())
+    assert plain["refine"] is None and np.isnan(plain["disparity"]["instr_network_epe"])
+    assert res["disparity"]["instr_network_epe"] == pytest.approx(plain["disparity"]["instr_epe"], rel=1e-6)
+    # instr predict writes the network's map beside the refined one, and only when it refines
+    surface = tmp_path / "data" / "rc_visard" / "surface_00"
+    lpath, rpath = next((surface / "left_rgb").iterdir()), next((surface / "right_rgb").iterdir())
+    for flag, written in (("--refine", True), ("--no-refine", False)):
+        pdir = tmp_path / f"pred{flag}"
+        assert cli_main(["predict", str(lpath), str(rpath), "--weights", str(out), "--out", str(pdir), flag,
+                         "--input-size", "192x256", "--extra-sizes", "none", "--no-mirror"]) == 0
+        assert (pdir / f"{lpath.stem}_network_disparity.npy").exists() == written
+    net = np.load(tmp_path / "pred--refine" / f"{lpath.stem}_network_disparity.npy")
+    assert np.array_equal(net, np.load(tmp_path / "pred--no-refine" / f"{lpath.stem}_disparity.npy"))
 
 
 def test_the_shipped_weights_refine_and_it_lowers_the_object_error_on_every_demo_frame():
