@@ -16,7 +16,7 @@ def wire(ui, b: dict) -> None:
     ui.sensor.on_update(lambda _: ui.surfaces_changed())
     ui.surface.on_update(lambda _: ui._fill_frames())
     ui.frame.on_update(lambda _: ui.guarded(ui.open_frame)())
-    ui.opacity.on_update(lambda _: ui.redraw())
+    ui.opacity.on_update(lambda _: ui.guarded(ui.redraw)())
     _wire_instances(ui, b)
     _wire_tools(ui, b)
 
@@ -135,11 +135,13 @@ def _wire_tools(ui, b: dict) -> None:
 
     @b["poly_edit"].on_click
     def _(event) -> None:
-        if event.target.value == "Clear":
-            ui.s.polygon = []
-        elif ui.s.polygon:
-            ui.s.polygon.pop()
-        ui.draw_pending()
+        def go():
+            if event.target.value == "Clear":
+                ui.s.polygon = []
+            elif ui.s.polygon:
+                ui.s.polygon.pop()
+            ui.draw_pending()
+        ui.guarded(go)()
 
     @b["grabcut"].on_click
     def _(_) -> None:

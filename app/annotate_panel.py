@@ -61,7 +61,9 @@ class AnnotateUI:
     def __init__(self, client: viser.ClientHandle, ctx: AppContext):
         self.client, self.ctx, self.s = client, ctx, AnnotateState()
         self.ds = next(iter(ctx.datasets.values()))
-        self.lock = threading.Lock()
+        # every callback that edits or draws holds it: viser runs them on its own threads (a browser
+        # event) and on the thread that sets a handle's value; re-entrant for callbacks a callback sets off
+        self.lock = threading.RLock()
         # the drawn image node, kept across redraws: only its texture is replaced, so its drag binding
         # stays on the client (a re-added node rebinds late and a stroke begun meanwhile orbits the view)
         self._image: viser.ImageHandle | None = None
@@ -103,7 +105,7 @@ class AnnotateUI:
         buttons["coco"] = gui.add_button("Export COCO JSON")
         self.status = gui.add_markdown("")
         annotate_actions.wire(self, buttons)
-        self.tool.on_update(lambda _: self._tool_changed())
+        self.tool.on_update(lambda _: self.guarded(self._tool_changed)())
         client.scene.on_click()(annotate_input.on_click(self))
         self._fill_frames()
 
