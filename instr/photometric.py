@@ -1,8 +1,9 @@
 """Photometric refinement of a disparity map around the network's own estimate.
 
 The network reads disparity off stride-4 and stride-8 correlation levels of a 240x320 input and
-refines it with two learned upsampling stages; at 480x640 that leaves about a pixel of noise on
-textured surfaces (``assets/MODEL_CARD.md``, "Disparity refinement"). Here each left pixel searches
+refines it with two learned upsampling stages; at 480x640 that leaves errors of a few pixels on
+surfaces that a local match pins to a fraction of one (``assets/MODEL_CARD.md``, "Photometric
+disparity refinement"). Here each left pixel searches
 ``radius`` whole pixels either side of its estimate for the right-view match that maximises the
 zero-mean normalised cross-correlation (ZNCC) of a ``window`` x ``window`` patch, then fits a
 parabola through the best score and its neighbours for a sub-pixel offset. It is a local search
