@@ -18,6 +18,7 @@ from instr.predictor import Predictor
 from instr.stios import StiosDataset, StiosError
 
 from .inference import ModelService, NetworkInput
+from .loop_events import install as install_loop_events
 from .panels import TabUI
 from .recording import Recorder, session_path
 from .state import AppContext, ClientState, eval_key
@@ -55,6 +56,7 @@ def add_recording_controls(client: viser.ClientHandle, recorder: Recorder) -> No
 
 def build_server(ctx: AppContext, host: str = "127.0.0.1", port: int = 8080) -> tuple[viser.ViserServer, dict]:
     """A server whose every new tab gets its own ClientState and panels. Returns (server, tabs)."""
+    install_loop_events()  # before the server makes any client's message buffer
     server = viser.ViserServer(host=host, port=port, label="INSTR", verbose=False)
     # +y up from the start: a new client that switches its up direction after connecting turns its
     # camera with it, which would undo the 2-D view's framing
