@@ -120,11 +120,13 @@ def test_bf16_stores_weights_in_bf16_and_gives_what_autocast_alone_gives_up_to_r
     p.set_stereo_pair(left, right)
     ref = Predictor.load("lite")  # fp32 weights, run under the same autocast by hand
     x = [t.contiguous(memory_format=torch.channels_last) for t in p._pair]
+    got = p._require()
     with torch.inference_mode(), autocast("bf16"):
-        out = ref.model(*x)
+        out = ref.model(*x, decode=list(got.layers))  # the layers the weights' read decoded
+    assert out.logits.shape == got.logits.shape
     # the same up to bf16 rounding (oneDNN may pick another kernel for stored bf16 weights), which
     # the layers after it carry on: compare what a user gets, the masks
-    a, b = out.logits.float(), p._require().logits
+    a, b = out.logits.float(), got.logits
     diff = (a - b).abs()
     assert float(((a >= 0) == (b >= 0)).float().mean()) > 0.999 and float(diff.mean()) < 0.05
 
