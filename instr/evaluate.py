@@ -191,7 +191,8 @@ def format_table(res: dict) -> str:
         extra = "".join(f" + {format_size(sz)}" for sz in res.get("extra_sizes", []))
         extra += " + the mirrored pair" if res.get("mirror") else ""
         refine = res.get("refine")
-        refine = (f"; disparity refined photometrically (radius {refine['radius']} px, window {refine['window']})"
-                  if refine else "")
+        planes = f", up to {refine['planes']} background planes" if refine and refine.get("planes") else ""
+        refine = (f"; disparity refined photometrically (radius {refine['radius']} px, window {refine['window']}"
+                  f"{planes})" if refine else "")
         lines.append(f"network input {format_size(res['input_size'])}{extra}{layer}{refine}")
     return "\n".join(lines)

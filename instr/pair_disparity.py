@@ -9,14 +9,16 @@ photometrically when asked (``instr/photometric.py``), and the two passes' disag
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
+from .background_planes import complete_background
 from .mirror import disagreement_at
-from .photometric import RefineSettings, refine_disparity, to_gray
+from .photometric import RefineSettings, search_disparity, to_gray
 
 
 @dataclass
@@ -25,7 +27,9 @@ class PairDisparity:
     with the mirrored one); main / mirrored: the two passes' own estimates when the mirrored pass
     ran (the mirrored one at each left pixel's match), else None; scale: network units -> pixels
     of the camera at the image's width; size: the image's (H, W); left / right: the HxWx3 uint8
-    views, for the refinement; refine: its settings, or None for the network's disparity."""
+    views, for the refinement; refine: its settings, or None for the network's disparity;
+    background: () -> (H, W) bool the pixels no mask claims, for the background planes
+    (``instr/background_planes.py``; None: no planes)."""
 
     combined: torch.Tensor
     main: torch.Tensor | None
@@ -35,6 +39,7 @@ class PairDisparity:
     left: np.ndarray
     right: np.ndarray
     refine: RefineSettings | None = None
+    background: Callable[[], np.ndarray] | None = None
     _cache: dict[str, np.ndarray | None] = field(default_factory=dict, repr=False)
 
     def network(self) -> np.ndarray:
@@ -51,9 +56,21 @@ class PairDisparity:
         if self.refine is None:
             return self.network()
         if "disparity" not in self._cache:
-            self._cache["disparity"] = refine_disparity(to_gray(self.left), to_gray(self.right), self.network(),
-                                                        self.refine)[0]
+            left, right, network = to_gray(self.left), to_gray(self.right), self.network()
+            found = search_disparity(left, right, network, self.refine.radius, self.refine)
+            disparity, planar = found.refined, np.zeros(self.size, bool)
+            if self.refine.planes and self.background is not None:
+                disparity, planar = complete_background(left, right, network, found, self.background(), self.refine)
+            self._cache["disparity"], self._cache["planar"] = disparity, planar
         return self._cache["disparity"].copy()
+
+    def planar(self) -> np.ndarray | None:
+        """(H, W) bool: the pixels whose disparity the background planes set (a plane's search or
+        the plane itself); None without the refinement."""
+        if self.refine is None:
+            return None
+        self.disparity()
+        return self._cache["planar"].copy()
 
     def disagreement(self) -> np.ndarray | None:
         """(H, W) float32 |main - mirrored| px, NaN where only the left view sees the pixel

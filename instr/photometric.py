@@ -26,6 +26,7 @@ weights' config (or the user) asks for it.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -35,7 +36,8 @@ import torch
 @dataclass(frozen=True)
 class RefineSettings:
     """radius: whole pixels searched either side of the prior; window: patch side (odd);
-    min_zncc, min_texture: acceptance thresholds (see the module docstring).
+    min_zncc, min_texture: acceptance thresholds (see the module docstring); planes: how many
+    background planes complete the pixels no mask claims (``instr/background_planes.py``).
 
     The defaults were chosen for the shipped lite weights on 72 rendered training-split frames
     (``benchmarks/tune_refine.py``, never validation): object EPE without refinement 2.11 (rc_visard)
@@ -49,6 +51,7 @@ class RefineSettings:
     min_zncc: float = 0.5
     min_texture: float = 2.0
     max_speckle: float = 1.0  # 0: no speckle check
+    planes: int = 3  # background planes completed (``instr/background_planes.py``); 0: none
 
     @classmethod
     def from_config(cls, value: dict | bool | None) -> RefineSettings | None:
@@ -60,7 +63,7 @@ class RefineSettings:
 
     def to_config(self) -> dict:
         return {"radius": self.radius, "window": self.window, "min_zncc": self.min_zncc,
-                "min_texture": self.min_texture, "max_speckle": self.max_speckle}
+                "min_texture": self.min_texture, "max_speckle": self.max_speckle, "planes": self.planes}
 
 
 def to_gray(rgb: np.ndarray) -> np.ndarray:
@@ -98,6 +101,17 @@ def zncc_costs(left: np.ndarray, right: np.ndarray, disparity: np.ndarray, shift
     return scores, std_l
 
 
+class Search(NamedTuple):
+    """One search's result at each pixel: refined (H, W) float32 px (the prior where not
+    accepted); accepted (H, W) bool; score (H, W) float32 the best whole-shift ZNCC found, accepted
+    or not; texture (H, W) float32 the left patch's grey-level standard deviation."""
+
+    refined: np.ndarray
+    accepted: np.ndarray
+    score: np.ndarray
+    texture: np.ndarray
+
+
 def refine_disparity(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
                      settings: RefineSettings = RefineSettings()) -> tuple[np.ndarray, np.ndarray]:
     """The disparity moved to the best-matching right patch within ``settings.radius`` px.
@@ -105,7 +119,15 @@ def refine_disparity(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
     left, right (H, W) float32 grey levels (``to_gray``); disparity (H, W) px of this resolution ->
     (refined (H, W) float32 px, accepted (H, W) bool: where the search moved the prior).
     """
-    shifts = np.arange(-settings.radius, settings.radius + 1, dtype=np.float32)
+    found = search_disparity(left, right, disparity, settings.radius, settings)
+    return found.refined, found.accepted
+
+
+def search_disparity(left: np.ndarray, right: np.ndarray, disparity: np.ndarray, radius: int,
+                     settings: RefineSettings = RefineSettings()) -> Search:
+    """``refine_disparity``'s search ``radius`` whole px either side of the prior ``disparity``
+    with its acceptance rules (``settings``' window and thresholds), with the scores it found."""
+    shifts = np.arange(-radius, radius + 1, dtype=np.float32)
     prior = np.nan_to_num(disparity.astype(np.float32))
     scores_np, std_l = zncc_costs(left, right, prior, shifts, settings.window)
     scores = torch.from_numpy(scores_np)  # torch: its reductions over the shift axis run ~10x faster here
@@ -121,5 +143,5 @@ def refine_disparity(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
     if settings.max_speckle > 0:
         around = cv2.medianBlur(np.where(accepted, move, 0).astype(np.float32), 5)
         accepted &= np.abs(move - around) <= settings.max_speckle
-    refined = np.where(accepted, prior + move, disparity)
-    return refined.astype(np.float32), accepted
+    refined = np.where(accepted, prior + move, disparity).astype(np.float32)
+    return Search(refined, accepted, best_score.numpy(), std_l)

@@ -5,6 +5,7 @@ numpy at the edges (HxWx3 uint8 RGB in; HxW maps at the input resolution out), t
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from dataclasses import dataclass
@@ -15,6 +16,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from .background_planes import BACKGROUND_BELOW
 from .camera import Camera
 from .correlation import TRAIN_BASELINE, TRAIN_FOCAL
 from .edges import gray_guide, snap_logits
@@ -224,10 +226,19 @@ class Predictor:
         self._disparities = PairDisparity(
             disparity, None if mirror_disparity is None else out.disparity.float(), mirror_disparity,
             self._disparity_scale(), (self.camera.height, self.camera.width), self.left_image, self.right_image,
-            self.refine)
+            self.refine, self.unclaimed_pixels)
         self._probs_cache = {}
         self._ensemble = None
         self.latency_ms = (time.perf_counter() - t0) * 1000
+
+    def unclaimed_pixels(self, below: float = BACKGROUND_BELOW) -> np.ndarray:
+        """(H, W) bool: the pixels where every query of the default read has a mask probability
+        below ``below`` (the network's logits, bilinear to the image): the background planes'
+        background (``instr/background_planes.py``)."""
+        top = self._layer_logits(self._layer_index(None)).max(0).values
+        top = F.interpolate(top[None, None], size=(self.camera.height, self.camera.width), mode="bilinear",
+                            align_corners=False)[0, 0]
+        return (top < math.log(below / (1 - below))).numpy()
 
     def _network(self, left: torch.Tensor, right: torch.Tensor, decode: str | list[int]) -> INSTROutput:
         """One pass over preprocessed (B, 3, h, w) views, in the layout this precision runs in."""
@@ -379,6 +390,13 @@ class Predictor:
         self._require()
         assert self._disparities is not None
         return self._disparities.network()
+
+    def planar_pixels(self) -> np.ndarray | None:
+        """(H, W) bool: the pixels whose ``disparity`` the background planes set
+        (``instr/background_planes.py``); None without the refinement."""
+        self._require()
+        assert self._disparities is not None
+        return self._disparities.planar()
 
     def disparity_disagreement(self) -> np.ndarray | None:
         """(H, W) float32 |main pass - mirrored pass| disparity in pixels of this camera, a per-pixel

@@ -8,9 +8,10 @@ import json
 import numpy as np
 import pytest
 
+from instr.background_planes import complete_background
 from instr.camera import Camera
 from instr.cli import main as cli_main
-from instr.photometric import RefineSettings, refine_disparity, to_gray
+from instr.photometric import RefineSettings, refine_disparity, search_disparity, to_gray
 from instr.predictor import Predictor
 
 
@@ -70,8 +71,13 @@ def test_a_predictor_refines_when_its_weights_or_the_caller_say_so(lite_checkpoi
     assert refined.refine == RefineSettings()
     refined.set_stereo_pair(left, right)
     d = refined.disparity()
-    expected, _ = refine_disparity(to_gray(left), to_gray(right), net)
+    gl, gr = to_gray(left), to_gray(right)
+    found = search_disparity(gl, gr, net, 8)
+    assert np.array_equal(found.refined, refine_disparity(gl, gr, net)[0])
+    # then the background planes complete the pixels no mask claims (instr/background_planes.py)
+    expected, planar = complete_background(gl, gr, net, found, refined.unclaimed_pixels())
     assert np.array_equal(d, expected) and not np.array_equal(d, net)
+    assert np.array_equal(refined.planar_pixels(), planar)
     assert np.array_equal(refined.network_disparity(), net)  # the map before the refinement
     assert np.array_equal(plain.network_disparity(), net)
     d[:] = 0  # callers get a copy of the cached map
@@ -97,7 +103,7 @@ def test_export_stores_the_refinement_and_eval_reports_it(lite_checkpoint, tmp_p
                      "--json", str(res_json), "--no-baseline", "--no-sgbm", "--input-size", "192x256",
                      "--extra-sizes", "none", "--no-mirror"]) == 0
     printed = capsys.readouterr().out
-    assert "disparity refined photometrically (radius 8 px, window 13)" in printed
+    assert "disparity refined photometrically (radius 8 px, window 13, up to 3 background planes)" in printed
     assert "the network's own disparity, before the photometric refinement" in printed
     res = json.loads(res_json.read_text())
     assert res["refine"] == RefineSettings().to_config()

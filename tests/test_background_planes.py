@@ -1,0 +1,97 @@
+"""Background-plane completion (instr/background_planes.py): the planes it finds, the pixels it
+sets, and what it does to the shipped weights' disparity on the demo frames."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from instr.background_planes import complete_background, fit_planes
+from instr.photometric import RefineSettings, search_disparity, to_gray
+from instr.predictor import Predictor
+
+DEMO = Path(__file__).resolve().parent.parent / "assets" / "demo"
+
+
+def _plane(shape: tuple[int, int], a: float, b: float, c: float) -> np.ndarray:
+    v, u = np.mgrid[0:shape[0], 0:shape[1]].astype(np.float32)
+    return a * u + b * v + c
+
+
+def test_fit_planes_finds_the_two_planes_of_a_noisy_map_and_stops_there():
+    rng = np.random.default_rng(1)
+    shape = (120, 160)
+    table, wall = _plane(shape, 0.01, 0.2, 20.0), _plane(shape, -0.02, 0.0, 12.0)
+    d = np.where(np.arange(shape[0])[:, None] > 40, table, wall) + rng.normal(0, 0.1, shape).astype(np.float32)
+    outliers = rng.random(shape) < 0.1
+    d[outliers] = rng.uniform(0, 60, outliers.sum())
+    planes = fit_planes(d, np.ones(shape, bool), count=3)
+    assert len(planes) == 2  # the outliers hold no third plane with 10% of the pixels
+    rows = np.arange(shape[0])[:, None] > 40
+    for found, true, region in zip(planes, (table, wall), (rows, ~rows)):  # the larger first
+        fitted = _plane(shape, *found)
+        assert np.abs(fitted - true)[region & ~outliers].max() < 0.3
+    assert fit_planes(d, np.zeros(shape, bool), count=3) == []
+    assert fit_planes(d, np.ones(shape, bool), count=0) == []
+
+
+def test_a_blank_background_takes_the_plane_and_a_textured_object_keeps_its_match():
+    """A textured table with a blank patch and a textured box standing on it; the network's estimate
+    is 6 px off everywhere. The blank patch takes the table's plane; the box, which the masks missed
+    (everything counts as background here), keeps what the search around the network found."""
+    rng = np.random.default_rng(2)
+    h, w = 160, 240
+    truth = _plane((h, w), 0.0, 0.1, 30.0)
+    truth[100:140, 140:200] += 15.0  # the box
+    scene = cv2.GaussianBlur(rng.uniform(0, 255, (h, w)).astype(np.float32), (0, 0), 1.0)
+    scene[20:70, 60:140] = 128.0  # the blank patch, seen by both views
+    xs = np.arange(w, dtype=np.float32)
+    ys = np.repeat(np.arange(h, dtype=np.float32)[:, None], w, 1)
+    # the right view: what the left sees at x + d, d the disparity of the right pixel's match; for
+    # the test a disparity that varies slowly is close enough to invert by one fixed-point step
+    d_right = cv2.remap(truth, xs[None] + truth, ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    right = cv2.remap(scene, xs[None] + d_right, ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    network = truth + 6.0
+    settings = RefineSettings()
+    found = search_disparity(scene, right, network, settings.radius, settings)
+    out, planar = complete_background(scene, right, network, found, np.ones((h, w), bool), settings)
+    blank = (slice(30, 60), slice(70, 130))  # inside the patch: every window blank
+    assert not found.accepted[blank].any() and planar[blank].all()
+    assert np.abs(out[blank] - truth[blank]).max() < 0.1  # on the table's plane
+    inner = (slice(110, 130), slice(150, 190))
+    assert np.median(np.abs(out[inner] - truth[inner])) < 0.3  # the box kept its own match
+    table = (slice(80, 95), slice(20, 120))
+    assert np.median(np.abs(out[table] - truth[table])) < 0.2
+
+
+def test_on_the_demo_frames_the_shipped_weights_background_error_falls_and_objects_keep_theirs():
+    """Background pixels (gt id 0) of every demo frame with gt depth: the completed disparity's mean
+    error is below the refinement's alone on average and on most frames; the object EPE moves by
+    less than 0.3 px on average (the demo frames were not used to choose the planes)."""
+    from instr.metrics import disparity_errors
+    from instr.stios import StiosDataset
+
+    predictor = Predictor.load("lite")
+    assert predictor.refine is not None and predictor.refine.planes == 3
+    demo = StiosDataset(DEMO)
+    bg_ratio, obj_moves, lower = [], [], 0
+    for ref in demo.frames:
+        fr = demo.load(ref)
+        if fr.gt is None or fr.depth is None:
+            continue
+        predictor.set_stereo_pair(fr.left, fr.right, fr.camera)
+        completed = predictor.disparity()
+        left, right = to_gray(fr.left), to_gray(fr.right)
+        refined = search_disparity(left, right, predictor.network_disparity(), predictor.refine.radius,
+                                   predictor.refine).refined
+        gt = fr.camera.depth_to_disparity(fr.depth)
+        background = (fr.gt == 0) & (fr.depth > 0)
+        before, after = (float(np.abs(d - gt)[background].mean()) for d in (refined, completed))
+        lower += after < before
+        bg_ratio.append(after / before)
+        obj_moves.append(disparity_errors(completed, gt, fr.gt > 0)["epe"] - disparity_errors(refined, gt, fr.gt > 0)["epe"])
+        assert predictor.planar_pixels() is not None and predictor.planar_pixels()[background].mean() > 0.2
+    assert len(bg_ratio) >= 4 and np.mean(bg_ratio) < 0.9 and lower >= len(bg_ratio) - 1
+    assert np.mean(obj_moves) < 0.3
