@@ -61,10 +61,7 @@ def main() -> None:
     rows: dict[tuple[str, int, float, float], list[list[float]]] = defaultdict(list)
     for root in args.roots:
         ds = StiosDataset(root)
-        for ref in ds.frames:
-            fr = ds.load(ref)
-            if fr.gt is None or fr.depth is None:
-                continue
+        for fr in ds.labelled_frames():
             predictor.set_stereo_pair(fr.left, fr.right, fr.camera)
             network = predictor.network_disparity()
             left, right = to_gray(fr.left), to_gray(fr.right)
@@ -77,7 +74,7 @@ def main() -> None:
                     disp, planar = complete_background(left, right, network, found, unclaimed,
                                                        replace(base, planes=planes))
                     ms = (time.perf_counter() - t0) * 1000
-                    rows[(ref.sensor, planes, below, margin)].append(frame_row(disp, planar, fr, ms))
+                    rows[(fr.ref.sensor, planes, below, margin)].append(frame_row(disp, planar, fr, ms))
     print(f"{'sensor':>10} {'planes':>7} {'below':>6} {'margin':>6} " + " ".join(f"{c:>9}" for c in COLUMNS))
     for (sensor, planes, below, margin), r in sorted(rows.items()):
         a = np.array(r)

@@ -61,18 +61,15 @@ def main() -> None:
     rows: dict[tuple[str, RefineSettings | None], list[list[float]]] = defaultdict(list)
     for root in args.roots:
         ds = StiosDataset(root)
-        for ref in ds.frames:
-            fr = ds.load(ref)
-            if fr.gt is None or fr.depth is None:
-                continue
+        for fr in ds.labelled_frames():
             predictor.set_stereo_pair(fr.left, fr.right, fr.camera)
             disp = predictor.disparity()
-            rows[(ref.sensor, None)].append(frame_row(disp, None, fr, 0.0))
+            rows[(fr.ref.sensor, None)].append(frame_row(disp, None, fr, 0.0))
             left, right = to_gray(fr.left), to_gray(fr.right)
             for s in settings:
                 t0 = time.perf_counter()
                 refined, moved = refine_disparity(left, right, disp, s)
-                rows[(ref.sensor, s)].append(frame_row(refined, moved, fr, (time.perf_counter() - t0) * 1000))
+                rows[(fr.ref.sensor, s)].append(frame_row(refined, moved, fr, (time.perf_counter() - t0) * 1000))
     head = ["sensor", "radius", "window", "zncc", "texture", "speckle"]
     print(" ".join(f"{h:>{10 if k == 0 else 7}}" for k, h in enumerate(head)) + " " + " ".join(f"{c:>9}" for c in COLUMNS))
     for (sensor, s), r in sorted(rows.items(), key=lambda kv: (kv[0][0], kv[0][1] is not None,

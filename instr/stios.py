@@ -14,6 +14,7 @@ from __future__ import annotations
 import io
 import os
 import tempfile
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -146,6 +147,15 @@ class StiosDataset:
         if unit is None:
             unit = "mm" if sensor == "zed" else "m"
         return {"m": 1.0, "mm": 1e-3}.get(str(unit), 1.0)
+
+    def labelled_frames(self) -> Iterator[Frame]:
+        """Every frame with both gt labels and gt depth, loaded in order (what disparity and
+        flatness scores need; frames missing either are skipped)."""
+        for ref in self.frames:
+            if ref.gt and ref.depth:
+                fr = self.load(ref)
+                if fr.gt is not None and fr.depth is not None:
+                    yield fr
 
     def load(self, ref: FrameRef | int) -> Frame:
         ref = self.frames[ref] if isinstance(ref, int) else ref

@@ -77,10 +77,7 @@ def test_on_the_demo_frames_the_shipped_weights_background_error_falls_and_objec
     assert predictor.refine is not None and predictor.refine.planes == 3
     demo = StiosDataset(DEMO)
     bg_ratio, obj_moves, lower = [], [], 0
-    for ref in demo.frames:
-        fr = demo.load(ref)
-        if fr.gt is None or fr.depth is None:
-            continue
+    for fr in demo.labelled_frames():
         predictor.set_stereo_pair(fr.left, fr.right, fr.camera)
         completed = predictor.disparity()
         left, right = to_gray(fr.left), to_gray(fr.right)

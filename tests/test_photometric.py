@@ -140,16 +140,13 @@ def test_the_shipped_weights_refine_and_it_lowers_the_object_error_on_every_demo
     network = Predictor.load("lite", refine=False)
     demo = StiosDataset(Path(__file__).resolve().parent.parent / "assets" / "demo")
     ratios = []
-    for ref in demo.frames:
-        fr = demo.load(ref)
-        if fr.gt is None or fr.depth is None:
-            continue
+    for fr in demo.labelled_frames():
         network.set_stereo_pair(fr.left, fr.right, fr.camera)
         net = network.disparity()
         refined, _ = refine_disparity(to_gray(fr.left), to_gray(fr.right), net, shipped.refine)
         gt = fr.camera.depth_to_disparity(fr.depth)
         before = disparity_errors(net, gt, fr.gt > 0)["epe"]
         after = disparity_errors(refined, gt, fr.gt > 0)["epe"]
-        assert after < before, ref.key
+        assert after < before, fr.ref.key
         ratios.append(after / before)
     assert len(ratios) >= 4 and np.mean(ratios) < 0.8
