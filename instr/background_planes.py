@@ -14,7 +14,11 @@ searches, the accepted match with the highest ZNCC; a pixel none of them matched
 - the plane nearest the network's estimate where its patch is blank (no match can tell), or
 - the plane whose patch best matches it where that match beats the best one near the
   network's estimate (a wrong estimate, a weak match at the right depth);
-otherwise it keeps its refined disparity. Object pixels keep theirs: "background" means every
+otherwise it keeps its refined disparity. Background pixels whose match the nearest plane puts
+within half a patch of the right view's left edge, or outside it, take that plane whatever the
+searches found: no patch comparison reaches them. So do background pixels within half a patch of
+a claimed pixel that stand more than ``HALO_PX`` in front of the nearest plane (occlusion and
+foreground fattening at object edges). Object pixels keep theirs: "background" means every
 mask probability below ``BACKGROUND_BELOW`` (object pixels that no mask found are taken for
 background; a plane's search and score still keep a textured one off the table).
 
@@ -24,6 +28,7 @@ Constants chosen for the shipped lite weights on 72 rendered training-split fram
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 from .photometric import RefineSettings, Search, search_disparity
@@ -32,6 +37,7 @@ BACKGROUND_BELOW = 0.15  # a pixel is background where every mask's probability 
 INLIER_PX = 1.0  # RANSAC inlier distance, px of disparity
 MIN_SUPPORT = 0.1  # a plane must hold this share of the trusted pixels
 RADIUS = 2  # px searched either side of a plane
+HALO_PX = 1.0  # a background pixel near a claimed one this far in front of its plane takes the plane
 WEAK_MARGIN = 0.0  # an unmatched textured pixel takes a plane whose best ZNCC beats the network's by this
 SAMPLES, ITERATIONS = 5000, 200  # trusted pixels drawn for the fit; RANSAC hypotheses per plane
 
@@ -119,4 +125,19 @@ def complete_background(left: np.ndarray, right: np.ndarray, network: np.ndarray
     blank = found.texture < settings.min_texture
     fill = unmatched & (blank | (matched >= found.score + WEAK_MARGIN))
     out = np.where(fill, np.where(blank, nearest_d, matched_d), out)
-    return out.astype(np.float32), taken | fill
+    # Within half a patch of a claimed pixel a background patch straddles the object's edge, and
+    # left of an object the background is hidden from the right view: matches there take the
+    # object's disparity (the halo of "flying pixels" around each object in the point cloud).
+    # Such a pixel standing out of its plane towards the camera takes the plane. It costs object
+    # pixels that no mask claims (they go down to the table): on the training-split frames, table
+    # at 0.6 m 12.1 -> 10.2 / 15.0 -> 13.2 mm, object EPE 1.41 -> 1.60 / 4.24 -> 4.58 px.
+    near_claim = cv2.dilate((~background).astype(np.uint8), np.ones((settings.window, settings.window), np.uint8)) > 0
+    halo = background & near_claim & (out > nearest_d + HALO_PX)
+    out = np.where(halo, nearest_d, out)
+    # Where the nearest plane puts a pixel's match within half a patch of the right view's left
+    # edge or beyond it, no patch comparison can tell its disparity (any "match" there compares
+    # against the padding): the plane's extrapolation is the estimate. That border strip held
+    # about 30% of the background's > 3 px errors on the training-split frames.
+    outside = background & (u - nearest_d < settings.window // 2)
+    out = np.where(outside, nearest_d, out)
+    return out.astype(np.float32), taken | fill | halo | outside

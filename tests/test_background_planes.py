@@ -92,3 +92,36 @@ def test_on_the_demo_frames_the_shipped_weights_background_error_falls_and_objec
         assert predictor.planar_pixels() is not None and predictor.planar_pixels()[background].mean() > 0.2
     assert len(bg_ratio) >= 4 and np.mean(bg_ratio) < 0.9 and lower >= len(bg_ratio) - 1
     assert np.mean(obj_moves) < 0.3
+
+
+def test_edge_halo_and_the_unmatchable_left_strip_take_the_plane_and_nothing_else_moves():
+    """A textured table (disparity 20-36 px) and a box on it that a mask claims. The search is
+    taken as sure of itself everywhere (score 1, so no plane's search can outbid it), but it gave
+    the background ring within 4 px of the box the box's disparity (occlusion, fattening) and the
+    strip whose match lies outside the right view garbage. Those take the table's plane; the box
+    and the table away from both keep what the search found."""
+    from instr.photometric import Search
+
+    rng = np.random.default_rng(3)
+    h, w = 160, 240
+    table = _plane((h, w), 0.0, 0.1, 20.0)
+    box = np.zeros((h, w), bool)
+    box[60:110, 120:180] = True
+    truth = np.where(box, table + 12.0, table)
+    scene = cv2.GaussianBlur(rng.uniform(0, 255, (h, w)).astype(np.float32), (0, 0), 1.0)
+    xs = np.arange(w, dtype=np.float32)
+    ys = np.repeat(np.arange(h, dtype=np.float32)[:, None], w, 1)
+    right = cv2.remap(scene, xs[None] + truth, ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    ring = (cv2.dilate(box.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0) & ~box
+    found_d = np.where(ring, table + 12.0, truth).astype(np.float32)
+    u = np.arange(w)[None].repeat(h, 0)
+    strip = u < table + 3  # the match is outside the right view or within 3 px of its edge
+    found_d[strip] = 5.0
+    found = Search(found_d, np.ones((h, w), bool), np.ones((h, w), np.float32), np.full((h, w), 50.0, np.float32))
+    out, planar = complete_background(scene, right, truth, found, ~box, RefineSettings())
+    assert np.abs(out[ring] - table[ring]).max() < 0.3 and planar[ring].all()
+    assert np.abs(out[strip] - table[strip]).max() < 0.3 and planar[strip].all()
+    assert np.array_equal(out[box], found_d[box])  # claimed pixels are never touched
+    # beyond the strip by more than half a patch (13 px) and away from the box
+    far = ~box & ~ring & (u >= table + 8) & (cv2.dilate(box.astype(np.uint8), np.ones((31, 31), np.uint8)) == 0)
+    assert np.array_equal(out[far], found_d[far]) and not planar[far].any()
