@@ -18,9 +18,11 @@ otherwise it keeps its refined disparity. Background pixels whose match the near
 within half a patch of the right view's left edge, or outside it, take that plane whatever the
 searches found: no patch comparison reaches them. So do background pixels within half a patch of
 a claimed pixel that stand more than ``HALO_PX`` in front of the nearest plane (occlusion and
-foreground fattening at object edges). Object pixels keep theirs: "background" means every
-mask probability below ``BACKGROUND_BELOW`` (object pixels that no mask found are taken for
-background; a plane's search and score still keep a textured one off the table).
+foreground fattening at object edges), unless a ``HALO_CHECK_WINDOW`` patch, small enough to lie
+on one side of the edge, matches them where they are clearly better than on the plane. Object
+pixels keep theirs: "background" means every mask probability below ``BACKGROUND_BELOW`` (object
+pixels that no mask found are taken for background; a plane's search and score still keep a
+textured one off the table).
 
 Constants chosen for the shipped lite weights on 72 rendered training-split frames
 (``benchmarks/tune_planes.py``, never validation).
@@ -31,13 +33,14 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from .photometric import RefineSettings, Search, search_disparity
+from .photometric import RefineSettings, Search, search_disparity, zncc_costs
 
 BACKGROUND_BELOW = 0.15  # a pixel is background where every mask's probability is below this
 INLIER_PX = 1.0  # RANSAC inlier distance, px of disparity
 MIN_SUPPORT = 0.1  # a plane must hold this share of the trusted pixels
 RADIUS = 2  # px searched either side of a plane
-HALO_PX = 1.0  # a background pixel near a claimed one this far in front of its plane takes the plane
+HALO_PX = 1.0  # a background pixel near a claimed one this far in front of its plane takes the plane ...
+HALO_CHECK_WINDOW, HALO_KEEP_ZNCC, HALO_KEEP_MARGIN = 5, 0.7, 0.1  # ... unless such a patch matches it there this well
 WEAK_MARGIN = 0.0  # an unmatched textured pixel takes a plane whose best ZNCC beats the network's by this
 SAMPLES, ITERATIONS = 5000, 200  # trusted pixels drawn for the fit; RANSAC hypotheses per plane
 
@@ -128,11 +131,17 @@ def complete_background(left: np.ndarray, right: np.ndarray, network: np.ndarray
     # Within half a patch of a claimed pixel a background patch straddles the object's edge, and
     # left of an object the background is hidden from the right view: matches there take the
     # object's disparity (the halo of "flying pixels" around each object in the point cloud).
-    # Such a pixel standing out of its plane towards the camera takes the plane. It costs object
-    # pixels that no mask claims (they go down to the table): on the training-split frames, table
-    # at 0.6 m 12.1 -> 10.2 / 15.0 -> 13.2 mm, object EPE 1.41 -> 1.60 / 4.24 -> 4.58 px.
+    # Such a pixel standing out of its plane towards the camera takes the plane, unless its 5x5
+    # patch matches clearly better where it is: object pixels that no mask claims stand out of the
+    # table too. On the training-split frames, table at 0.6 m 12.1 -> 10.7 / 15.0 -> 13.6 mm,
+    # object EPE 1.41 -> 1.51 / 4.24 -> 4.45 px (without the check 10.2 / 13.2 mm, 1.60 / 4.58 px).
     near_claim = cv2.dilate((~background).astype(np.uint8), np.ones((settings.window, settings.window), np.uint8)) > 0
     halo = background & near_claim & (out > nearest_d + HALO_PX)
+    if halo.any():  # ... unless a patch small enough to stay on one side matches it clearly better where it is
+        at = np.zeros(1, np.float32)
+        own = zncc_costs(left, right, out, at, HALO_CHECK_WINDOW)[0][0]
+        on_plane = zncc_costs(left, right, nearest_d, at, HALO_CHECK_WINDOW)[0][0]
+        halo &= ~((own >= HALO_KEEP_ZNCC) & (own > on_plane + HALO_KEEP_MARGIN))
     out = np.where(halo, nearest_d, out)
     # Where the nearest plane puts a pixel's match within half a patch of the right view's left
     # edge or beyond it, no patch comparison can tell its disparity (any "match" there compares

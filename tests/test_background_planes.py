@@ -94,34 +94,59 @@ def test_on_the_demo_frames_the_shipped_weights_background_error_falls_and_objec
     assert np.mean(obj_moves) < 0.3
 
 
+def _forward_warped_right(scene: np.ndarray, disparity: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """The right view of a left view with integer ``disparity``: each left pixel moves d px left,
+    the nearer (larger d) wins where two land on one pixel, and what no left pixel reaches (the
+    background the left view does not see) is new texture."""
+    h, w = scene.shape
+    right = cv2.GaussianBlur(rng.uniform(0, 255, (h, w)).astype(np.float32), (0, 0), 1.0)
+    depth = np.full((h, w), -1.0, np.float32)
+    for v in range(h):
+        for u in np.argsort(disparity[v], kind="stable"):  # far first, so near ones overwrite
+            x = u - int(disparity[v, u])
+            if 0 <= x < w and disparity[v, u] >= depth[v, x]:
+                right[v, x], depth[v, x] = scene[v, u], disparity[v, u]
+    return right
+
+
 def test_edge_halo_and_the_unmatchable_left_strip_take_the_plane_and_nothing_else_moves():
-    """A textured table (disparity 20-36 px) and a box on it that a mask claims. The search is
-    taken as sure of itself everywhere (score 1, so no plane's search can outbid it), but it gave
-    the background ring within 4 px of the box the box's disparity (occlusion, fattening) and the
-    strip whose match lies outside the right view garbage. Those take the table's plane; the box
-    and the table away from both keep what the search found."""
+    """A textured table at 20 px and a box on it at 32 px, its right 54 columns claimed by a mask,
+    its left 6 not (an object part the masks missed). The search is taken as sure of itself
+    everywhere (score 1: no plane's search can outbid it), but it gave the background within 4 px
+    of the box the box's disparity (occlusion on its left, fattening elsewhere) and the strip
+    whose match lies outside the right view garbage. Those take the table's plane where they lie
+    within half a patch of a claimed pixel (the strip everywhere); the missed
+    part of the box keeps its own disparity (a small patch matches it there); the claimed box and
+    the table away from both keep what the search found."""
     from instr.photometric import Search
 
     rng = np.random.default_rng(3)
     h, w = 160, 240
-    table = _plane((h, w), 0.0, 0.1, 20.0)
+    table = np.full((h, w), 20.0, np.float32)
     box = np.zeros((h, w), bool)
     box[60:110, 120:180] = True
-    truth = np.where(box, table + 12.0, table)
+    claimed = box.copy()
+    claimed[:, :126] = False
+    truth = np.where(box, 32.0, table).astype(np.float32)
     scene = cv2.GaussianBlur(rng.uniform(0, 255, (h, w)).astype(np.float32), (0, 0), 1.0)
-    xs = np.arange(w, dtype=np.float32)
-    ys = np.repeat(np.arange(h, dtype=np.float32)[:, None], w, 1)
-    right = cv2.remap(scene, xs[None] + truth, ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    ring = (cv2.dilate(box.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0) & ~box
-    found_d = np.where(ring, table + 12.0, truth).astype(np.float32)
+    right = _forward_warped_right(scene, truth, rng)
+    around = (cv2.dilate(box.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0) & ~box
+    found_d = np.where(around, 32.0, truth).astype(np.float32)
+    # the part of it within reach of the claimed pixels (the rest lies beyond the missed part)
+    ring = around & (cv2.dilate(claimed.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0)
     u = np.arange(w)[None].repeat(h, 0)
     strip = u < table + 3  # the match is outside the right view or within 3 px of its edge
     found_d[strip] = 5.0
     found = Search(found_d, np.ones((h, w), bool), np.ones((h, w), np.float32), np.full((h, w), 50.0, np.float32))
-    out, planar = complete_background(scene, right, truth, found, ~box, RefineSettings())
-    assert np.abs(out[ring] - table[ring]).max() < 0.3 and planar[ring].all()
+    out, planar = complete_background(scene, right, truth, found, ~claimed, RefineSettings())
+    on_plane = np.abs(out - table) < 0.3
+    # right at the box's edge a 5x5 patch lies half on the box and may match there as well
+    off_edge = ring & (cv2.dilate(box.astype(np.uint8), np.ones((3, 3), np.uint8)) == 0)
+    assert on_plane[off_edge].all() and on_plane[ring].mean() > 0.95 and planar[off_edge].all()
     assert np.abs(out[strip] - table[strip]).max() < 0.3 and planar[strip].all()
-    assert np.array_equal(out[box], found_d[box])  # claimed pixels are never touched
-    # beyond the strip by more than half a patch (13 px) and away from the box
-    far = ~box & ~ring & (u >= table + 8) & (cv2.dilate(box.astype(np.uint8), np.ones((31, 31), np.uint8)) == 0)
+    missed = box & ~claimed
+    assert np.median(np.abs(out[missed] - truth[missed])) < 0.3 and (np.abs(out[missed] - truth[missed]) < 0.3).mean() > 0.8
+    assert np.array_equal(out[claimed], found_d[claimed])  # claimed pixels are never touched
+    # beyond the strip by more than half a patch and away from the box
+    far = ~box & ~around & (u >= table + 8) & (cv2.dilate(box.astype(np.uint8), np.ones((31, 31), np.uint8)) == 0)
     assert np.array_equal(out[far], found_d[far]) and not planar[far].any()
