@@ -131,7 +131,9 @@ def test_disagreement_is_the_gap_between_the_estimates_and_nan_where_only_one_ex
 
 def test_on_the_shipped_weights_disagreement_marks_the_wrong_disparities():
     """On every demo frame with gt depth, pixels whose two views disagree by more than 4 px are
-    off by far more than those that agree within 1 px; the point cloud can drop them."""
+    off by far more than those that agree within 1 px in the network's disparity, which the two
+    views estimate (the refinement and the background planes fix many of them: on rc_visard/00 the
+    refined map is off by 0.15 px where they disagree); the point cloud can drop them."""
     p = Predictor.load("lite", extra_sizes=[])
     assert p.mirror
     for sensor in ("rc_visard", "zed"):
@@ -142,7 +144,7 @@ def test_on_the_shipped_weights_disagreement_marks_the_wrong_disparities():
             dis = p.disparity_disagreement()
             assert dis.shape == fr.left.shape[:2] and np.isnan(dis[:, 0]).all()
             assert 0.02 < np.isnan(dis).mean() < 0.3  # the left band only the left view sees
-            err = np.abs(p.disparity() - fr.camera.depth_to_disparity(fr.depth))
+            err = np.abs(p.network_disparity() - fr.camera.depth_to_disparity(fr.depth))
             agree, apart = dis <= 1, dis > 4
             assert agree.mean() > 0.05 and apart.mean() > 0.02
             assert err[apart].mean() > 1.5 * err[agree].mean(), ref.key
