@@ -5,7 +5,6 @@ numpy at the edges (HxWx3 uint8 RGB in; HxW maps at the input resolution out), t
 
 from __future__ import annotations
 
-import math
 import threading
 import time
 from dataclasses import dataclass
@@ -16,26 +15,25 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from .background_planes import BACKGROUND_BELOW
 from .camera import Camera
 from .correlation import TRAIN_BASELINE, TRAIN_FOCAL
-from .edges import gray_guide, snap_logits
 from .fusion import channels_last_stem, fuse_for_inference, inplace_batchnorm
 from .image_io import ImageError, to_rgb_uint8
-from .layer_ensemble import ENSEMBLE, ensemble_logits, matched_mean
+from .layer_ensemble import ENSEMBLE, ensemble_logits
+from .mask_reads import SIZES, MaskReads
 from .memory import keep_freed_memory
 from .mirror import mirrored_pair, read_back
 from .model import INSTR, INSTROutput
 from .pair_disparity import PairDisparity
 from .palette import instance_colors
 from .photometric import RefineSettings
-from .postprocess import Instances, default_min_area, instances_from_logits
 from .precision import autocast, cast_weights_bf16, resolve_precision
 from .preprocess import preprocess
 from .presets import extra_sizes, inference_size, mask_layer, mask_read, mirror_pass
 from .weights import load_model
 
-SIZES = "sizes"  # the key of the default read averaged over the extra inputs (sizes, mirrored pair)
+__all__ = ["ENSEMBLE", "SIZES", "Prediction", "Predictor"]
+
 @dataclass
 class Prediction:
     """Everything at the input resolution. instances: (H, W) uint8, 0 = background, k+1 = masks[k];
@@ -51,8 +49,9 @@ class Prediction:
     latency_ms: float
 
 
-class Predictor:
-    """INSTR inference on one stereo pair at a time. Thread-safe: one lock per model."""
+class Predictor(MaskReads):
+    """INSTR inference on one stereo pair at a time. Thread-safe: one lock per model. The mask reads
+    (logits, probabilities, instances) are ``MaskReads``'s (``instr/mask_reads.py``)."""
 
     def __init__(self, model: INSTR, config: dict[str, Any], device: str = "cpu", precision: str = "fp32",
                  name: str = "", fuse: bool | None = None, snap_edges: bool = True,
@@ -231,15 +230,6 @@ class Predictor:
         self._ensemble = None
         self.latency_ms = (time.perf_counter() - t0) * 1000
 
-    def unclaimed_pixels(self, below: float = BACKGROUND_BELOW) -> np.ndarray:
-        """(H, W) bool: the pixels where every query of the default read has a mask probability
-        below ``below`` (the network's logits, bilinear to the image): the background planes'
-        background (``instr/background_planes.py``)."""
-        top = self._layer_logits(self._layer_index(None)).max(0).values
-        top = F.interpolate(top[None, None], size=(self.camera.height, self.camera.width), mode="bilinear",
-                            align_corners=False)[0, 0]
-        return (top < math.log(below / (1 - below))).numpy()
-
     def _network(self, left: torch.Tensor, right: torch.Tensor, decode: str | list[int]) -> INSTROutput:
         """One pass over preprocessed (B, 3, h, w) views, in the layout this precision runs in."""
         left, right = left.to(self.device), right.to(self.device)
@@ -289,91 +279,10 @@ class Predictor:
     def num_layers(self) -> int:
         return len(self._require().attention)
 
-    @property
-    def reads_combined(self) -> bool:
-        """Whether the last pair's default read averages further passes (extra input sizes or the
-        mirrored pair) into ``mask_read``: then it is the ``SIZES`` read, not one layer's."""
-        return bool(self._size_reads)
-
     def _require(self) -> INSTROutput:
         if self._out is None:
             raise RuntimeError("set_stereo_pair first")
         return self._out
-
-    def _layer_index(self, layer: int | str | None) -> int | str:
-        """An index of a decoded layer (decoding every layer if it was not), or ``ENSEMBLE``."""
-        out = self._require()
-        if layer is None:
-            if self.reads_combined:
-                return SIZES
-            layer = self.mask_read
-        if layer == ENSEMBLE:
-            if len(out.layers) < len(out.attention):
-                self._run("all", extra_too=False)
-            return ENSEMBLE
-        if isinstance(layer, str):
-            raise ValueError(f"decoder layer {layer!r}: expected an index or {ENSEMBLE!r}")
-        n = len(out.attention)
-        if not -n <= layer < n:
-            raise IndexError(f"decoder layer {layer} out of range for {n} layers")
-        idx = layer % n
-        if idx not in out.layers:
-            self._run("all", extra_too=False)
-        return idx
-
-    def _layer_logits(self, idx: int | str) -> torch.Tensor:
-        """(Q, h, w) network-resolution logits of a decoded layer or of the ensemble."""
-        out = self._require()
-        if idx == SIZES:
-            if self._sizes_read is None:
-                self._sizes_read = matched_mean(self._layer_logits(self.mask_read), self._size_reads)
-            return self._sizes_read
-        if idx != ENSEMBLE:
-            return out.logits[0, out.layers.index(idx)]
-        if self._ensemble is None:
-            self._ensemble = ensemble_logits(out.logits[0], out.layers.index(self.mask_layer))
-        return self._ensemble
-
-    def probabilities(self, layer: int | str | None = None) -> torch.Tensor:
-        """(Q, H, W) mask probabilities of one decoder layer or ``ENSEMBLE`` (None: the default
-        read, ``mask_read`` averaged over ``extra_sizes``) at the input resolution."""
-        idx = self._layer_index(layer)
-        if idx not in self._probs_cache:
-            logits = self._layer_logits(idx)
-            h, w = self.camera.height, self.camera.width
-            if self.snap_edges:  # snapped at half size (as instances are), then brought to the input size
-                probs = snap_logits(logits, self.guide())
-                probs = F.interpolate(probs[None], size=(h, w), mode="bilinear", align_corners=False)[0]
-            else:
-                if logits.shape[-2:] != (h, w):
-                    logits = F.interpolate(logits[None], size=(h, w), mode="bilinear", align_corners=False)[0]
-                probs = torch.sigmoid(logits)
-            self._probs_cache = {idx: probs}
-        return self._probs_cache[idx]
-
-    def guide(self) -> torch.Tensor:
-        """The left image as gray in [0, 1] at half the input size: what masks are snapped to."""
-        if self._guide is None:
-            h, w = self.left_image.shape[:2]
-            self._guide = gray_guide(self.left_image, (max(1, h // 2), max(1, w // 2)))
-        return self._guide
-
-    def logits(self, layer: int | str | None = None) -> np.ndarray:
-        """(Q, h, w) raw mask logits at the network resolution (None: the default read,
-        ``mask_read`` averaged over ``extra_sizes``)."""
-        return self._layer_logits(self._layer_index(layer)).numpy()  # may re-run with all layers decoded
-
-    def instances(self, score_threshold: float = 0.5, min_area: int | None = None,
-                  layer: int | str | None = None) -> Instances:
-        """Scored, exclusive instances at the input resolution (ids 1..K in score order) from one
-        decoder layer or ``ENSEMBLE`` (None: the default read, ``mask_read`` averaged over
-        ``extra_sizes``). min_area in pixels; None:
-        ``postprocess.default_min_area`` of the image, 0: keep every fragment."""
-        logits = self._layer_logits(self._layer_index(layer))  # may re-run with all layers decoded
-        size = (self.camera.height, self.camera.width)
-        return instances_from_logits(logits, size, score_threshold,
-                                     default_min_area(size) if min_area is None else min_area,
-                                     guide=self.guide() if self.snap_edges else None)
 
     def disparity(self) -> np.ndarray:
         """(H, W) float32 disparity in pixels of this camera at the input resolution: the main

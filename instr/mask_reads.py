@@ -1,0 +1,141 @@
+"""The mask reads of ``Predictor`` (``instr/predictor.py``): one decoder layer's, the matched mean
+of every layer's (``instr/layer_ensemble.py``) or the default read combined over the extra inputs
+and the mirrored pair, as logits, probabilities and instances, and the pixels no read claims.
+
+A mixin rather than a component: every read works on the predictor's current pair and may re-run
+its network to decode more layers (``Predictor._run``), so it shares the predictor's state; this
+module only keeps those methods in one place.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from .background_planes import BACKGROUND_BELOW
+from .edges import gray_guide, snap_logits
+from .layer_ensemble import ENSEMBLE, ensemble_logits, matched_mean
+from .postprocess import Instances, default_min_area, instances_from_logits
+
+if TYPE_CHECKING:
+    from .camera import Camera
+    from .model import INSTROutput
+
+SIZES = "sizes"  # the key of the default read averaged over the extra inputs (sizes, mirrored pair)
+
+
+class MaskReads:
+    """Mask reads over the state a ``Predictor`` keeps for its current pair."""
+
+    mask_layer: int
+    mask_read: int | str
+    snap_edges: bool
+    _guide: torch.Tensor | None
+    _probs_cache: dict[int | str, torch.Tensor]
+    _ensemble: torch.Tensor | None
+    _size_reads: list[torch.Tensor]
+    _sizes_read: torch.Tensor | None
+
+    # provided by Predictor
+    camera: Camera
+    left_image: np.ndarray
+
+    def _require(self) -> INSTROutput:  # pragma: no cover - Predictor's
+        raise NotImplementedError
+
+    def _run(self, decode: str, extra_too: bool = True) -> None:  # pragma: no cover - Predictor's
+        raise NotImplementedError
+
+    @property
+    def reads_combined(self) -> bool:
+        """Whether the last pair's default read averages further passes (extra input sizes or the
+        mirrored pair) into ``mask_read``: then it is the ``SIZES`` read, not one layer's."""
+        return bool(self._size_reads)
+
+    def _layer_index(self, layer: int | str | None) -> int | str:
+        """An index of a decoded layer (decoding every layer if it was not), or ``ENSEMBLE``."""
+        out = self._require()
+        if layer is None:
+            if self.reads_combined:
+                return SIZES
+            layer = self.mask_read
+        if layer == ENSEMBLE:
+            if len(out.layers) < len(out.attention):
+                self._run("all", extra_too=False)
+            return ENSEMBLE
+        if isinstance(layer, str):
+            raise ValueError(f"decoder layer {layer!r}: expected an index or {ENSEMBLE!r}")
+        n = len(out.attention)
+        if not -n <= layer < n:
+            raise IndexError(f"decoder layer {layer} out of range for {n} layers")
+        idx = layer % n
+        if idx not in out.layers:
+            self._run("all", extra_too=False)
+        return idx
+
+    def _layer_logits(self, idx: int | str) -> torch.Tensor:
+        """(Q, h, w) network-resolution logits of a decoded layer or of the ensemble."""
+        out = self._require()
+        if idx == SIZES:
+            if self._sizes_read is None:
+                self._sizes_read = matched_mean(self._layer_logits(self.mask_read), self._size_reads)
+            return self._sizes_read
+        if idx != ENSEMBLE:
+            return out.logits[0, out.layers.index(idx)]
+        if self._ensemble is None:
+            self._ensemble = ensemble_logits(out.logits[0], out.layers.index(self.mask_layer))
+        return self._ensemble
+
+    def probabilities(self, layer: int | str | None = None) -> torch.Tensor:
+        """(Q, H, W) mask probabilities of one decoder layer or ``ENSEMBLE`` (None: the default
+        read, ``mask_read`` averaged over ``extra_sizes``) at the input resolution."""
+        idx = self._layer_index(layer)
+        if idx not in self._probs_cache:
+            logits = self._layer_logits(idx)
+            h, w = self.camera.height, self.camera.width
+            if self.snap_edges:  # snapped at half size (as instances are), then brought to the input size
+                probs = snap_logits(logits, self.guide())
+                probs = F.interpolate(probs[None], size=(h, w), mode="bilinear", align_corners=False)[0]
+            else:
+                if logits.shape[-2:] != (h, w):
+                    logits = F.interpolate(logits[None], size=(h, w), mode="bilinear", align_corners=False)[0]
+                probs = torch.sigmoid(logits)
+            self._probs_cache = {idx: probs}
+        return self._probs_cache[idx]
+
+    def guide(self) -> torch.Tensor:
+        """The left image as gray in [0, 1] at half the input size: what masks are snapped to."""
+        if self._guide is None:
+            h, w = self.left_image.shape[:2]
+            self._guide = gray_guide(self.left_image, (max(1, h // 2), max(1, w // 2)))
+        return self._guide
+
+    def logits(self, layer: int | str | None = None) -> np.ndarray:
+        """(Q, h, w) raw mask logits at the network resolution (None: the default read,
+        ``mask_read`` averaged over ``extra_sizes``)."""
+        return self._layer_logits(self._layer_index(layer)).numpy()  # may re-run with all layers decoded
+
+    def instances(self, score_threshold: float = 0.5, min_area: int | None = None,
+                  layer: int | str | None = None) -> Instances:
+        """Scored, exclusive instances at the input resolution (ids 1..K in score order) from one
+        decoder layer or ``ENSEMBLE`` (None: the default read, ``mask_read`` averaged over
+        ``extra_sizes``). min_area in pixels; None:
+        ``postprocess.default_min_area`` of the image, 0: keep every fragment."""
+        logits = self._layer_logits(self._layer_index(layer))  # may re-run with all layers decoded
+        size = (self.camera.height, self.camera.width)
+        return instances_from_logits(logits, size, score_threshold,
+                                     default_min_area(size) if min_area is None else min_area,
+                                     guide=self.guide() if self.snap_edges else None)
+
+    def unclaimed_pixels(self, below: float = BACKGROUND_BELOW) -> np.ndarray:
+        """(H, W) bool: the pixels where every query of the default read has a mask probability
+        below ``below`` (the network's logits, bilinear to the image): the background planes'
+        background (``instr/background_planes.py``)."""
+        top = self._layer_logits(self._layer_index(None)).max(0).values
+        top = F.interpolate(top[None, None], size=(self.camera.height, self.camera.width), mode="bilinear",
+                            align_corners=False)[0, 0]
+        return (top < math.log(below / (1 - below))).numpy()
