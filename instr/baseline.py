@@ -45,7 +45,16 @@ def table_plane(points: np.ndarray, tolerance: float, n: int, seed: int) -> np.n
     sub = points[rng.choice(len(points), min(n, len(points)), replace=False)]
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(sub.astype(np.float64)))
     o3d.utility.random.seed(seed)
-    plane, inliers = pcd.segment_plane(distance_threshold=tolerance, ransac_n=3, num_iterations=300)
+    # One thread: open3d's parallel RANSAC draws its hypotheses from the one seeded generator in
+    # whatever order its threads run, so the same frame now and then got another plane (validation
+    # rc_visard surface_01/03: baseline IoU 0.27 or 0.35; the set's mean moved by 0.4 mIoU between
+    # two evaluations of the same frames). 300 hypotheses on 30k points take milliseconds.
+    threads = o3d.utility.get_max_threads()
+    o3d.utility.set_max_threads(1)
+    try:
+        plane, inliers = pcd.segment_plane(distance_threshold=tolerance, ransac_n=3, num_iterations=300)
+    finally:
+        o3d.utility.set_max_threads(threads)
     if len(inliers) < 0.1 * len(sub):
         return None
     plane = np.asarray(plane, np.float64)
