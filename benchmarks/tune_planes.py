@@ -1,15 +1,17 @@
 """Choose the background planes (instr/background_planes.py) on rendered TRAINING-split frames.
 
     python benchmarks/tune_planes.py ~/.cache/instr/tune [~/.cache/instr/tune2 ...] [--weights lite]
-        [--planes 0 1 3] [--below 0.15 0.3] [--weak-margin 0 0.2 9] [--threads 2]
+        [--planes 0 1 3] [--below 0.15 0.3] [--weak-margin 0 0.2 9] [--halo-px 1 inf]
+        [--halo-keep-zncc 0.7 2] [--threads 2]
 
 Each frame runs the weights' default read once; the photometric search around the network's
 disparity runs once (the weights' refinement settings), then every setting completes the
 background from it, as ``Predictor.disparity`` does. Per sensor and setting, frame means of: object
 EPE (as ``instr eval``), the EPE and > 3 px rate on background pixels (gt id 0), the table plane's
 RMS over the whole table and where it is 0.5-0.7 m away (``metrics.table_flatness``), the share of
-pixels the planes set, and the completion's time at the frame's resolution. Never run it on
-validation or held-out frames.
+pixels the planes set, and the completion's time at the frame's resolution. ``--halo-px inf``
+turns the edge-halo rule off, ``--halo-keep-zncc 2`` its 5x5 check. Never run it on validation or
+held-out frames.
 """
 
 from __future__ import annotations
@@ -53,12 +55,14 @@ def main() -> None:
     ap.add_argument("--planes", type=int, nargs="+", default=[0, 1, 3])
     ap.add_argument("--below", type=float, nargs="+", default=[background_planes.BACKGROUND_BELOW])
     ap.add_argument("--weak-margin", type=float, nargs="+", default=[background_planes.WEAK_MARGIN])
+    ap.add_argument("--halo-px", type=float, nargs="+", default=[background_planes.HALO_PX])
+    ap.add_argument("--halo-keep-zncc", type=float, nargs="+", default=[background_planes.HALO_KEEP_ZNCC])
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     predictor = Predictor.load(args.weights, refine=True)
     base = predictor.refine or RefineSettings()
-    rows: dict[tuple[str, int, float, float], list[list[float]]] = defaultdict(list)
+    rows: dict[tuple[str, int, float, float, float, float], list[list[float]]] = defaultdict(list)
     for root in args.roots:
         ds = StiosDataset(root)
         for fr in ds.labelled_frames():
@@ -68,18 +72,22 @@ def main() -> None:
             found = search_disparity(left, right, network, base.radius, base)
             for below in args.below:
                 unclaimed = predictor.unclaimed_pixels(below)
-                for planes, margin in itertools.product(args.planes, args.weak_margin):
-                    background_planes.WEAK_MARGIN = margin  # read at call time
+                for planes, margin, halo, keep in itertools.product(args.planes, args.weak_margin, args.halo_px,
+                                                                    args.halo_keep_zncc):
+                    background_planes.WEAK_MARGIN = margin  # these are read at call time
+                    background_planes.HALO_PX, background_planes.HALO_KEEP_ZNCC = halo, keep
                     t0 = time.perf_counter()
                     disp, planar = complete_background(left, right, network, found, unclaimed,
                                                        replace(base, planes=planes))
                     ms = (time.perf_counter() - t0) * 1000
-                    rows[(fr.ref.sensor, planes, below, margin)].append(frame_row(disp, planar, fr, ms))
-    print(f"{'sensor':>10} {'planes':>7} {'below':>6} {'margin':>6} " + " ".join(f"{c:>9}" for c in COLUMNS))
-    for (sensor, planes, below, margin), r in sorted(rows.items()):
+                    rows[(fr.ref.sensor, planes, below, margin, halo, keep)].append(frame_row(disp, planar, fr, ms))
+    print(f"{'sensor':>10} {'planes':>7} {'below':>6} {'margin':>6} {'halo':>5} {'keep':>5} "
+          + " ".join(f"{c:>9}" for c in COLUMNS))
+    for (sensor, planes, below, margin, halo, keep), r in sorted(rows.items()):
         a = np.array(r)
         cells = " ".join(f"{np.nanmean(a[:, k]):9.2f}" for k in range(a.shape[1]))
-        print(f"{sensor:>10} {planes:>7} {below:>6.2f} {margin:>6.2f} {cells}  ({len(a)} frames)", flush=True)
+        print(f"{sensor:>10} {planes:>7} {below:>6.2f} {margin:>6.2f} {halo:>5.1f} {keep:>5.1f} {cells}  ({len(a)} frames)",
+              flush=True)
 
 
 if __name__ == "__main__":

@@ -142,11 +142,10 @@ def complete_background(left: np.ndarray, right: np.ndarray, network: np.ndarray
         own = zncc_costs(left, right, out, at, HALO_CHECK_WINDOW)[0][0]
         on_plane = zncc_costs(left, right, nearest_d, at, HALO_CHECK_WINDOW)[0][0]
         halo &= ~((own >= HALO_KEEP_ZNCC) & (own > on_plane + HALO_KEEP_MARGIN))
-    out = np.where(halo, nearest_d, out)
     # Where the nearest plane puts a pixel's match within half a patch of the right view's left
     # edge or beyond it, no patch comparison can tell its disparity (any "match" there compares
     # against the padding): the plane's extrapolation is the estimate. That border strip held
     # about 30% of the background's > 3 px errors on the training-split frames.
     outside = background & (u - nearest_d < settings.window // 2)
-    out = np.where(outside, nearest_d, out)
+    out = np.where(halo | outside, nearest_d, out)
     return out.astype(np.float32), taken | fill | halo | outside
