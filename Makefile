@@ -2,7 +2,7 @@
 VENV ?= .venv
 PY := $(VENV)/bin/python
 
-.PHONY: app test setup lint bench tune-set train train-phase2 train-phase3 train-phase4 train-phase5 train-phase6 train-phase7 eval
+.PHONY: app test setup lint bench tune-set train-refiner train train-phase2 train-phase3 train-phase4 train-phase5 train-phase6 train-phase7 eval
 
 setup:
 	VENV=$(VENV) bash .ci/setup.sh
@@ -111,6 +111,22 @@ tune-set: setup
 		$(TUNE_RENDER) --out $(CACHE)/tune --sensor zed --seed 778 )
 	test -d $(CACHE)/tune2/zed || ( $(TUNE_RENDER) --out $(CACHE)/tune2 --sensor rc_visard --seed 779 && \
 		$(TUNE_RENDER) --out $(CACHE)/tune2 --sensor zed --seed 780 )
+
+# The mask refiner the shipped weights carry (instr/mask_refiner.py, model card "Mask refiner"):
+# 640 rendered training-split frames at 480x640 (320 per sensor, seeds 790-793, never validation),
+# the shipped network's reads of them cached in $(CACHE)/refiner, then 4000 steps on their query
+# crops, scored on the tune frames beside the unrefined read; writes the weights with it to
+# $(CACHE)/refiner/lite_refined.pt (copy it over assets/instr_lite.pt to ship it). ~35 min here.
+REFINE_RENDER = $(VENV)/bin/instr render --split train --frames-per-surface 20 --workers 2
+train-refiner: tune-set
+	test -d $(CACHE)/refine_train/zed || ( $(REFINE_RENDER) --out $(CACHE)/refine_train --sensor rc_visard \
+		--surfaces 4 --seed 790 && $(REFINE_RENDER) --out $(CACHE)/refine_train --sensor zed --surfaces 4 --seed 791 )
+	test -d $(CACHE)/refine_train2/zed || ( $(REFINE_RENDER) --out $(CACHE)/refine_train2 --sensor rc_visard \
+		--surfaces 12 --seed 792 && $(REFINE_RENDER) --out $(CACHE)/refine_train2 --sensor zed --surfaces 12 --seed 793 )
+	$(VENV)/bin/instr train-refiner --weights $(REFINE_FROM) --data $(CACHE)/refine_train,$(CACHE)/refine_train2 \
+		--steps 4000 --seed 0 --cache $(CACHE)/refiner --score $(CACHE)/tune,$(CACHE)/tune2 \
+		--out $(CACHE)/refiner/lite_refined.pt
+REFINE_FROM ?= assets/instr_lite.pt
 
 # Score weights the way the model card does: `instr eval` at 480x640 on both validation sensors
 # and the second held-out domain (rendered once into $(CACHE) if missing), each beside the classical

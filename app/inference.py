@@ -57,7 +57,10 @@ class PredictionBundle:
     (``Predictor.set_extra_sizes``, ``set_mirror``): what asking for ``mask_read`` (or None) then
     shows, else None. network: what the call ran the network on. disagreement: (H, W) how far the
     main and mirrored passes' disparities disagree, in px (NaN where only one exists), when the
-    call ran the mirrored pass (``Predictor.disparity_disagreement``), else None.
+    call ran the mirrored pass (``Predictor.disparity_disagreement``), else None. refined: (Q,
+    H/2, W/2) the default read's probabilities snapped and refined by the weights' mask refiner
+    when the call refined masks (``Predictor.masks_refined``): its instances and scores come from
+    them, as ``Predictor.instances`` does; else None.
     """
 
     left: np.ndarray
@@ -74,6 +77,7 @@ class PredictionBundle:
     sizes_logits: np.ndarray | None = None
     network: NetworkInput | None = None
     disagreement: np.ndarray | None = None
+    refined: np.ndarray | None = None
     _cache: dict = field(default_factory=dict, compare=False, repr=False)
 
     def agreeing(self, max_disagreement: float) -> np.ndarray | None:
@@ -103,6 +107,10 @@ class PredictionBundle:
                                                     self.mask_layer % len(self.logits)).numpy()
         return self._cache[ENSEMBLE]
 
+    def _refined(self, key: int | str) -> np.ndarray | None:
+        """The refined half-size probabilities when ``key`` is the default read and they exist."""
+        return self.refined if self.refined is not None and key == self._layer(None) else None
+
     def instances(self, score_threshold: float, layer: int | str | None = None, with_masks: bool = False) -> Instances:
         """Memoised per (threshold, layer): the redraw and the panels share one computation."""
         import torch
@@ -113,8 +121,10 @@ class PredictionBundle:
                 self._cache = {k: v for k, v in self._cache.items() if k == ENSEMBLE}
             size = self.left.shape[:2]
             guide = None if self.guide is None else torch.from_numpy(self.guide)
+            snapped = self._refined(key[1])
             self._cache[key] = instances_from_logits(torch.from_numpy(self._logits(key[1])), size, score_threshold,
-                                                     default_min_area(size), with_masks=with_masks, guide=guide)
+                                                     default_min_area(size), with_masks=with_masks, guide=guide,
+                                                     snapped=None if snapped is None else torch.from_numpy(snapped))
         return self._cache[key]
 
     def frame_scores(self, gt: np.ndarray, layer: int | str | None = None) -> dict[str, float]:
@@ -125,7 +135,8 @@ class PredictionBundle:
         key = ("stios", self._layer(layer), hashlib.blake2b(np.ascontiguousarray(gt)).hexdigest())
         if key not in self._cache:
             h, w = gt.shape
-            probs = 1 / (1 + np.exp(-self._logits(key[1])))
+            refined = self._refined(key[1])
+            probs = 1 / (1 + np.exp(-self._logits(key[1]))) if refined is None else refined
             up = np.stack([cv2.resize(p, (w, h)) for p in probs]) >= 0.5
             self._cache[key] = stios_scores(up, gt)
         return self._cache[key]
@@ -213,6 +224,7 @@ class ModelService:
             p.set_stereo_pair(left, right, camera, decode="all")
             out = p._require()
             disparity = p.disparity()  # refined here when the read refines: part of what the user waits for
+            refined = p.half_probabilities().numpy().copy() if p.masks_refined else None  # so are the masks
             latency_ms = (time.perf_counter() - t0) * 1000
             return PredictionBundle(
                 left=p.left_image, right=p.right_image, camera=p.camera,
@@ -222,6 +234,7 @@ class ModelService:
                 guide=p.guide().numpy() if p.snap_edges else None, mask_layer=p.mask_layer, mask_read=p.mask_read,
                 sizes_logits=p.logits().copy() if p.reads_combined else None,
                 network=NetworkInput.of(p), disagreement=p.disparity_disagreement(),
+                refined=refined,
             )
 
     def use_input(self, network: NetworkInput | None) -> None:

@@ -26,12 +26,14 @@ def notify_error(client: viser.ClientHandle, title: str, exc: BaseException) -> 
     client.add_notification(title, msg, color="red", auto_close_seconds=8.0)
 
 
-def refine_note(refine: RefineSettings | None) -> str:
-    """What "+refined" in the Network input names, for weights that refine their disparity."""
+def refine_note(refine: RefineSettings | None, masks_too: bool = False) -> str:
+    """What "+refined" in the Network input names, for weights that refine their disparity (and,
+    masks_too, their masks with it)."""
     if refine is None:
         return ""
+    masks = ", then the masks with it by a small learned net (instr/mask_refiner.py)" if masks_too else ""
     return (f"; +refined moves each pixel's disparity to the best-matching right-view patch within "
-            f"{refine.radius} px of the network's (instr/photometric.py, about 0.1 s)")
+            f"{refine.radius} px of the network's (instr/photometric.py, about 0.1 s){masks}")
 
 
 class TabUI:
@@ -68,14 +70,14 @@ class TabUI:
             apply_cam = gui.add_button("Apply and re-run")
             self.adapt_info = gui.add_markdown("")
             self._inputs = {c.label: c for c in ctx.service.input_choices}
-            sizes = list(self._inputs)
+            sizes, predictor = list(self._inputs), ctx.service.predictor
             self.net_size = gui.add_dropdown("Network input", sizes, initial_value=sizes[0],
                                              disabled=len(sizes) == 1)
             gui.add_markdown(f"The pair is resized to this for the network; {sizes[0]} is these weights' "
                              "default" + (", 192x256 the fast choice" if "192x256" in sizes[1:] else "")
                              + ". With a + the network also runs at the other sizes (and, mirrored, on both "
                              "views flipped and swapped) and the masks are their matched mean (one more pass "
-                             "each)" + refine_note(ctx.service.predictor.refine) + ".")
+                             "each)" + refine_note(predictor.refine, predictor.mask_refiner is not None) + ".")
 
         with tabs.add_tab("Display", viser.Icon.EYE):
             self.opacity = gui.add_slider("Mask opacity", 0.0, 1.0, 0.05, 0.5)

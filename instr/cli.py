@@ -64,6 +64,9 @@ MIRROR_HELP = ("also read the mirrored pair (both views flipped and swapped, one
                "masks, warped back with the disparity (default: the weights' own; the shipped lite does)")
 REFINE_HELP = ("move each pixel's disparity to the best-matching right-view patch within a few pixels of the "
                "network's (instr/photometric.py; default: the weights' own; the shipped lite does)")
+REFINE_MASKS_HELP = ("refine the masks with the small learned net the weights carry, from the refined disparity "
+                     "(instr/mask_refiner.py; it runs with --refine; default: yes when the weights carry one, "
+                     "as the shipped lite does)")
 INPUT_SIZE_HELP = ("network input HxW, multiples of 16 (default: the weights' own, 240x320 for lite; "
                    "192x256 is lite's fast choice; the paper preset only runs at 480x640)")
 
@@ -79,7 +82,7 @@ def cmd_predict(args: argparse.Namespace) -> int:
     camera = camera_arg(args.camera, left.shape[1], left.shape[0])
     predictor = Predictor.load(args.weights, precision=args.precision, input_size=args.input_size,
                                layer=args.layer, extra_sizes=args.extra_sizes, mirror=args.mirror,
-                               refine=args.refine)
+                               refine=args.refine, refine_masks=args.refine_masks)
     if args.max_disagreement is not None and not predictor.mirror:
         raise ValueError("--max-disagreement needs the mirrored pass: add --mirror (these weights do not read it)")
     predictor.set_stereo_pair(left, right, camera)
@@ -167,7 +170,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
     predictor = Predictor.load(args.weights, precision=args.precision, snap_edges=not args.no_snap,
                                input_size=args.input_size, layer=args.layer, extra_sizes=args.extra_sizes,
-                               mirror=args.mirror, refine=args.refine)
+                               mirror=args.mirror, refine=args.refine, refine_masks=args.refine_masks)
     from .baseline import PlaneBaseline
 
     res = evaluate(predictor, args.data, args.sensor, with_sgbm=not args.no_sgbm, limit=args.limit,
@@ -227,6 +230,19 @@ def cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_train_refiner(args: argparse.Namespace) -> int:
+    from .train_refiner import train_into_checkpoint
+
+    scores = train_into_checkpoint(args.weights, args.data.split(","), args.out, args.steps,
+                                   Path(args.cache) if args.cache else None, args.seed,
+                                   args.score.split(",") if args.score else None)
+    for name, s in scores.items():
+        print(f"{name}: mIoU / F1 {s['unrefined']['miou']:.1f} / {s['unrefined']['f1']:.1f} unrefined, "
+              f"{s['refined']['miou']:.1f} / {s['refined']['f1']:.1f} refined")
+    print(f"wrote {args.out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="instr", description="INSTR: unknown object segmentation from stereo images")
     sub = p.add_subparsers(dest="command", required=True)
@@ -243,6 +259,7 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--extra-sizes", type=sizes_arg, metavar="HxW,...", help=EXTRA_SIZES_HELP)
     pr.add_argument("--mirror", action=argparse.BooleanOptionalAction, default=None, help=MIRROR_HELP)
     pr.add_argument("--refine", action=argparse.BooleanOptionalAction, default=None, help=REFINE_HELP)
+    pr.add_argument("--refine-masks", action=argparse.BooleanOptionalAction, default=None, help=REFINE_MASKS_HELP)
     pr.add_argument("--layer", type=parse_layer, help=LAYER_HELP)
     pr.add_argument("--max-disagreement", type=float, metavar="PX",
                     help="leave out of the point cloud the pixels whose main and mirrored passes' disparities "
@@ -323,6 +340,17 @@ def build_parser() -> argparse.ArgumentParser:
                          "(instr/photometric.py; benchmarks/tune_refine.py)")
     ex.set_defaults(func=cmd_export)
 
+    rf = sub.add_parser("train-refiner", help="train the mask refiner on rendered training-split frames and "
+                        "write the weights with it")
+    rf.add_argument("--data", required=True, help="comma-separated STIOS-layout training-split roots (never validation)")
+    rf.add_argument("--weights", default="lite", help="our checkpoint whose reads it learns to refine")
+    rf.add_argument("--out", required=True, help="where the weights with the refiner go")
+    rf.add_argument("--steps", type=int, default=4000)
+    rf.add_argument("--seed", type=int, default=0)
+    rf.add_argument("--cache", help="folder for the predictor's reads of each root (reused when present)")
+    rf.add_argument("--score", help="comma-separated training-split roots to score it on, beside the unrefined read")
+    rf.set_defaults(func=cmd_train_refiner)
+
     ev = sub.add_parser("eval", help="STIOS protocol on a STIOS-layout folder")
     ev.add_argument("--data", required=True)
     ev.add_argument("--sensor", required=True)
@@ -337,6 +365,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--extra-sizes", type=sizes_arg, metavar="HxW,...", help=EXTRA_SIZES_HELP)
     ev.add_argument("--mirror", action=argparse.BooleanOptionalAction, default=None, help=MIRROR_HELP)
     ev.add_argument("--refine", action=argparse.BooleanOptionalAction, default=None, help=REFINE_HELP)
+    ev.add_argument("--refine-masks", action=argparse.BooleanOptionalAction, default=None, help=REFINE_MASKS_HELP)
     ev.add_argument("--layer", type=parse_layer, help=LAYER_HELP)
     ev.add_argument("--rerun", metavar="FILE.rrd")
     ev.set_defaults(func=cmd_eval)

@@ -19,11 +19,13 @@ import torch.nn.functional as F
 from .background_planes import BACKGROUND_BELOW
 from .edges import gray_guide, snap_logits
 from .layer_ensemble import ENSEMBLE, ensemble_logits, matched_mean
+from .mask_refiner import MaskRefiner, PairFeatures, refine_probabilities
 from .postprocess import Instances, default_min_area, instances_from_logits
 
 if TYPE_CHECKING:
     from .camera import Camera
     from .model import INSTROutput
+    from .photometric import RefineSettings
 
 SIZES = "sizes"  # the key of the default read averaged over the extra inputs (sizes, mirrored pair)
 
@@ -39,16 +41,32 @@ class MaskReads:
     _ensemble: torch.Tensor | None
     _size_reads: list[torch.Tensor]
     _sizes_read: torch.Tensor | None
+    _half_cache: dict[int | str, torch.Tensor]
+    mask_refiner: MaskRefiner | None
 
     # provided by Predictor
     camera: Camera
     left_image: np.ndarray
+    refine: RefineSettings | None
+
+    def disparity(self) -> np.ndarray:  # pragma: no cover - Predictor's
+        raise NotImplementedError
+
+    def planar_pixels(self) -> np.ndarray | None:  # pragma: no cover - Predictor's
+        raise NotImplementedError
 
     def _require(self) -> INSTROutput:  # pragma: no cover - Predictor's
         raise NotImplementedError
 
     def _run(self, decode: str, extra_too: bool = True) -> None:  # pragma: no cover - Predictor's
         raise NotImplementedError
+
+    @property
+    def masks_refined(self) -> bool:
+        """Whether the default read's masks go through the weights' mask refiner
+        (``instr/mask_refiner.py``): it reads the refined disparity and the snapped masks, so it runs
+        with the photometric refinement (``refine``) and edge snapping, like the data it learnt from."""
+        return self.mask_refiner is not None and self.refine is not None and self.snap_edges
 
     @property
     def reads_combined(self) -> bool:
@@ -98,14 +116,30 @@ class MaskReads:
             logits = self._layer_logits(idx)
             h, w = self.camera.height, self.camera.width
             if self.snap_edges:  # snapped at half size (as instances are), then brought to the input size
-                probs = snap_logits(logits, self.guide())
-                probs = F.interpolate(probs[None], size=(h, w), mode="bilinear", align_corners=False)[0]
+                probs = F.interpolate(self._half_probabilities(idx)[None], size=(h, w), mode="bilinear",
+                                      align_corners=False)[0]
             else:
                 if logits.shape[-2:] != (h, w):
                     logits = F.interpolate(logits[None], size=(h, w), mode="bilinear", align_corners=False)[0]
                 probs = torch.sigmoid(logits)
             self._probs_cache = {idx: probs}
         return self._probs_cache[idx]
+
+    def half_probabilities(self, layer: int | str | None = None) -> torch.Tensor:
+        """(Q, H/2, W/2) mask probabilities snapped to the left image's edges at half the input size,
+        where instances are assigned; the default read's (None) refined when ``masks_refined``."""
+        return self._half_probabilities(self._layer_index(layer))
+
+    def _half_probabilities(self, idx: int | str) -> torch.Tensor:
+        if idx not in self._half_cache:
+            probs = snap_logits(self._layer_logits(idx), self.guide())
+            if self.masks_refined and idx == self._layer_index(None):
+                assert self.mask_refiner is not None
+                pair = PairFeatures.from_numpy(self.left_image, self.disparity(), self.planar_pixels(),
+                                               tuple(self.guide().shape))
+                probs = refine_probabilities(self.mask_refiner, probs, pair)
+            self._half_cache = {idx: probs}
+        return self._half_cache[idx]
 
     def guide(self) -> torch.Tensor:
         """The left image as gray in [0, 1] at half the input size: what masks are snapped to."""
@@ -125,11 +159,11 @@ class MaskReads:
         decoder layer or ``ENSEMBLE`` (None: the default read, ``mask_read`` averaged over
         ``extra_sizes``). min_area in pixels; None:
         ``postprocess.default_min_area`` of the image, 0: keep every fragment."""
-        logits = self._layer_logits(self._layer_index(layer))  # may re-run with all layers decoded
+        idx = self._layer_index(layer)  # may re-run with all layers decoded
         size = (self.camera.height, self.camera.width)
-        return instances_from_logits(logits, size, score_threshold,
+        return instances_from_logits(self._layer_logits(idx), size, score_threshold,
                                      default_min_area(size) if min_area is None else min_area,
-                                     guide=self.guide() if self.snap_edges else None)
+                                     snapped=self._half_probabilities(idx) if self.snap_edges else None)
 
     def unclaimed_pixels(self, below: float = BACKGROUND_BELOW) -> np.ndarray:
         """(H, W) bool: the pixels where every query of the default read has a mask probability

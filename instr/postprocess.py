@@ -111,20 +111,28 @@ def instances_from_probs(probs: Tensor, score_threshold: float = 0.5, min_area: 
 
 
 def instances_from_logits(logits: Tensor, size: tuple[int, int], score_threshold: float = 0.5,
-                          min_area: int = 0, with_masks: bool = True, guide: Tensor | None = None) -> Instances:
+                          min_area: int = 0, with_masks: bool = True, guide: Tensor | None = None,
+                          snapped: Tensor | None = None) -> Instances:
     """Fast path for the predictor: score all queries at the network resolution, then upsample only
     the kept queries' logits to ``size`` (bilinear) and assign pixels there. logits: (Q, h, w).
     guide: the left image as (h', w') gray in [0, 1]: the kept queries' probabilities are snapped to
     its edges at the guide's size (``instr.edges.guided_filter``; the predictor passes half the
     input size, which keeps boundaries within a pixel at 640 width for a quarter of the cost) and
-    the id map is brought to ``size`` by nearest neighbour."""
+    the id map is brought to ``size`` by nearest neighbour. snapped: (Q, h', w') every query's
+    probabilities already snapped (and refined, ``instr/mask_refiner.py``) at that size, used
+    instead of snapping with ``guide``; queries are still kept by their logits' scores."""
     scores = query_scores_from_logits(logits)
     keep = kept_queries(scores, score_threshold)
-    if guide is not None and keep.numel():
-        from .edges import snap_logits
+    if (guide is not None or snapped is not None) and keep.numel():
+        if snapped is None:
+            from .edges import snap_logits
 
-        work = tuple(guide.shape)
-        margins = snap_logits(logits[keep], guide) - MASK_THRESHOLD
+            assert guide is not None
+            snapped = snap_logits(logits[keep], guide)
+        else:
+            snapped = snapped[keep]
+        work = tuple(snapped.shape[-2:])
+        margins = snapped - MASK_THRESHOLD
         scale = work[0] * work[1] / (size[0] * size[1])
         # rounded up: each work pixel becomes 1/scale pixels at ``size``, so a kept fragment stays
         # >= min_area there (int() let a fragment of 38 half-size pixels through as 152 < 154)

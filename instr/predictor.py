@@ -21,6 +21,7 @@ from .fusion import channels_last_stem, fuse_for_inference, inplace_batchnorm
 from .image_io import ImageError, to_rgb_uint8
 from .layer_ensemble import ENSEMBLE, ensemble_logits
 from .mask_reads import SIZES, MaskReads
+from .mask_refiner import MaskRefiner
 from .memory import keep_freed_memory
 from .mirror import mirrored_pair, read_back
 from .model import INSTR, INSTROutput
@@ -30,7 +31,7 @@ from .photometric import RefineSettings
 from .precision import autocast, cast_weights_bf16, resolve_precision
 from .preprocess import preprocess
 from .presets import extra_sizes, inference_size, mask_layer, mask_read, mirror_pass
-from .weights import load_model
+from .weights import load_model_and_refiner
 
 __all__ = ["ENSEMBLE", "SIZES", "Prediction", "Predictor"]
 
@@ -57,7 +58,7 @@ class Predictor(MaskReads):
                  name: str = "", fuse: bool | None = None, snap_edges: bool = True,
                  input_size: tuple[int, int] | None = None, layer: int | str | None = None,
                  extra_sizes: list[tuple[int, int]] | None = None, mirror: bool | None = None,
-                 refine: bool | None = None) -> None:
+                 refine: bool | None = None, mask_refiner: MaskRefiner | None = None) -> None:
         """fuse: fold BatchNorm into the convs and the axial attention (``instr/fusion.py``; the same
         function up to float rounding, faster; the model is then for inference only). None (default)
         fuses except for the paper preset in fp32, which stays bit-close to the published arithmetic
@@ -76,7 +77,9 @@ class Predictor(MaskReads):
         mirror: also read the mirrored pair into the default read (``set_mirror``); None: the
         weights' own (the config's ``mirror_read``).
         refine: refine ``disparity`` photometrically around the network's (``set_refine``); None:
-        the weights' own (the config's ``photometric_refine``)."""
+        the weights' own (the config's ``photometric_refine``).
+        mask_refiner: refines the default read's masks with the refined disparity (``masks_refined``,
+        ``instr/mask_refiner.py``); ``load`` passes the one the weights carry."""
         keep_freed_memory()  # no page faults on each pass's large activations (instr/memory.py)
         self.snap_edges = snap_edges
         self.model = model.eval().to(device)
@@ -98,6 +101,7 @@ class Predictor(MaskReads):
         self.set_extra_sizes(extra_sizes)
         self.set_mirror(mirror)
         self.set_refine(refine)
+        self.mask_refiner = None if mask_refiner is None else mask_refiner.eval()
         n_layers = len(self.model.transformer.decoder.layers)
         self.mask_layer = mask_layer(config, n_layers, layer)
         self.mask_read = mask_read(config, n_layers, layer)
@@ -108,6 +112,7 @@ class Predictor(MaskReads):
         self._camera: Camera | None = None
         self._pair: tuple[torch.Tensor, torch.Tensor] | None = None
         self._probs_cache: dict[int | str, torch.Tensor] = {}
+        self._half_cache: dict[int | str, torch.Tensor] = {}
         self._ensemble: torch.Tensor | None = None
         self._size_reads: list[torch.Tensor] = []  # the extra inputs' default reads, at the main resolution
         self._sizes_read: torch.Tensor | None = None
@@ -152,12 +157,15 @@ class Predictor(MaskReads):
              fuse: bool | None = None, snap_edges: bool = True,
              input_size: tuple[int, int] | None = None, layer: int | str | None = None,
              extra_sizes: list[tuple[int, int]] | None = None, mirror: bool | None = None,
-             refine: bool | None = None) -> Predictor:
-        """Shipped weights by name ("lite"), our checkpoint, or the released .pth (raw or Lightning)."""
-        model, config, _ = load_model(weights)
+             refine: bool | None = None, refine_masks: bool | None = None) -> Predictor:
+        """Shipped weights by name ("lite"), our checkpoint, or the released .pth (raw or Lightning),
+        with the mask refiner the file carries, if any (refine_masks False: without it)."""
+        model, config, _, mask_refiner = load_model_and_refiner(weights)
+        if refine_masks is False:
+            mask_refiner = None
         return cls(model, config, device=device, precision=precision, name=str(weights), fuse=fuse,
                    snap_edges=snap_edges, input_size=input_size, layer=layer, extra_sizes=extra_sizes,
-                   mirror=mirror, refine=refine)
+                   mirror=mirror, refine=refine, mask_refiner=mask_refiner)
 
     # ----------------------------------------------------------------------------------- input
     def set_stereo_pair(self, left: np.ndarray, right: np.ndarray, camera: Camera | None = None,
@@ -226,7 +234,7 @@ class Predictor(MaskReads):
             disparity, None if mirror_disparity is None else out.disparity.float(), mirror_disparity,
             self._disparity_scale(), (self.camera.height, self.camera.width), self.left_image, self.right_image,
             self.refine, self.unclaimed_pixels)
-        self._probs_cache = {}
+        self._probs_cache, self._half_cache = {}, {}
         self._ensemble = None
         self.latency_ms = (time.perf_counter() - t0) * 1000
 

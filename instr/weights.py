@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from .checkpoint import CheckpointError, describe_mismatch, extract, load_strict, safe_torch_load
+from .mask_refiner import MaskRefiner, load_refiner
 from .model import INSTR
 from .presets import PRESETS, build_model
 
@@ -30,8 +31,16 @@ def resolve_weights_path(weights: str | Path) -> Path:
 def load_model(weights: str | Path, corr_method: str | None = None) -> tuple[INSTR, dict[str, Any], dict]:
     """Build and strictly load a model. Our checkpoints carry their config; a released or raw
     state_dict is matched against the presets by key names and shapes."""
+    return load_model_and_refiner(weights, corr_method)[:3]
+
+
+def load_model_and_refiner(weights: str | Path, corr_method: str | None = None
+                           ) -> tuple[INSTR, dict[str, Any], dict, MaskRefiner | None]:
+    """``load_model``, plus the mask refiner our checkpoints may carry (``instr/mask_refiner.py``)."""
     path = resolve_weights_path(weights)
-    sd, config, meta = extract(safe_torch_load(path))
+    raw = safe_torch_load(path)
+    refiner = load_refiner(raw, str(path))
+    sd, config, meta = extract(raw)
     model = None
     if config is None:
         problems = {}
@@ -47,4 +56,4 @@ def load_model(weights: str | Path, corr_method: str | None = None) -> tuple[INS
     if model is None:
         model = build_model(config, corr_method)
     load_strict(model, sd, str(path))
-    return model.eval(), config, meta
+    return model.eval(), config, meta, refiner

@@ -1,0 +1,199 @@
+"""Training the mask refiner (``instr/mask_refiner.py``) on the frozen predictor's reads.
+
+The predictor runs once per rendered training-split frame; what the refiner sees of it (each
+active query's crop of features, and the gt object Hungarian-matched to that query, empty for a
+query matched to none) is cached, and the refiner trains on random windows of those crops with
+BCE + dice. Scoring runs the refiner as the predictor does, on whole frames, under the STIOS
+protocol beside the unrefined read. Never run on validation or held-out frames.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+import torch.nn.functional as F
+from scipy.optimize import linear_sum_assignment
+
+from .edges import snap_logits
+from .mask_refiner import (
+    ACTIVE,
+    MaskRefiner,
+    PairFeatures,
+    active_queries,
+    crop_box,
+    others_map,
+    query_features,
+    refine_probabilities,
+)
+from .metrics import stios_scores
+from .predictor import Predictor
+from .stios import StiosDataset
+
+WINDOW = (96, 96)  # training windows at half the input size
+
+
+def frame_reads(predictor: Predictor, root: str | Path, sensor: str) -> list[dict]:
+    """Per gt frame of root/sensor: the default read's snapped probabilities (Q, h, w) at half the
+    input size (float16), the refiner's ``PairFeatures`` and the gt ids at full and half size."""
+    ds = StiosDataset(root, sensor)
+    frames = []
+    for ref in [f for f in ds.frames if f.gt is not None]:
+        fr = ds.load(ref)
+        predictor.set_stereo_pair(fr.left, fr.right, fr.camera)
+        guide = predictor.guide()
+        probs = snap_logits(torch.from_numpy(predictor.logits()), guide)
+        size = tuple(guide.shape)
+        pair = PairFeatures.from_numpy(fr.left, predictor.disparity(), predictor.planar_pixels(), size)
+        gt_half = cv2.resize(fr.gt, size[::-1], interpolation=cv2.INTER_NEAREST)
+        frames.append({"key": ref.key, "probs": probs.half(), "pair": pair, "gt": fr.gt, "gt_half": gt_half})
+    return frames
+
+
+def matched_targets(probs: torch.Tensor, active: torch.Tensor, gt: np.ndarray) -> dict[int, torch.Tensor]:
+    """Each active query's target at half size: its Hungarian-matched (dice) gt object, or empty."""
+    ids = np.unique(gt)
+    ids = ids[ids > 0]
+    masks = torch.from_numpy(gt[None] == ids[:, None, None]).float()
+    pred = (probs[active] >= ACTIVE).float()
+    targets = {int(k): torch.zeros(gt.shape) for k in active}
+    if len(ids) and len(active):
+        inter = pred.flatten(1) @ masks.flatten(1).T
+        dice = 2 * inter / (pred.flatten(1).sum(1)[:, None] + masks.flatten(1).sum(1)[None]).clamp(min=1)
+        qi, ti = linear_sum_assignment(-dice.numpy())
+        for q, t in zip(qi, ti):
+            if dice[q, t] > 0:
+                targets[int(active[q])] = masks[t]
+    return targets
+
+
+def crops(frame: dict) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    """(features, target) crops of every active query of a cached frame, as the refiner sees them."""
+    probs = frame["probs"].float()
+    active = active_queries(probs)
+    targets = matched_targets(probs, active, frame["gt_half"])
+    out = []
+    for k in active.tolist():
+        box = crop_box(probs[k] >= ACTIVE)
+        y0, y1, x0, x1 = box
+        x = query_features(probs, k, others_map(probs, active, k), frame["pair"], box)
+        out.append((x.half(), targets[k][y0:y1, x0:x1].bool()))
+    return out
+
+
+def _window(x: torch.Tensor, t: torch.Tensor, rng: np.random.Generator) -> tuple[torch.Tensor, ...]:
+    """A random WINDOW of a crop (zero-padded where it is smaller, ``valid`` marks real pixels),
+    flipped left-right half the time."""
+    wh, ww = WINDOW
+    h, w = t.shape
+    y = int(rng.integers(0, max(h - wh, 0) + 1))
+    xo = int(rng.integers(0, max(w - ww, 0) + 1))
+    xs, ts = x[:, y:y + wh, xo:xo + ww].float(), t[y:y + wh, xo:xo + ww].float()
+    feats, target, valid = torch.zeros(x.shape[0], wh, ww), torch.zeros(wh, ww), torch.zeros(wh, ww)
+    ch, cw = ts.shape
+    feats[:, :ch, :cw], target[:ch, :cw], valid[:ch, :cw] = xs, ts, 1.0
+    if rng.random() < 0.5:
+        feats, target, valid = feats.flip(-1), target.flip(-1), valid.flip(-1)
+    return feats, target, valid
+
+
+def loss_fn(logits: torch.Tensor, target: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """BCE over the valid pixels plus a soft dice per window. All (B, h, w)."""
+    bce = F.binary_cross_entropy_with_logits(logits, target, reduction="none")
+    bce = (bce * valid).sum() / valid.sum().clamp(min=1)
+    p = torch.sigmoid(logits) * valid
+    dice = 1 - (2 * (p * target).flatten(1).sum(1) + 1) / (p.flatten(1).sum(1) + target.flatten(1).sum(1) + 1)
+    return bce + dice.mean()
+
+
+def train(samples: list[tuple[torch.Tensor, torch.Tensor]], steps: int, batch: int = 16, lr: float = 2e-3,
+          seed: int = 0, log_every: int = 100, refiner: MaskRefiner | None = None) -> MaskRefiner:
+    """AdamW with a cosine schedule over ``steps`` batches of random windows."""
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    refiner = refiner or MaskRefiner()
+    opt = torch.optim.AdamW(refiner.parameters(), lr=lr, weight_decay=1e-4)
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: 0.5 * (1 + math.cos(math.pi * min(s / steps, 1.0))))
+    t0, running = time.perf_counter(), []
+    for step in range(steps):
+        picks = rng.integers(0, len(samples), batch)
+        x, t, v = (torch.stack(z) for z in zip(*(_window(*samples[i], rng) for i in picks)))
+        loss = loss_fn(refiner(x)[:, 0], t, v)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        sched.step()
+        running.append(loss.item())
+        if (step + 1) % log_every == 0:
+            print(f"step {step + 1}/{steps} loss {np.mean(running):.4f} ({time.perf_counter() - t0:.0f} s)", flush=True)
+            running = []
+    return refiner.eval()
+
+
+def score(frames: list[dict], refiner: MaskRefiner | None) -> dict[str, float]:
+    """Mean STIOS mIoU / F1 (percent) of the cached frames' reads, refined or not."""
+    ious, f1s = [], []
+    for fr in frames:
+        probs = fr["probs"].float()
+        if refiner is not None:
+            probs = refine_probabilities(refiner, probs, fr["pair"])
+        full = F.interpolate(probs[None], size=fr["gt"].shape, mode="bilinear", align_corners=False)[0]
+        s = stios_scores((full >= 0.5).numpy(), fr["gt"])
+        ious.append(s["iou"])
+        f1s.append(s["f1"])
+    return {"miou": 100 * float(np.mean(ious)), "f1": 100 * float(np.mean(f1s))}
+
+
+def cached_reads(predictor: Predictor, root: str | Path, cache: Path | None) -> list[dict]:
+    """``frame_reads`` of every sensor under root, from ``cache`` when it holds them (they depend
+    only on the frames and the network's weights, so a cache belongs to one weights file)."""
+    if cache is not None and cache.is_file():
+        return torch.load(cache, weights_only=False)  # our own cache file, written below
+    frames = [f for sensor in StiosDataset(root).sensors() for f in frame_reads(predictor, root, sensor)]
+    if cache is not None:
+        cache.parent.mkdir(parents=True, exist_ok=True)
+        torch.save(frames, cache.with_suffix(".tmp"))
+        cache.with_suffix(".tmp").replace(cache)
+    return frames
+
+
+def train_into_checkpoint(weights: str, data: list[str], out: str | Path, steps: int, cache_dir: Path | None,
+                          seed: int = 0, score_on: list[str] | None = None) -> dict:
+    """Train a refiner on the reads of ``weights`` (without its own refiner) over the training-split
+    roots ``data``, score it on ``score_on`` (training-split roots too) beside the unrefined read,
+    and write ``weights`` with the refiner in it to ``out``. Returns the scores."""
+    from .checkpoint import safe_torch_load
+    from .mask_refiner import REFINER_KEY, refiner_entry
+    from .weights import resolve_weights_path
+
+    predictor = Predictor.load(weights, refine_masks=False)
+    if predictor.refine is None:
+        raise ValueError(f"{weights} does not refine its disparity: the mask refiner reads the refined disparity")
+
+    def reads(root: str) -> list[dict]:
+        cache = None if cache_dir is None else cache_dir / f"{Path(root).name}_reads.pt"
+        return cached_reads(predictor, root, cache)
+
+    samples = [c for root in data for fr in reads(root) for c in crops(fr)]
+    print(f"{len(samples)} query crops from {', '.join(data)}", flush=True)
+    refiner = train(samples, steps, seed=seed)
+    scores = {}
+    for root in score_on or []:
+        frames = reads(root)
+        for sensor in sorted({f["key"].split("/")[0] for f in frames}):
+            fs = [f for f in frames if f["key"].startswith(sensor + "/")]
+            scores[f"{Path(root).name}/{sensor}"] = {"unrefined": score(fs, None), "refined": score(fs, refiner)}
+    payload = safe_torch_load(resolve_weights_path(weights))
+    if not isinstance(payload, dict) or payload.get("format") != "instr":
+        raise ValueError(f"{weights} is not one of our checkpoints: a refiner goes into those only")
+    payload[REFINER_KEY] = refiner_entry(refiner, {"steps": steps, "seed": seed, "data": [Path(d).name for d in data],
+                                                   "scores": scores})
+    out = Path(out)
+    tmp = out.with_name(out.name + ".tmp")
+    torch.save(payload, tmp)
+    tmp.replace(out)
+    return scores

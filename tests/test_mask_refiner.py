@@ -1,0 +1,100 @@
+"""The mask refiner: the identity before training, learns what a coarse mask misses, travels in
+our checkpoints, and the predictor's default read (only it) goes through it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from instr.checkpoint import CheckpointError, safe_torch_load
+from instr.mask_refiner import REFINER_KEY, MaskRefiner, PairFeatures, crop_box, refine_probabilities, refiner_entry
+from instr.predictor import Predictor
+from instr.train_refiner import crops, score, train
+
+
+def _disk_frame(seed: int, size: tuple[int, int] = (96, 128)) -> dict:
+    """A textured table with one disk standing 20% nearer; the coarse mask is the disk shrunk by
+    5 px with a soft edge, so it misses the disk's rim (as stride-4 masks miss object borders)."""
+    rng = np.random.default_rng(seed)
+    h, w = size
+    yy, xx = np.mgrid[:h, :w]
+    cy, cx, r = rng.uniform(35, h - 35), rng.uniform(35, w - 35), rng.uniform(14, 22)
+    dist = np.hypot(yy - cy, xx - cx)
+    disk = dist <= r
+    rgb = rng.integers(60, 110, (h, w, 3)).astype(np.uint8)
+    rgb[disk] = rng.integers(150, 230, 3).astype(np.uint8)
+    disparity = np.where(disk, 24.0, 20.0).astype(np.float32)
+    coarse = 1.0 / (1.0 + np.exp((dist - (r - 5.0)) / 1.5))
+    probs = torch.from_numpy(np.stack([coarse, np.zeros_like(coarse)])).float()
+    gt = disk.astype(np.uint8)
+    pair = PairFeatures.from_numpy(rgb, disparity, None, size)
+    return {"key": f"synth/s/{seed}", "probs": probs.half(), "pair": pair, "gt": gt, "gt_half": gt}
+
+
+def test_a_fresh_refiner_returns_its_input():
+    frame = _disk_frame(0)
+    probs = frame["probs"].float()
+    out = refine_probabilities(MaskRefiner(), probs, frame["pair"])
+    assert out.shape == probs.shape
+    assert torch.allclose(out, probs, atol=4e-4)  # the logit is clipped at +-8: sigmoid(8) = 0.99966
+    y0, y1, x0, x1 = crop_box(probs[0] >= 0.5)
+    assert y0 > 0 and x0 > 0 and y1 < 96 and x1 < 128  # only a crop around the mask is refined
+
+
+def test_training_recovers_the_rim_a_coarse_mask_misses():
+    frames = [_disk_frame(s) for s in range(24)]
+    held = [_disk_frame(100 + s) for s in range(8)]
+    samples = [c for fr in frames for c in crops(fr)]
+    assert len(samples) == len(frames)  # one active query per frame; the empty one is left alone
+    before = score(held, None)["miou"]
+    refiner = train(samples, steps=150, batch=8, lr=3e-3, log_every=1000)
+    after = score(held, refiner)["miou"]
+    assert before < 75 and after > 90, (before, after)
+
+
+def test_the_refiner_travels_in_our_checkpoints(lite_checkpoint, tmp_path):
+    refiner = MaskRefiner()
+    torch.nn.init.normal_(refiner.out.weight)
+    payload = safe_torch_load(lite_checkpoint)
+    payload[REFINER_KEY] = refiner_entry(refiner)
+    path = tmp_path / "with_refiner.pt"
+    torch.save(payload, path)
+    p = Predictor.load(path)
+    assert p.mask_refiner is not None
+    assert torch.equal(p.mask_refiner.out.weight, refiner.out.weight)
+    assert Predictor.load(path, refine_masks=False).mask_refiner is None
+    assert Predictor.load(lite_checkpoint).mask_refiner is None
+    payload[REFINER_KEY] = {"config": {"width": 8}, "state_dict": refiner.state_dict()}
+    torch.save(payload, path)
+    with pytest.raises(CheckpointError, match="mask_refiner"):
+        Predictor.load(path)
+
+
+def test_the_default_read_goes_through_the_refiner_and_explicit_layers_do_not(lite_checkpoint, stereo_pair):
+    left, right = stereo_pair
+    plain = Predictor.load(lite_checkpoint, refine=True)
+    plain.set_stereo_pair(left, right)
+    base = plain.half_probabilities()
+    active = torch.nonzero(base.flatten(1).amax(1) >= 0.5).flatten()
+    assert active.numel() > 0  # the random weights' masks fire somewhere
+    grow = MaskRefiner()
+    torch.nn.init.constant_(grow.out.bias, 30.0)  # everything in a query's crop becomes foreground
+    p = Predictor.load(lite_checkpoint, refine=True)
+    p.mask_refiner = grow
+    p.set_stereo_pair(left, right)
+    assert p.masks_refined
+    half = p.half_probabilities()
+    for k in active.tolist():
+        y0, y1, x0, x1 = crop_box(base[k] >= 0.5)
+        assert bool((half[k, y0:y1, x0:x1] > 0.99).all())
+    inactive = [k for k in range(len(base)) if k not in active.tolist()]
+    assert torch.equal(half[inactive], base[inactive])
+    other = 0 if p.mask_read != 0 else 1
+    assert torch.equal(p.half_probabilities(other), plain.half_probabilities(other))  # an explicit layer: unrefined
+    full = p.probabilities()
+    assert full.shape[-2:] == left.shape[:2] and bool((full >= plain.probabilities() - 1e-6).all())
+    assert p.instances(0.0).masks.sum() > plain.instances(0.0).masks.sum()
+    p.set_refine(False)  # the refiner reads the refined disparity: without it, no mask refinement
+    p.set_stereo_pair(left, right)
+    assert not p.masks_refined and torch.equal(p.half_probabilities(), base)
