@@ -40,11 +40,13 @@ CONFIGS = {
     # lite as shipped: what its config reads (the layer mean at 240x320, averaged with the layer
     # means at the weights' extra_sizes and, when its config says mirror_read, of the mirrored pair:
     # instr/layer_ensemble.py, instr/mirror.py; the disparity refined photometrically when it says
-    # photometric_refine: instr/photometric.py); then without the refinement, the three inputs
+    # photometric_refine: instr/photometric.py, and the masks by the refiner the file carries:
+    # instr/mask_refiner.py); then without the mask refiner, without either refinement, the three inputs
     # without the mirrored pass, one network input only, the last layer only, and the fast input it
     # was trained at (all of these unrefined)
     "lite fp32": {"preset": "lite", "mode": "predictor", "precision": "fp32"},
     "lite bf16": {"preset": "lite", "mode": "predictor", "precision": "bf16"},
+    "lite fp32, masks not refined": {"preset": "lite", "mode": "predictor", "precision": "fp32", "refine_masks": False},
     "lite fp32, not refined": {"preset": "lite", "mode": "predictor", "precision": "fp32", "refine": False},
     "lite fp32, 3 inputs, not mirrored": {"preset": "lite", "mode": "predictor", "precision": "fp32", "mirror": False,
                                           "refine": False},
@@ -90,8 +92,9 @@ def make_predictor(cfg: dict, paper_weights: str | None, lite_weights: str | Non
 
     from instr.predictor import Predictor
     from instr.presets import build_model, get_config
-    from instr.weights import load_model
+    from instr.weights import load_model_and_refiner
 
+    refiner = None
     if cfg["preset"] == "paper":
         model = paper_model(paper_weights, cfg.get("corr"))
         config = {**get_config("paper"), "preset": "paper"}
@@ -100,10 +103,10 @@ def make_predictor(cfg: dict, paper_weights: str | None, lite_weights: str | Non
         model, config = build_model("lite"), {**get_config("lite"), "preset": "lite"}
         path = lite_weights or ROOT / "assets" / "instr_lite.pt"
         if lite_weights != "none" and Path(path).is_file():  # "none": the current preset, random weights
-            model, config, _ = load_model(path)
+            model, config, _, refiner = load_model_and_refiner(path)
     return Predictor(model, config, precision=precision, fuse=cfg.get("fuse"), input_size=cfg.get("size"),
                      layer=cfg.get("layer"), extra_sizes=cfg.get("extra"), mirror=cfg.get("mirror"),
-                     refine=cfg.get("refine"))
+                     refine=cfg.get("refine"), mask_refiner=None if cfg.get("refine_masks") is False else refiner)
 
 
 def vm_hwm_mb() -> float:

@@ -28,6 +28,9 @@ ACTIVE = 0.5  # queries whose snapped probability reaches this somewhere are ref
 CROP_MARGIN = 24  # px at half the input size around a mask's bounding box
 LOGIT_CLIP = 8.0
 REL_DISPARITY_GAIN = 10.0  # (d - d_mask) / d_mask: 10% nearer or farther than the mask reads 1.0
+# A refined mask that covers more than this many times its input's pixels falls back to its input:
+# such growth spreads over neighbouring objects and the table rather than recovering a rim.
+MAX_GROWTH = float("inf")
 REFINER_KEY = "mask_refiner"  # where our checkpoints carry it: {"config": {...}, "state_dict": {...}}
 
 
@@ -121,15 +124,22 @@ def others_map(probs: Tensor, active: Tensor, k: int) -> Tensor:
 
 
 @torch.inference_mode()
-def refine_probabilities(refiner: MaskRefiner, probs: Tensor, pair: PairFeatures) -> Tensor:
-    """(K, h, w) snapped probabilities -> the same with every active query's crop refined."""
+def refine_probabilities(refiner: MaskRefiner, probs: Tensor, pair: PairFeatures,
+                         max_growth: float | None = None) -> Tensor:
+    """(K, h, w) snapped probabilities -> the same with every active query's crop refined, except
+    where the refined mask would cover more than ``max_growth`` (default ``MAX_GROWTH``) times the
+    input mask's pixels."""
+    limit = MAX_GROWTH if max_growth is None else max_growth
     out = probs.clone()
     active = active_queries(probs)
     for k in active.tolist():
-        box = crop_box(probs[k] >= ACTIVE)
+        mask = probs[k] >= ACTIVE
+        box = crop_box(mask)
         x = query_features(probs, k, others_map(probs, active, k), pair, box)
         y0, y1, x0, x1 = box
-        out[k, y0:y1, x0:x1] = torch.sigmoid(refiner(x[None])[0, 0])
+        refined = torch.sigmoid(refiner(x[None])[0, 0])
+        if int((refined >= ACTIVE).sum()) <= limit * int(mask.sum()):
+            out[k, y0:y1, x0:x1] = refined
     return out
 
 
