@@ -98,17 +98,16 @@ def crop_box(mask: Tensor, margin: int = CROP_MARGIN) -> tuple[int, int, int, in
             max(0, int(xs[0]) - margin), min(w, int(xs[-1]) + 1 + margin))
 
 
-def query_features(probs: Tensor, k: int, others: Tensor, pair: PairFeatures,
+def query_features(probs: Tensor, k: int, others: OtherQueries, pair: PairFeatures,
                    box: tuple[int, int, int, int]) -> Tensor:
-    """(CHANNELS, y1 - y0, x1 - x0) features of query k's crop. probs: (K, h, w); others: (h, w)
-    the strongest probability of every other active query."""
+    """(CHANNELS, y1 - y0, x1 - x0) features of query k's crop. probs: (K, h, w)."""
     y0, y1, x0, x1 = box
     p = probs[k, y0:y1, x0:x1]
     d = pair.disparity[y0:y1, x0:x1]
     on = d[p >= ACTIVE]
     ref = float(on.median()) if on.numel() else float(d.median())
     rel = ((d - ref) / max(ref, 1.0) * REL_DISPARITY_GAIN).clamp(-3.0, 3.0)
-    return torch.cat([(_logit(p) / LOGIT_CLIP)[None], others[None, y0:y1, x0:x1], pair.rgb[:, y0:y1, x0:x1],
+    return torch.cat([(_logit(p) / LOGIT_CLIP)[None], others.crop(k, box)[None], pair.rgb[:, y0:y1, x0:x1],
                       rel[None], pair.planar[None, y0:y1, x0:x1]])
 
 
@@ -117,10 +116,23 @@ def active_queries(probs: Tensor) -> Tensor:
     return torch.nonzero(probs.flatten(1).amax(1) >= ACTIVE).flatten()
 
 
-def others_map(probs: Tensor, active: Tensor, k: int) -> Tensor:
-    """(h, w) the strongest probability among the active queries other than k."""
-    rest = active[active != k]
-    return probs[rest].amax(0) if rest.numel() else torch.zeros(probs.shape[1:])
+class OtherQueries:
+    """The strongest probability among the active queries other than one, per pixel: the two
+    largest over the active queries are found once, then each query's map is the largest where it
+    is not the largest itself and the second largest where it is (ties give the same value)."""
+
+    def __init__(self, probs: Tensor, active: Tensor) -> None:
+        self.active = active.tolist()
+        self.top = probs[active].topk(2, dim=0) if len(self.active) >= 2 else None
+        self.shape = probs.shape[1:]
+
+    def crop(self, k: int, box: tuple[int, int, int, int]) -> Tensor:
+        """(y1 - y0, x1 - x0) for query k (an index into probs) on ``box``."""
+        y0, y1, x0, x1 = box
+        if self.top is None:
+            return torch.zeros((y1 - y0, x1 - x0))
+        values, indices = (t[:, y0:y1, x0:x1] for t in self.top)
+        return torch.where(indices[0] == self.active.index(k), values[1], values[0])
 
 
 @torch.inference_mode()
@@ -132,10 +144,11 @@ def refine_probabilities(refiner: MaskRefiner, probs: Tensor, pair: PairFeatures
     limit = MAX_GROWTH if max_growth is None else max_growth
     out = probs.clone()
     active = active_queries(probs)
+    others = OtherQueries(probs, active)
     for k in active.tolist():
         mask = probs[k] >= ACTIVE
         box = crop_box(mask)
-        x = query_features(probs, k, others_map(probs, active, k), pair, box)
+        x = query_features(probs, k, others, pair, box)
         y0, y1, x0, x1 = box
         refined = torch.sigmoid(refiner(x[None])[0, 0])
         if int((refined >= ACTIVE).sum()) <= limit * int(mask.sum()):

@@ -23,10 +23,10 @@ from .edges import snap_logits
 from .mask_refiner import (
     ACTIVE,
     MaskRefiner,
+    OtherQueries,
     PairFeatures,
     active_queries,
     crop_box,
-    others_map,
     query_features,
     refine_probabilities,
 )
@@ -76,11 +76,12 @@ def crops(frame: dict) -> list[tuple[torch.Tensor, torch.Tensor]]:
     probs = frame["probs"].float()
     active = active_queries(probs)
     targets = matched_targets(probs, active, frame["gt_half"])
+    others = OtherQueries(probs, active)
     out = []
     for k in active.tolist():
         box = crop_box(probs[k] >= ACTIVE)
         y0, y1, x0, x1 = box
-        x = query_features(probs, k, others_map(probs, active, k), frame["pair"], box)
+        x = query_features(probs, k, others, frame["pair"], box)
         out.append((x.half(), targets[k][y0:y1, x0:x1].bool()))
     return out
 
