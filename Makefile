@@ -125,7 +125,7 @@ train-refiner: tune-set
 		--surfaces 12 --seed 792 && $(REFINE_RENDER) --out $(CACHE)/refine_train2 --sensor zed --surfaces 12 --seed 793 )
 	$(VENV)/bin/instr train-refiner --weights $(REFINE_FROM) --data $(CACHE)/refine_train,$(CACHE)/refine_train2 \
 		--steps 4000 --seed 0 --cache $(CACHE)/refiner --score $(CACHE)/tune,$(CACHE)/tune2 \
-		--out $(CACHE)/refiner/lite_refined.pt
+		--log $(CACHE)/refiner/log.csv --out $(CACHE)/refiner/lite_refined.pt
 REFINE_FROM ?= assets/instr_lite.pt
 
 # Score weights the way the model card does: `instr eval` at 480x640 on both validation sensors

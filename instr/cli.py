@@ -235,7 +235,7 @@ def cmd_train_refiner(args: argparse.Namespace) -> int:
 
     scores = train_into_checkpoint(args.weights, args.data.split(","), args.out, args.steps,
                                    Path(args.cache) if args.cache else None, args.seed,
-                                   args.score.split(",") if args.score else None)
+                                   args.score.split(",") if args.score else None, args.log)
     for name, s in scores.items():
         print(f"{name}: mIoU / F1 {s['unrefined']['miou']:.1f} / {s['unrefined']['f1']:.1f} unrefined, "
               f"{s['refined']['miou']:.1f} / {s['refined']['f1']:.1f} refined")
@@ -349,6 +349,7 @@ def build_parser() -> argparse.ArgumentParser:
     rf.add_argument("--seed", type=int, default=0)
     rf.add_argument("--cache", help="folder for the predictor's reads of each root (reused when present)")
     rf.add_argument("--score", help="comma-separated training-split roots to score it on, beside the unrefined read")
+    rf.add_argument("--log", help="append the training loss to this CSV (instr plot-log's columns)")
     rf.set_defaults(func=cmd_train_refiner)
 
     ev = sub.add_parser("eval", help="STIOS protocol on a STIOS-layout folder")

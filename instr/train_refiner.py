@@ -33,6 +33,7 @@ from .mask_refiner import (
 from .metrics import stios_scores
 from .predictor import Predictor
 from .stios import StiosDataset
+from .training_log import append_log
 
 WINDOW = (96, 96)  # training windows at half the input size
 
@@ -112,8 +113,11 @@ def loss_fn(logits: torch.Tensor, target: torch.Tensor, valid: torch.Tensor) -> 
 
 
 def train(samples: list[tuple[torch.Tensor, torch.Tensor]], steps: int, batch: int = 16, lr: float = 2e-3,
-          seed: int = 0, log_every: int = 100, refiner: MaskRefiner | None = None) -> MaskRefiner:
-    """AdamW with a cosine schedule over ``steps`` batches of random windows."""
+          seed: int = 0, log_every: int = 100, refiner: MaskRefiner | None = None,
+          log_csv: str | Path | None = None) -> MaskRefiner:
+    """AdamW with a cosine schedule over ``steps`` batches of random windows; every ``log_every``
+    steps the mean loss is printed and, with ``log_csv``, appended to that training log
+    (``instr/training_log.py``'s columns: the loss in "loss" and "mask")."""
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     refiner = refiner or MaskRefiner()
@@ -129,8 +133,12 @@ def train(samples: list[tuple[torch.Tensor, torch.Tensor]], steps: int, batch: i
         opt.step()
         sched.step()
         running.append(loss.item())
-        if (step + 1) % log_every == 0:
-            print(f"step {step + 1}/{steps} loss {np.mean(running):.4f} ({time.perf_counter() - t0:.0f} s)", flush=True)
+        if (step + 1) % log_every == 0 or step + 1 == steps:
+            wall, mean = time.perf_counter() - t0, float(np.mean(running))
+            print(f"step {step + 1}/{steps} loss {mean:.4f} ({wall:.0f} s)", flush=True)
+            if log_csv is not None:
+                append_log(log_csv, [{"step": step + 1, "loss": mean, "mask": mean, "lr": sched.get_last_lr()[0],
+                                      "pairs_per_s": batch * (step + 1) / wall, "wall_s": wall}])
             running = []
     return refiner.eval()
 
@@ -163,7 +171,7 @@ def cached_reads(predictor: Predictor, root: str | Path, cache: Path | None) -> 
 
 
 def train_into_checkpoint(weights: str, data: list[str], out: str | Path, steps: int, cache_dir: Path | None,
-                          seed: int = 0, score_on: list[str] | None = None) -> dict:
+                          seed: int = 0, score_on: list[str] | None = None, log_csv: str | Path | None = None) -> dict:
     """Train a refiner on the reads of ``weights`` (without its own refiner) over the training-split
     roots ``data``, score it on ``score_on`` (training-split roots too) beside the unrefined read,
     and write ``weights`` with the refiner in it to ``out``. Returns the scores."""
@@ -181,7 +189,7 @@ def train_into_checkpoint(weights: str, data: list[str], out: str | Path, steps:
 
     samples = [c for root in data for fr in reads(root) for c in crops(fr)]
     print(f"{len(samples)} query crops from {', '.join(data)}", flush=True)
-    refiner = train(samples, steps, seed=seed)
+    refiner = train(samples, steps, seed=seed, log_csv=log_csv)
     scores = {}
     for root in score_on or []:
         frames = reads(root)

@@ -11,6 +11,7 @@ from instr.checkpoint import CheckpointError, safe_torch_load
 from instr.mask_refiner import REFINER_KEY, MaskRefiner, PairFeatures, crop_box, refine_probabilities, refiner_entry
 from instr.predictor import Predictor
 from instr.train_refiner import crops, score, train
+from instr.training_log import read_log
 
 
 def _disk_frame(seed: int, size: tuple[int, int] = (96, 128)) -> dict:
@@ -42,15 +43,17 @@ def test_a_fresh_refiner_returns_its_input():
     assert y0 > 0 and x0 > 0 and y1 < 96 and x1 < 128  # only a crop around the mask is refined
 
 
-def test_training_recovers_the_rim_a_coarse_mask_misses():
+def test_training_recovers_the_rim_a_coarse_mask_misses(tmp_path):
     frames = [_disk_frame(s) for s in range(24)]
     held = [_disk_frame(100 + s) for s in range(8)]
     samples = [c for fr in frames for c in crops(fr)]
     assert len(samples) == len(frames)  # one active query per frame; the empty one is left alone
     before = score(held, None)["miou"]
-    refiner = train(samples, steps=150, batch=8, lr=3e-3, log_every=1000)
+    refiner = train(samples, steps=150, batch=8, lr=3e-3, log_every=50, log_csv=tmp_path / "log.csv")
     after = score(held, refiner)["miou"]
     assert before < 75 and after > 90, (before, after)
+    log = read_log(tmp_path / "log.csv")
+    assert [r["step"] for r in log] == [50, 100, 150] and log[-1]["loss"] < log[0]["loss"]
 
 
 def test_the_refiner_travels_in_our_checkpoints(lite_checkpoint, tmp_path):
@@ -98,3 +101,34 @@ def test_the_default_read_goes_through_the_refiner_and_explicit_layers_do_not(li
     p.set_refine(False)  # the refiner reads the refined disparity: without it, no mask refinement
     p.set_stereo_pair(left, right)
     assert not p.masks_refined and torch.equal(p.half_probabilities(), base)
+
+
+def test_train_refiner_writes_the_weights_with_a_refiner(lite_checkpoint, tmp_path, capsys):
+    from instr.camera import Camera
+    from instr.checkpoint import save_checkpoint
+    from instr.cli import main
+    from instr.photometric import RefineSettings
+    from instr.stios import write_camera, write_frame
+    from instr.synth.generate import render_frame
+    from instr.weights import load_model
+
+    root = tmp_path / "train_split"
+    cam = Camera.preset("rc_visard", 640, 480)
+    for i, seed in enumerate((4, 5)):
+        fr = render_frame(seed, cam)
+        write_frame(root, "rc_visard", "surface_00", f"{i:02d}", fr.left, fr.right, fr.gt, fr.depth)
+    write_camera(root, "rc_visard", cam)
+    model, config, _ = load_model(lite_checkpoint)
+    assert main(["train-refiner", "--data", str(root), "--weights", str(lite_checkpoint), "--out",
+                 str(tmp_path / "x.pt"), "--steps", "3"]) == 2  # its disparity is not refined: nothing to read
+    assert "refine" in capsys.readouterr().err
+    weights = tmp_path / "refining.pt"
+    save_checkpoint(weights, model, {**config, "photometric_refine": RefineSettings().to_config()})
+    out, cache, log = tmp_path / "with_refiner.pt", tmp_path / "cache", tmp_path / "log.csv"
+    assert main(["train-refiner", "--data", str(root), "--weights", str(weights), "--out", str(out), "--steps", "3",
+                 "--cache", str(cache), "--score", str(root), "--log", str(log)]) == 0
+    assert "train_split/rc_visard: mIoU / F1" in capsys.readouterr().out
+    assert (cache / "train_split_reads.pt").is_file() and log.is_file()
+    p = Predictor.load(out)
+    assert p.mask_refiner is not None and p.masks_refined
+    assert safe_torch_load(out)[REFINER_KEY]["meta"]["steps"] == 3
