@@ -82,7 +82,8 @@ class PairFeatures:
 
         h, w = size
         rgb = cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA)
-        disp = cv2.resize(disparity.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA)
+        finite = np.nan_to_num(disparity.astype(np.float32), nan=0.0, posinf=0.0, neginf=0.0)  # no NaN crop
+        disp = cv2.resize(finite, (w, h), interpolation=cv2.INTER_AREA)
         plan = np.zeros((h, w), np.float32) if planar is None else \
             cv2.resize(planar.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA)
         t = torch.from_numpy(rgb).permute(2, 0, 1).float().div_(255.0).sub_(0.45).div_(0.25)

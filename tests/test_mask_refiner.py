@@ -41,6 +41,9 @@ def test_a_fresh_refiner_returns_its_input():
     assert torch.allclose(out, probs, atol=4e-4)  # the logit is clipped at +-8: sigmoid(8) = 0.99966
     y0, y1, x0, x1 = crop_box(probs[0] >= 0.5)
     assert y0 > 0 and x0 > 0 and y1 < 96 and x1 < 128  # only a crop around the mask is refined
+    holes = np.full((96, 128), np.nan, np.float32)  # a disparity map with no valid pixel
+    blind = PairFeatures.from_numpy(np.zeros((96, 128, 3), np.uint8), holes, None, (96, 128))
+    assert torch.isfinite(refine_probabilities(MaskRefiner(), probs, blind)).all()
 
 
 def test_training_recovers_the_rim_a_coarse_mask_misses(tmp_path):
