@@ -114,9 +114,9 @@ tune-set: setup
 
 # The mask refiner the shipped weights carry (instr/mask_refiner.py, model card "Mask refiner"):
 # 640 rendered training-split frames at 480x640 (320 per sensor, seeds 790-793, never validation),
-# the shipped network's reads of them cached in $(CACHE)/refiner, then 4000 steps on their query
+# the shipped network's reads of them cached in $(CACHE)/refiner, then 8000 steps on their query
 # crops, scored on the tune frames beside the unrefined read; writes the weights with it to
-# $(CACHE)/refiner/lite_refined.pt (copy it over assets/instr_lite.pt to ship it). ~35 min here.
+# $(CACHE)/refiner/lite_refined.pt (copy it over assets/instr_lite.pt to ship it). ~45 min here.
 REFINE_RENDER = $(VENV)/bin/instr render --split train --frames-per-surface 20 --workers 2
 train-refiner: tune-set
 	test -d $(CACHE)/refine_train/zed || ( $(REFINE_RENDER) --out $(CACHE)/refine_train --sensor rc_visard \
@@ -124,7 +124,7 @@ train-refiner: tune-set
 	test -d $(CACHE)/refine_train2/zed || ( $(REFINE_RENDER) --out $(CACHE)/refine_train2 --sensor rc_visard \
 		--surfaces 12 --seed 792 && $(REFINE_RENDER) --out $(CACHE)/refine_train2 --sensor zed --surfaces 12 --seed 793 )
 	$(VENV)/bin/instr train-refiner --weights $(REFINE_FROM) --data $(CACHE)/refine_train,$(CACHE)/refine_train2 \
-		--steps 4000 --seed 0 --cache $(CACHE)/refiner --score $(CACHE)/tune,$(CACHE)/tune2 \
+		--steps 8000 --seed 0 --cache $(CACHE)/refiner --score $(CACHE)/tune,$(CACHE)/tune2 \
 		--log $(CACHE)/refiner/log.csv --out $(CACHE)/refiner/lite_refined.pt
 REFINE_FROM ?= assets/instr_lite.pt
 
