@@ -22,8 +22,7 @@ import torch.nn.functional as F
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from instr.edges import snap_logits  # noqa: E402
-from instr.mask_refiner import PairFeatures, refine_probabilities  # noqa: E402
+from instr.mask_refiner import refine_probabilities  # noqa: E402
 from instr.metrics import false_instances, stios_scores, xie_scores  # noqa: E402
 from instr.postprocess import default_min_area, instances_from_logits  # noqa: E402
 from instr.predictor import Predictor  # noqa: E402
@@ -39,7 +38,8 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(2)
     predictor = Predictor.load(args.weights)
-    if predictor.mask_refiner is None:
+    refiner, predictor.mask_refiner = predictor.mask_refiner, None  # each row refines the snapped read itself
+    if refiner is None:
         raise SystemExit(f"{args.weights} carries no mask refiner")
     limits = [None, *(float(x) for x in args.limits.split(","))]
     rows: dict[float | None, list[dict]] = {lim: [] for lim in limits}
@@ -49,13 +49,10 @@ def main() -> None:
             fr = ds.load(ref)
             predictor.set_stereo_pair(fr.left, fr.right, fr.camera)
             logits = torch.from_numpy(predictor.logits())
-            guide = predictor.guide()
-            snapped = snap_logits(logits, guide)
-            pair = PairFeatures.from_numpy(fr.left, predictor.disparity(), predictor.planar_pixels(),
-                                           tuple(guide.shape))
+            snapped, pair = predictor.half_probabilities(), predictor.refiner_features()
             size = fr.gt.shape
             for lim in limits:
-                probs = snapped if lim is None else refine_probabilities(predictor.mask_refiner, snapped, pair, lim)
+                probs = snapped if lim is None else refine_probabilities(refiner, snapped, pair, lim)
                 full = F.interpolate(probs[None], size=size, mode="bilinear", align_corners=False)[0]
                 rec = stios_scores((full >= 0.5).numpy(), fr.gt)
                 inst = instances_from_logits(logits, size, 0.5, default_min_area(size), snapped=probs).instances

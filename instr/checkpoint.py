@@ -172,13 +172,18 @@ def transfer_weights(model: nn.Module, state_dict: dict[str, torch.Tensor],
     return [k for k in own if k not in take]
 
 
+def atomic_torch_save(obj: Any, path: str | Path) -> None:
+    """``torch.save`` to a temp file beside ``path``, then rename: a reader never sees half a file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(obj, tmp)
+    tmp.replace(path)
+
+
 def save_checkpoint(path: str | Path, model: nn.Module, config: dict, meta: dict | None = None,
                     extra: dict | None = None) -> None:
     """Write our self-describing checkpoint atomically (temp file, then rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     payload = {"format": "instr", "config": config, "meta": meta or {}, "state_dict": model.state_dict()}
     payload.update(extra or {})
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(payload, tmp)
-    tmp.replace(path)
+    atomic_torch_save(payload, path)

@@ -135,11 +135,15 @@ class MaskReads:
             probs = snap_logits(self._layer_logits(idx), self.guide())
             if self.masks_refined and idx == self._layer_index(None):
                 assert self.mask_refiner is not None
-                pair = PairFeatures.from_numpy(self.left_image, self.disparity(), self.planar_pixels(),
-                                               tuple(self.guide().shape))
-                probs = refine_probabilities(self.mask_refiner, probs, pair)
+                probs = refine_probabilities(self.mask_refiner, probs, self.refiner_features())
             self._half_cache = {idx: probs}
         return self._half_cache[idx]
+
+    def refiner_features(self) -> PairFeatures:
+        """What the mask refiner reads of this pair besides the masks, at the guide's (half) size:
+        the left image, ``disparity`` and the background planes' pixels."""
+        return PairFeatures.from_numpy(self.left_image, self.disparity(), self.planar_pixels(),
+                                       tuple(self.guide().shape))
 
     def guide(self) -> torch.Tensor:
         """The left image as gray in [0, 1] at half the input size: what masks are snapped to."""

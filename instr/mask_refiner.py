@@ -125,7 +125,6 @@ class OtherQueries:
     def __init__(self, probs: Tensor, active: Tensor) -> None:
         self.active = active.tolist()
         self.top = probs[active].topk(2, dim=0) if len(self.active) >= 2 else None
-        self.shape = probs.shape[1:]
 
     def crop(self, k: int, box: tuple[int, int, int, int]) -> Tensor:
         """(y1 - y0, x1 - x0) for query k (an index into probs) on ``box``."""

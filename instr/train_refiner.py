@@ -19,12 +19,11 @@ import torch
 import torch.nn.functional as F
 from scipy.optimize import linear_sum_assignment
 
-from .edges import snap_logits
+from .checkpoint import atomic_torch_save
 from .mask_refiner import (
     ACTIVE,
     MaskRefiner,
     OtherQueries,
-    PairFeatures,
     active_queries,
     crop_box,
     query_features,
@@ -41,17 +40,17 @@ WINDOW = (96, 96)  # training windows at half the input size
 def frame_reads(predictor: Predictor, root: str | Path, sensor: str) -> list[dict]:
     """Per gt frame of root/sensor: the default read's snapped probabilities (Q, h, w) at half the
     input size (float16), the refiner's ``PairFeatures`` and the gt ids at full and half size."""
+    if predictor.mask_refiner is not None:
+        raise ValueError("the reads a refiner learns from are the unrefined ones: load with refine_masks=False")
     ds = StiosDataset(root, sensor)
     frames = []
     for ref in [f for f in ds.frames if f.gt is not None]:
         fr = ds.load(ref)
         predictor.set_stereo_pair(fr.left, fr.right, fr.camera)
-        guide = predictor.guide()
-        probs = snap_logits(torch.from_numpy(predictor.logits()), guide)
-        size = tuple(guide.shape)
-        pair = PairFeatures.from_numpy(fr.left, predictor.disparity(), predictor.planar_pixels(), size)
-        gt_half = cv2.resize(fr.gt, size[::-1], interpolation=cv2.INTER_NEAREST)
-        frames.append({"key": ref.key, "probs": probs.half(), "pair": pair, "gt": fr.gt, "gt_half": gt_half})
+        probs = predictor.half_probabilities()  # snapped, not refined: the predictor carries no refiner
+        gt_half = cv2.resize(fr.gt, probs.shape[:0:-1], interpolation=cv2.INTER_NEAREST)
+        frames.append({"key": ref.key, "probs": probs.half(), "pair": predictor.refiner_features(), "gt": fr.gt,
+                       "gt_half": gt_half})
     return frames
 
 
@@ -164,9 +163,7 @@ def cached_reads(predictor: Predictor, root: str | Path, cache: Path | None) -> 
         return torch.load(cache, weights_only=False)  # our own cache file, written below
     frames = [f for sensor in StiosDataset(root).sensors() for f in frame_reads(predictor, root, sensor)]
     if cache is not None:
-        cache.parent.mkdir(parents=True, exist_ok=True)
-        torch.save(frames, cache.with_suffix(".tmp"))
-        cache.with_suffix(".tmp").replace(cache)
+        atomic_torch_save(frames, cache)
     return frames
 
 
@@ -179,6 +176,9 @@ def train_into_checkpoint(weights: str, data: list[str], out: str | Path, steps:
     from .mask_refiner import REFINER_KEY, refiner_entry
     from .weights import resolve_weights_path
 
+    payload = safe_torch_load(resolve_weights_path(weights))  # checked before the minutes of training
+    if not isinstance(payload, dict) or payload.get("format") != "instr":
+        raise ValueError(f"{weights} is not one of our checkpoints: a refiner goes into those only")
     predictor = Predictor.load(weights, refine_masks=False)
     if predictor.refine is None:
         raise ValueError(f"{weights} does not refine its disparity: the mask refiner reads the refined disparity")
@@ -196,13 +196,7 @@ def train_into_checkpoint(weights: str, data: list[str], out: str | Path, steps:
         for sensor in sorted({f["key"].split("/")[0] for f in frames}):
             fs = [f for f in frames if f["key"].startswith(sensor + "/")]
             scores[f"{Path(root).name}/{sensor}"] = {"unrefined": score(fs, None), "refined": score(fs, refiner)}
-    payload = safe_torch_load(resolve_weights_path(weights))
-    if not isinstance(payload, dict) or payload.get("format") != "instr":
-        raise ValueError(f"{weights} is not one of our checkpoints: a refiner goes into those only")
     payload[REFINER_KEY] = refiner_entry(refiner, {"steps": steps, "seed": seed, "data": [Path(d).name for d in data],
                                                    "scores": scores})
-    out = Path(out)
-    tmp = out.with_name(out.name + ".tmp")
-    torch.save(payload, tmp)
-    tmp.replace(out)
+    atomic_torch_save(payload, out)
     return scores
