@@ -347,7 +347,8 @@ def build_parser() -> argparse.ArgumentParser:
     rf.add_argument("--out", required=True, help="where the weights with the refiner go")
     rf.add_argument("--steps", type=int, default=8000)
     rf.add_argument("--seed", type=int, default=0)
-    rf.add_argument("--cache", help="folder for the predictor's reads of each root (reused when present)")
+    rf.add_argument("--cache", help="folder for the predictor's reads of each root (reused when present) and the "
+                    "run's resumable state (refiner_run.pt, written every 10 minutes)")
     rf.add_argument("--score", help="comma-separated training-split roots to score it on, beside the unrefined read")
     rf.add_argument("--log", help="append the training loss to this CSV (instr plot-log's columns)")
     rf.set_defaults(func=cmd_train_refiner)

@@ -75,6 +75,14 @@ def evaluate(predictor: Predictor, root: str | Path, sensor: str, with_sgbm: boo
                 flat = table_flatness(fr.camera.disparity_to_depth(sg), fr.depth, fr.gt, fr.camera)
                 rec.update(sgbm_table_rms_m=flat["plane_rms_m"], sgbm_table_rms_06_m=flat["plane_rms_06_m"])
                 rec["sgbm_coverage"] = float((sg[objects] > 0).mean()) if objects.any() else float("nan")
+                # SGBM's figures count only the pixels it answers (its left-right check drops the
+                # occluded, out-of-view and blank ones, where every matcher is worst): INSTR on the
+                # same pixels compares like with like
+                same = disparity_errors(disp, gt_disp, objects & (sg > 0))
+                rec.update({f"disp_on_sgbm_{k}": v for k, v in same.items()})
+                depth = predictor.camera.disparity_to_depth(np.where(sg > 0, disp, np.nan))
+                flat = table_flatness(depth, fr.depth, fr.gt, fr.camera)
+                rec.update(table_on_sgbm_rms_m=flat["plane_rms_m"], table_on_sgbm_rms_06_m=flat["plane_rms_06_m"])
         per_frame.append(rec)
         if on_frame:
             on_frame(rec)
@@ -135,6 +143,10 @@ def summarize(per_frame: list[dict], sensor: str) -> dict:
                       "instr_agree_epe": _mean(per_frame, "disp_agree_epe"),
                       "instr_agree_bad3": 100 * _mean(per_frame, "disp_agree_bad3"),
                       "instr_agree_coverage": 100 * _mean(per_frame, "disp_agree_coverage"),
+                      "instr_on_sgbm_epe": _mean(per_frame, "disp_on_sgbm_epe"),
+                      "instr_on_sgbm_bad3": 100 * _mean(per_frame, "disp_on_sgbm_bad3"),
+                      "instr_on_sgbm_table_rms_mm": 1000 * _mean(per_frame, "table_on_sgbm_rms_m"),
+                      "instr_on_sgbm_table_rms_06_mm": 1000 * _mean(per_frame, "table_on_sgbm_rms_06_m"),
                       "instr_table_rms_mm": 1000 * _mean(per_frame, "table_rms_m"),
                       "sgbm_table_rms_mm": 1000 * _mean(per_frame, "sgbm_table_rms_m"),
                       "instr_table_rms_06_mm": 1000 * _mean(per_frame, "table_rms_06_m"),
@@ -180,6 +192,10 @@ def format_table(res: dict) -> str:
         lines.append(f"  INSTR where its two views agree within {AGREE_PX:g} px: EPE {d['instr_agree_epe']:.2f} px, "
                      f">3px {d['instr_agree_bad3']:.1f}% (coverage {d['instr_agree_coverage']:.0f}%)")
     nan = float("nan")
+    if np.isfinite(d.get("instr_on_sgbm_epe", nan)):
+        lines.append(f"  INSTR on the pixels SGBM answers: EPE {d['instr_on_sgbm_epe']:.2f} px, "
+                     f">3px {d['instr_on_sgbm_bad3']:.1f}%; table plane RMS {d['instr_on_sgbm_table_rms_mm']:.1f} mm, "
+                     f"0.5-0.7 m {d.get('instr_on_sgbm_table_rms_06_mm', nan):.1f} mm")
     lines.append(f"table plane RMS: INSTR {d.get('instr_table_rms_mm', nan):.1f} mm, SGBM "
                  f"{d.get('sgbm_table_rms_mm', nan):.1f} mm (tables {d.get('table_depth_m', nan):.2f} m away); "
                  f"where it is 0.5-0.7 m away ({d.get('table_06_frames', 0)} frames): INSTR "

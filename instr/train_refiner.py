@@ -35,6 +35,7 @@ from .stios import StiosDataset
 from .training_log import append_log
 
 WINDOW = (96, 96)  # training windows at half the input size
+SAVE_EVERY_S = 600.0  # the run's state is written at least this often (resumable across sessions)
 
 
 def frame_reads(predictor: Predictor, root: str | Path, sensor: str) -> list[dict]:
@@ -113,17 +114,42 @@ def loss_fn(logits: torch.Tensor, target: torch.Tensor, valid: torch.Tensor) -> 
 
 def train(samples: list[tuple[torch.Tensor, torch.Tensor]], steps: int, batch: int = 16, lr: float = 2e-3,
           seed: int = 0, log_every: int = 100, refiner: MaskRefiner | None = None,
-          log_csv: str | Path | None = None) -> MaskRefiner:
+          log_csv: str | Path | None = None, resume: str | Path | None = None,
+          save_every_s: float = SAVE_EVERY_S) -> MaskRefiner:
     """AdamW with a cosine schedule over ``steps`` batches of random windows; every ``log_every``
     steps the mean loss is printed and, with ``log_csv``, appended to that training log
-    (``instr/training_log.py``'s columns: the loss in "loss" and "mask")."""
+    (``instr/training_log.py``'s columns: the loss in "loss" and "mask").
+
+    resume: a file for the run's state (refiner, optimizer, schedule, both random streams, step),
+    written every ``save_every_s`` seconds and at the end; a run that finds one from the same
+    settings continues from it, and so draws the same batches it would have drawn unbroken."""
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     refiner = refiner or MaskRefiner()
     opt = torch.optim.AdamW(refiner.parameters(), lr=lr, weight_decay=1e-4)
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: 0.5 * (1 + math.cos(math.pi * min(s / steps, 1.0))))
-    t0, running = time.perf_counter(), []
-    for step in range(steps):
+    run = {"steps": steps, "batch": batch, "lr": lr, "seed": seed, "samples": len(samples)}
+    start, wall0 = 0, 0.0
+    if resume is not None and Path(resume).is_file():
+        state = torch.load(resume, weights_only=False)  # our own run file, written below
+        if state.get("run") == run:
+            refiner.load_state_dict(state["refiner"])
+            opt.load_state_dict(state["opt"])
+            sched.load_state_dict(state["sched"])
+            rng.bit_generator.state = state["rng"]
+            torch.set_rng_state(state["torch_rng"])
+            start, wall0 = state["step"], state["wall_s"]
+            print(f"resuming at step {start}/{steps} from {resume}", flush=True)
+        else:
+            print(f"{resume} holds another run ({state.get('run')}): starting afresh", flush=True)
+
+    def save(step: int, wall: float) -> None:
+        atomic_torch_save({"run": run, "step": step, "wall_s": wall, "refiner": refiner.state_dict(),
+                           "opt": opt.state_dict(), "sched": sched.state_dict(), "rng": rng.bit_generator.state,
+                           "torch_rng": torch.get_rng_state()}, resume)
+
+    t0, running, saved = time.perf_counter() - wall0, [], time.perf_counter()
+    for step in range(start, steps):
         picks = rng.integers(0, len(samples), batch)
         x, t, v = (torch.stack(z) for z in zip(*(_window(*samples[i], rng) for i in picks)))
         loss = loss_fn(refiner(x)[:, 0], t, v)
@@ -137,8 +163,12 @@ def train(samples: list[tuple[torch.Tensor, torch.Tensor]], steps: int, batch: i
             print(f"step {step + 1}/{steps} loss {mean:.4f} ({wall:.0f} s)", flush=True)
             if log_csv is not None:
                 append_log(log_csv, [{"step": step + 1, "loss": mean, "mask": mean, "lr": sched.get_last_lr()[0],
-                                      "pairs_per_s": batch * (step + 1) / wall, "wall_s": wall}])
+                                      "pairs_per_s": batch * (step + 1 - start) / (wall - wall0), "wall_s": wall}])
             running = []
+            # saved where the log is written, so a resumed run never logs a step twice
+            if resume is not None and (time.perf_counter() - saved >= save_every_s or step + 1 == steps):
+                save(step + 1, wall)
+                saved = time.perf_counter()
     return refiner.eval()
 
 
@@ -189,7 +219,8 @@ def train_into_checkpoint(weights: str, data: list[str], out: str | Path, steps:
 
     samples = [c for root in data for fr in reads(root) for c in crops(fr)]
     print(f"{len(samples)} query crops from {', '.join(data)}", flush=True)
-    refiner = train(samples, steps, seed=seed, log_csv=log_csv)
+    resume = None if cache_dir is None else cache_dir / "refiner_run.pt"
+    refiner = train(samples, steps, seed=seed, log_csv=log_csv, resume=resume)
     scores = {}
     for root in score_on or []:
         frames = reads(root)

@@ -73,6 +73,9 @@ def test_eval_scores_the_baseline_beside_instr(small_set, lite_checkpoint):
     assert base["miou"] == pytest.approx(100 * np.mean([r["baseline_iou"] for r in res["per_frame"]]))
     assert "base mIoU" in format_table(res)
     assert np.isnan(res["disparity"]["instr_agree_epe"])  # no mirrored pass: no agreement figure
+    # INSTR is also scored on exactly the pixels SGBM answers, which SGBM's own figure counts
+    assert all(r["disp_on_sgbm_pixels"] == r["sgbm_pixels"] < r["disp_pixels"] for r in res["per_frame"])
+    assert np.isfinite(res["disparity"]["instr_on_sgbm_epe"]) and "on the pixels SGBM answers" in format_table(res)
     mirrored = evaluate(Predictor.load(lite_checkpoint, mirror=True), small_set, "rc_visard", progress=False,
                         baseline=None)
     assert mirrored["baseline"] is None

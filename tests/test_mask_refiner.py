@@ -59,6 +59,33 @@ def test_training_recovers_the_rim_a_coarse_mask_misses(tmp_path):
     assert [r["step"] for r in log] == [50, 100, 150] and log[-1]["loss"] < log[0]["loss"]
 
 
+def test_an_interrupted_training_run_resumes_where_it_stopped(tmp_path, monkeypatch):
+    import instr.train_refiner as tr
+
+    samples = [c for fr in (_disk_frame(s) for s in range(6)) for c in crops(fr)]
+    kw = {"steps": 8, "batch": 4, "log_every": 2, "save_every_s": 0.0}
+    whole = train(samples, resume=tmp_path / "whole.pt", **kw)
+    calls, real_loss = [], tr.loss_fn
+
+    def dying_loss(*args):
+        calls.append(1)
+        if len(calls) == 6:  # the state was last written after step 4
+            raise KeyboardInterrupt
+        return real_loss(*args)
+
+    monkeypatch.setattr(tr, "loss_fn", dying_loss)
+    with pytest.raises(KeyboardInterrupt):
+        train(samples, resume=tmp_path / "run.pt", log_csv=tmp_path / "log.csv", **kw)
+    monkeypatch.setattr(tr, "loss_fn", real_loss)
+    assert torch.load(tmp_path / "run.pt", weights_only=False)["step"] == 4
+    resumed = train(samples, resume=tmp_path / "run.pt", log_csv=tmp_path / "log.csv", **kw)
+    for a, b in zip(whole.state_dict().values(), resumed.state_dict().values()):
+        assert torch.equal(a, b)  # the same batches in the same order: the same weights
+    assert [r["step"] for r in read_log(tmp_path / "log.csv")] == [2, 4, 6, 8]
+    other = train(samples, resume=tmp_path / "run.pt", **{**kw, "steps": 4})  # other settings: afresh
+    assert not torch.equal(other.out.weight, resumed.out.weight)
+
+
 def test_the_refiner_travels_in_our_checkpoints(lite_checkpoint, tmp_path):
     refiner = MaskRefiner()
     torch.nn.init.normal_(refiner.out.weight)
