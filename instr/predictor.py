@@ -159,10 +159,13 @@ class Predictor(MaskReads):
              extra_sizes: list[tuple[int, int]] | None = None, mirror: bool | None = None,
              refine: bool | None = None, refine_masks: bool | None = None) -> Predictor:
         """Shipped weights by name ("lite"), our checkpoint, or the released .pth (raw or Lightning),
-        with the mask refiner the file carries, if any (refine_masks False: without it)."""
+        with the mask refiner the file carries, if any (refine_masks False: without it; True: it
+        must carry one, ValueError otherwise)."""
         model, config, _, mask_refiner = load_model_and_refiner(weights)
         if refine_masks is False:
             mask_refiner = None
+        elif refine_masks and mask_refiner is None:
+            raise ValueError(f"{weights} carries no mask refiner: drop --refine-masks (instr train-refiner adds one)")
         return cls(model, config, device=device, precision=precision, name=str(weights), fuse=fuse,
                    snap_edges=snap_edges, input_size=input_size, layer=layer, extra_sizes=extra_sizes,
                    mirror=mirror, refine=refine, mask_refiner=mask_refiner)

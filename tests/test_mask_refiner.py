@@ -98,6 +98,8 @@ def test_the_refiner_travels_in_our_checkpoints(lite_checkpoint, tmp_path):
     assert torch.equal(p.mask_refiner.out.weight, refiner.out.weight)
     assert Predictor.load(path, refine_masks=False).mask_refiner is None
     assert Predictor.load(lite_checkpoint).mask_refiner is None
+    with pytest.raises(ValueError, match="carries no mask refiner"):  # asked for one it does not have
+        Predictor.load(lite_checkpoint, refine_masks=True)
     payload[REFINER_KEY] = {"config": {"width": 8}, "state_dict": refiner.state_dict()}
     torch.save(payload, path)
     with pytest.raises(CheckpointError, match="mask_refiner"):
@@ -152,6 +154,9 @@ def test_train_refiner_writes_the_weights_with_a_refiner(lite_checkpoint, tmp_pa
     assert main(["train-refiner", "--data", str(root), "--weights", str(lite_checkpoint), "--out",
                  str(tmp_path / "x.pt"), "--steps", "3"]) == 2  # its disparity is not refined: nothing to read
     assert "refine" in capsys.readouterr().err
+    assert main(["eval", "--data", str(root), "--sensor", "rc_visard", "--weights", str(lite_checkpoint),
+                 "--refine-masks", "--limit", "1"]) == 2  # asks for a refiner the weights do not carry
+    assert "carries no mask refiner" in capsys.readouterr().err
     weights = tmp_path / "refining.pt"
     save_checkpoint(weights, model, {**config, "photometric_refine": RefineSettings().to_config()})
     out, cache, log = tmp_path / "with_refiner.pt", tmp_path / "cache", tmp_path / "log.csv"
