@@ -113,19 +113,27 @@ tune-set: setup
 		$(TUNE_RENDER) --out $(CACHE)/tune2 --sensor zed --seed 780 )
 
 # The mask refiner the shipped weights carry (instr/mask_refiner.py, model card "Mask refiner"):
-# 640 rendered training-split frames at 480x640 (320 per sensor, seeds 790-793, never validation),
-# the shipped network's reads of them cached in $(CACHE)/refiner, then 8000 steps on their query
-# crops, scored on the tune frames beside the unrefined read; writes the weights with it to
-# $(CACHE)/refiner/lite_refined.pt (copy it over assets/instr_lite.pt to ship it). ~45 min here.
-REFINE_RENDER = $(VENV)/bin/instr render --split train --frames-per-surface 20 --workers 2
+# 1120 rendered training-split frames at 480x640 (560 per sensor, never validation: seeds 790-793 from
+# the training generator, 794-795 from its broader train2 variant), the shipped network's reads of them
+# cached in $(CACHE)/refiner, then 16000 steps on their query crops (resumable: its state is written
+# to $(CACHE)/refiner/refiner_run.pt every 10 minutes, and the same command continues it), scored on
+# the tune frames beside the unrefined read; writes the weights with it to
+# $(CACHE)/refiner/lite_refined.pt (copy it over assets/instr_lite.pt to ship it). ~70 min here.
+REFINE_RENDER = $(VENV)/bin/instr render --frames-per-surface 20 --workers 2
 train-refiner: tune-set
-	test -d $(CACHE)/refine_train/zed || ( $(REFINE_RENDER) --out $(CACHE)/refine_train --sensor rc_visard \
-		--surfaces 4 --seed 790 && $(REFINE_RENDER) --out $(CACHE)/refine_train --sensor zed --surfaces 4 --seed 791 )
-	test -d $(CACHE)/refine_train2/zed || ( $(REFINE_RENDER) --out $(CACHE)/refine_train2 --sensor rc_visard \
-		--surfaces 12 --seed 792 && $(REFINE_RENDER) --out $(CACHE)/refine_train2 --sensor zed --surfaces 12 --seed 793 )
-	$(VENV)/bin/instr train-refiner --weights $(REFINE_FROM) --data $(CACHE)/refine_train,$(CACHE)/refine_train2 \
-		--steps 8000 --seed 0 --cache $(CACHE)/refiner --score $(CACHE)/tune,$(CACHE)/tune2 \
-		--log $(CACHE)/refiner/log.csv --out $(CACHE)/refiner/lite_refined.pt
+	test -d $(CACHE)/refine_train/zed || ( $(REFINE_RENDER) --split train --out $(CACHE)/refine_train \
+		--sensor rc_visard --surfaces 4 --seed 790 && $(REFINE_RENDER) --split train --out $(CACHE)/refine_train \
+		--sensor zed --surfaces 4 --seed 791 )
+	test -d $(CACHE)/refine_train2/zed || ( $(REFINE_RENDER) --split train --out $(CACHE)/refine_train2 \
+		--sensor rc_visard --surfaces 12 --seed 792 && $(REFINE_RENDER) --split train --out $(CACHE)/refine_train2 \
+		--sensor zed --surfaces 12 --seed 793 )
+	test -d $(CACHE)/refine_train3/zed || ( $(REFINE_RENDER) --split train2 --out $(CACHE)/refine_train3 \
+		--sensor rc_visard --surfaces 12 --seed 794 && $(REFINE_RENDER) --split train2 --out $(CACHE)/refine_train3 \
+		--sensor zed --surfaces 12 --seed 795 )
+	$(VENV)/bin/instr train-refiner --weights $(REFINE_FROM) \
+		--data $(CACHE)/refine_train,$(CACHE)/refine_train2,$(CACHE)/refine_train3 --steps 16000 --seed 0 \
+		--cache $(CACHE)/refiner --score $(CACHE)/tune,$(CACHE)/tune2 --log $(CACHE)/refiner/log.csv \
+		--out $(CACHE)/refiner/lite_refined.pt
 REFINE_FROM ?= assets/instr_lite.pt
 
 # Score weights the way the model card does: `instr eval` at 480x640 on both validation sensors

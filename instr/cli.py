@@ -345,7 +345,7 @@ def build_parser() -> argparse.ArgumentParser:
     rf.add_argument("--data", required=True, help="comma-separated STIOS-layout training-split roots (never validation)")
     rf.add_argument("--weights", default="lite", help="our checkpoint whose reads it learns to refine")
     rf.add_argument("--out", required=True, help="where the weights with the refiner go")
-    rf.add_argument("--steps", type=int, default=8000)
+    rf.add_argument("--steps", type=int, default=16000)
     rf.add_argument("--seed", type=int, default=0)
     rf.add_argument("--cache", help="folder for the predictor's reads of each root (reused when present) and the "
                     "run's resumable state (refiner_run.pt, written every 10 minutes)")
