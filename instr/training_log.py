@@ -8,6 +8,7 @@ between the two) are dropped, so the log always matches what the checkpoint has 
 from __future__ import annotations
 
 import csv
+import math
 import statistics
 from pathlib import Path
 
@@ -52,7 +53,9 @@ def _smooth(values: list[float], k: int) -> list[float]:
 
 
 def plot_log(csv_path: str | Path, png_path: str | Path, title: str = "") -> Path:
-    """Loss terms (trailing median over 50 steps) and validation mIoU / F1 / disparity EPE against step."""
+    """Loss terms (trailing median over 50 steps) and, where the log has them, validation mIoU / F1
+    / disparity EPE against step. A log without disparity or validation columns (the mask
+    refiner's) gets its loss alone, on one panel."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -62,15 +65,23 @@ def plot_log(csv_path: str | Path, png_path: str | Path, title: str = "") -> Pat
     if not rows:
         raise ValueError(f"{csv_path}: no rows to plot")
     steps = [r["step"] for r in rows]
-    fig, (ax_loss, ax_val) = plt.subplots(1, 2, figsize=(11, 4))
-    for key, label in (("mask", "mask (dice, summed over the decoder layers)"), ("disp", "disparity (Huber px, all estimates)")):
-        ax_loss.plot(steps, _smooth([r.get(key, float("nan")) for r in rows], 50), label=label)
+    gap = float(statistics.median(b - a for a, b in zip(steps, steps[1:]))) if len(steps) > 1 else 1.0
+    window = max(1, round(50 / max(gap, 1.0)))  # rows covering 50 steps: logs are written every step or every N
+    val = [r for r in rows if "val_miou" in r]
+    has_disp = any(math.isfinite(r.get("disp", float("nan"))) for r in rows)
+    fig, axes = plt.subplots(1, 2 if val else 1, figsize=(11, 4) if val else (6, 4), squeeze=False)
+    ax_loss = axes[0, 0]
+    series = ((("mask", "mask (dice, summed over the decoder layers)"), ("disp", "disparity (Huber px, all estimates)"))
+              if has_disp else (("loss", "loss"),))
+    for key, label in series:
+        ax_loss.plot(steps, _smooth([r.get(key, float("nan")) for r in rows], window), label=label)
     ax_loss.set_yscale("log")
     ax_loss.set_xlabel("step")
-    ax_loss.set_title("training loss (median of 50 steps)")
+    ax_loss.set_title("training loss (median of 50 steps)" if window > 1 else
+                      f"training loss (each point: the mean of {gap:g} steps)")
     ax_loss.legend()
-    val = [r for r in rows if "val_miou" in r]
     if val:
+        ax_val = axes[0, 1]
         vs = [r["step"] for r in val]
         ax_val.plot(vs, [r["val_miou"] for r in val], "o-", label="val mIoU %")
         ax_val.plot(vs, [r["val_f1"] for r in val], "s-", label="val F1 %")
@@ -81,8 +92,8 @@ def plot_log(csv_path: str | Path, png_path: str | Path, title: str = "") -> Pat
             ax_epe.set_ylabel("EPE px (640-px width)", color="tab:red")
             ax_epe.legend(loc="upper right")
         ax_val.legend(loc="upper left")
-    ax_val.set_xlabel("step")
-    ax_val.set_title("validation (in-training, 48 frames)")
+        ax_val.set_xlabel("step")
+        ax_val.set_title("validation (in-training, 48 frames)")
     if title:
         fig.suptitle(title)
     fig.tight_layout()

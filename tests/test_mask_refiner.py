@@ -11,7 +11,7 @@ from instr.checkpoint import CheckpointError, safe_torch_load
 from instr.mask_refiner import REFINER_KEY, MaskRefiner, PairFeatures, crop_box, refine_probabilities, refiner_entry
 from instr.predictor import Predictor
 from instr.train_refiner import crops, score, train
-from instr.training_log import read_log
+from instr.training_log import plot_log, read_log
 
 
 def _disk_frame(seed: int, size: tuple[int, int] = (96, 128)) -> dict:
@@ -57,6 +57,10 @@ def test_training_recovers_the_rim_a_coarse_mask_misses(tmp_path):
     assert before < 75 and after > 90, (before, after)
     log = read_log(tmp_path / "log.csv")
     assert [r["step"] for r in log] == [50, 100, 150] and log[-1]["loss"] < log[0]["loss"]
+    import cv2
+
+    png = cv2.imread(str(plot_log(tmp_path / "log.csv", tmp_path / "curve.png")))
+    assert png is not None and png.shape[1] < 700  # its loss alone: one panel, no empty validation axes
 
 
 def test_an_interrupted_training_run_resumes_where_it_stopped(tmp_path, monkeypatch):
