@@ -32,7 +32,7 @@ from .mask_refiner import (
 from .metrics import stios_scores
 from .predictor import Predictor
 from .stios import StiosDataset
-from .training_log import append_log
+from .training_log import append_log, truncate_log
 
 WINDOW = (96, 96)  # training windows at half the input size
 SAVE_EVERY_S = 600.0  # the run's state is written at least this often (resumable across sessions)
@@ -139,6 +139,8 @@ def train(samples: list[tuple[torch.Tensor, torch.Tensor]], steps: int, batch: i
             rng.bit_generator.state = state["rng"]
             torch.set_rng_state(state["torch_rng"])
             start, wall0 = state["step"], state["wall_s"]
+            if log_csv is not None:  # rows logged after the state was last written come again
+                truncate_log(log_csv, start)
             print(f"resuming at step {start}/{steps} from {resume}", flush=True)
         else:
             print(f"{resume} holds another run ({state.get('run')}): starting afresh", flush=True)
@@ -165,7 +167,6 @@ def train(samples: list[tuple[torch.Tensor, torch.Tensor]], steps: int, batch: i
                 append_log(log_csv, [{"step": step + 1, "loss": mean, "mask": mean, "lr": sched.get_last_lr()[0],
                                       "pairs_per_s": batch * (step + 1 - start) / (wall - wall0), "wall_s": wall}])
             running = []
-            # saved where the log is written, so a resumed run never logs a step twice
             if resume is not None and (time.perf_counter() - saved >= save_every_s or step + 1 == steps):
                 save(step + 1, wall)
                 saved = time.perf_counter()

@@ -11,7 +11,7 @@ from instr.checkpoint import CheckpointError, safe_torch_load
 from instr.mask_refiner import REFINER_KEY, MaskRefiner, PairFeatures, crop_box, refine_probabilities, refiner_entry
 from instr.predictor import Predictor
 from instr.train_refiner import crops, score, train
-from instr.training_log import plot_log, read_log
+from instr.training_log import append_log, plot_log, read_log
 
 
 def _disk_frame(seed: int, size: tuple[int, int] = (96, 128)) -> dict:
@@ -82,6 +82,7 @@ def test_an_interrupted_training_run_resumes_where_it_stopped(tmp_path, monkeypa
         train(samples, resume=tmp_path / "run.pt", log_csv=tmp_path / "log.csv", **kw)
     monkeypatch.setattr(tr, "loss_fn", real_loss)
     assert torch.load(tmp_path / "run.pt", weights_only=False)["step"] == 4
+    append_log(tmp_path / "log.csv", [{"step": 6, "loss": 1.0}])  # logged after the state was last written
     resumed = train(samples, resume=tmp_path / "run.pt", log_csv=tmp_path / "log.csv", **kw)
     for a, b in zip(whole.state_dict().values(), resumed.state_dict().values()):
         assert torch.equal(a, b)  # the same batches in the same order: the same weights
