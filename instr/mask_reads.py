@@ -169,6 +169,14 @@ class MaskReads:
                                      default_min_area(size) if min_area is None else min_area,
                                      snapped=self._half_probabilities(idx) if self.snap_edges else None)
 
+    def network_instances(self, score_threshold: float = 0.5) -> np.ndarray:
+        """(H, W) uint8 instance ids of the default read straight from the network's logits, before
+        edge snapping and the mask refiner (which read ``disparity``): what the objects' planes
+        complete the disparity with (``instr/object_planes.py``)."""
+        size = (self.camera.height, self.camera.width)
+        return instances_from_logits(self._layer_logits(self._layer_index(None)), size, score_threshold,
+                                     default_min_area(size), with_masks=False).instances
+
     def unclaimed_pixels(self, below: float = BACKGROUND_BELOW) -> np.ndarray:
         """(H, W) bool: the pixels where every query of the default read has a mask probability
         below ``below`` (the network's logits, bilinear to the image): the background planes'

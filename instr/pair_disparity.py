@@ -18,6 +18,7 @@ import torch.nn.functional as F
 
 from .background_planes import complete_background
 from .mirror import disagreement_at
+from .object_planes import complete_objects
 from .photometric import RefineSettings, search_disparity, to_gray
 
 
@@ -29,7 +30,8 @@ class PairDisparity:
     of the camera at the image's width; size: the image's (H, W); left / right: the HxWx3 uint8
     views, for the refinement; refine: its settings, or None for the network's disparity;
     background: () -> (H, W) bool the pixels no mask claims, for the background planes
-    (``instr/background_planes.py``; None: no planes)."""
+    (``instr/background_planes.py``; None: no planes); objects: () -> (H, W) int instance ids
+    before edge snapping, for the objects' planes (``instr/object_planes.py``; None: none)."""
 
     combined: torch.Tensor
     main: torch.Tensor | None
@@ -40,6 +42,7 @@ class PairDisparity:
     right: np.ndarray
     refine: RefineSettings | None = None
     background: Callable[[], np.ndarray] | None = None
+    objects: Callable[[], np.ndarray] | None = None
     _cache: dict[str, np.ndarray | None] = field(default_factory=dict, repr=False)
 
     def network(self) -> np.ndarray:
@@ -61,6 +64,8 @@ class PairDisparity:
             disparity, planar = found.refined, np.zeros(self.size, bool)
             if self.refine.planes and self.background is not None:
                 disparity, planar = complete_background(left, right, network, found, self.background(), self.refine)
+            if self.refine.object_planes and self.objects is not None:
+                disparity, _ = complete_objects(disparity, found.accepted, self.objects(), self.refine.window)
             self._cache["disparity"], self._cache["planar"] = disparity, planar
         return self._cache["disparity"].copy()
 

@@ -37,7 +37,9 @@ import torch
 class RefineSettings:
     """radius: whole pixels searched either side of the prior; window: patch side (odd);
     min_zncc, min_texture: acceptance thresholds (see the module docstring); planes: how many
-    background planes complete the pixels no mask claims (``instr/background_planes.py``).
+    background planes complete the pixels no mask claims (``instr/background_planes.py``);
+    object_planes: whether object pixels whose match lies outside the right view take their
+    instance's plane (``instr/object_planes.py``; weights saved before it take it on).
 
     The defaults were chosen for the shipped lite weights on 72 rendered training-split frames
     (``benchmarks/tune_refine.py``, never validation): object EPE without refinement 2.11 (rc_visard)
@@ -52,6 +54,7 @@ class RefineSettings:
     min_texture: float = 2.0
     max_speckle: float = 1.0  # 0: no speckle check
     planes: int = 3  # background planes completed (``instr/background_planes.py``); 0: none
+    object_planes: bool = True  # hidden object pixels from their instance's plane (``instr/object_planes.py``)
 
     @classmethod
     def from_config(cls, value: dict | bool | None) -> RefineSettings | None:
@@ -63,7 +66,8 @@ class RefineSettings:
 
     def to_config(self) -> dict:
         return {"radius": self.radius, "window": self.window, "min_zncc": self.min_zncc,
-                "min_texture": self.min_texture, "max_speckle": self.max_speckle, "planes": self.planes}
+                "min_texture": self.min_texture, "max_speckle": self.max_speckle, "planes": self.planes,
+                "object_planes": self.object_planes}
 
 
 def to_gray(rgb: np.ndarray) -> np.ndarray:

@@ -236,7 +236,7 @@ class Predictor(MaskReads):
         self._disparities = PairDisparity(
             disparity, None if mirror_disparity is None else out.disparity.float(), mirror_disparity,
             self._disparity_scale(), (self.camera.height, self.camera.width), self.left_image, self.right_image,
-            self.refine, self.unclaimed_pixels)
+            self.refine, self.unclaimed_pixels, self.network_instances)
         self._probs_cache, self._half_cache = {}, {}
         self._ensemble = None
         self.latency_ms = (time.perf_counter() - t0) * 1000

@@ -1,0 +1,77 @@
+"""The objects' planes (instr/object_planes.py) on and off, on rendered TRAINING-split frames.
+
+    python benchmarks/tune_object_planes.py ~/.cache/instr/tune [~/.cache/instr/tune2 ...]
+        [--weights lite] [--min-trusted 300] [--threads 2]
+
+Each frame runs the weights' default read once (``Predictor.set_stereo_pair``); then its
+``disparity`` is read without and with the objects' planes (the same search and background
+planes, ``RefineSettings.object_planes``), and at each ``--min-trusted``. Per sensor and setting,
+frame means of: object EPE (as ``instr eval``), the EPE on the object pixels whose gt match lies
+outside the right view (u < d), background EPE, and the time of the refinement (median ms: the search,
+the background planes and, when on, the objects' planes). Never run it on
+validation or held-out frames.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections import defaultdict
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from instr import object_planes  # noqa: E402
+from instr.predictor import Predictor  # noqa: E402
+from instr.stios import StiosDataset  # noqa: E402
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("roots", nargs="+")
+    ap.add_argument("--weights", default="lite")
+    ap.add_argument("--min-trusted", type=int, nargs="+", default=[object_planes.MIN_TRUSTED])
+    ap.add_argument("--threads", type=int, default=2)
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    pred = Predictor.load(args.weights)
+    if pred.refine is None:
+        raise SystemExit("these weights do not refine their disparity: the objects' planes need the search")
+    base = pred.refine
+    settings = [("off", None)] + [(f"min_trusted {n}", n) for n in args.min_trusted]
+    rows: dict[tuple[str, str], list[tuple[float, float, float, float]]] = defaultdict(list)
+    for root in args.roots:
+        for sensor in ("rc_visard", "zed"):
+            ds = StiosDataset(root, sensor)
+            for ref in [f for f in ds.frames if f.gt is not None and f.depth is not None]:
+                fr = ds.load(ref)
+                pred.set_stereo_pair(fr.left, fr.right, fr.camera)
+                gt = fr.camera.depth_to_disparity(fr.depth)
+                objects, background = fr.gt > 0, (fr.gt == 0) & (gt > 0)
+                hidden = objects & (np.arange(gt.shape[1])[None] < gt)
+                for name, n in settings:
+                    pred.refine = replace(base, object_planes=n is not None)
+                    if n is not None:
+                        object_planes.MIN_TRUSTED = n
+                    pred._disparities.refine = pred.refine  # the same network read, refined again
+                    pred._disparities._cache.pop("disparity", None)
+                    t0 = time.perf_counter()
+                    err = np.abs(pred.disparity() - gt)
+                    ms = 1000 * (time.perf_counter() - t0)
+                    rows[(sensor, name)].append((float(err[objects].mean()),
+                                                 float(err[hidden].mean()) if hidden.any() else np.nan,
+                                                 float(err[background].mean()), ms))
+    print(f"{'sensor':<10}{'setting':<18}{'frames':>7}{'obj EPE':>9}{'hidden EPE':>12}{'bg EPE':>8}{'ms':>7}")
+    for (sensor, name), vals in rows.items():
+        a = np.array(vals)
+        print(f"{sensor:<10}{name:<18}{len(a):>7}{a[:, 0].mean():>9.3f}{np.nanmean(a[:, 1]):>12.2f}"
+              f"{a[:, 2].mean():>8.3f}{np.median(a[:, 3]):>7.0f}")
+
+
+if __name__ == "__main__":
+    main()
