@@ -45,15 +45,18 @@ WEAK_MARGIN = 0.0  # an unmatched textured pixel takes a plane whose best ZNCC b
 SAMPLES, ITERATIONS = 5000, 200  # trusted pixels drawn for the fit; RANSAC hypotheses per plane
 
 
-def fit_planes(disparity: np.ndarray, trusted: np.ndarray, count: int, seed: int = 0) -> list[np.ndarray]:
+def fit_planes(disparity: np.ndarray, trusted: np.ndarray, count: int, seed: int = 0,
+               samples: int = SAMPLES, iterations: int = ITERATIONS) -> list[np.ndarray]:
     """Up to ``count`` planes (3,) [a, b, c], d = a u + b v + c in px, each the RANSAC plane of
-    the trusted (H, W) pixels of ``disparity`` that the planes before it left over; fewer where
-    fewer hold ``MIN_SUPPORT`` of them. Deterministic for a seed."""
-    idx = np.flatnonzero(trusted)
+    the trusted pixels of ``disparity`` that the planes before it left over; fewer where fewer
+    hold ``MIN_SUPPORT`` of them. Deterministic for a seed. trusted: (H, W) bool, or the trusted
+    pixels' flat indices (1-D ints); samples: trusted pixels drawn for the fit; iterations: RANSAC
+    hypotheses per plane (each costs a pass over the samples)."""
+    idx = trusted if trusted.ndim == 1 and trusted.dtype.kind in "iu" else np.flatnonzero(trusted)
     if count <= 0 or len(idx) < 300:
         return []
     rng = np.random.default_rng(seed)
-    idx = rng.choice(idx, min(SAMPLES, len(idx)), replace=False)
+    idx = rng.choice(idx, min(samples, len(idx)), replace=False)
     v, u = np.divmod(idx, disparity.shape[1])
     x = np.stack([u, v, np.ones(len(idx))], 1).astype(np.float64)
     y = disparity.ravel()[idx].astype(np.float64)
@@ -62,7 +65,7 @@ def fit_planes(disparity: np.ndarray, trusted: np.ndarray, count: int, seed: int
     for _ in range(count):
         if left.sum() < max(50, MIN_SUPPORT * len(idx)):
             break
-        plane, inliers = _ransac(x[left], y[left], rng)
+        plane, inliers = _ransac(x[left], y[left], rng, iterations)
         if plane is None or inliers.sum() < MIN_SUPPORT * len(idx):
             break
         planes.append(plane)
@@ -70,20 +73,25 @@ def fit_planes(disparity: np.ndarray, trusted: np.ndarray, count: int, seed: int
     return planes
 
 
-def _ransac(x: np.ndarray, y: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray | None, np.ndarray]:
+def _ransac(x: np.ndarray, y: np.ndarray, rng: np.random.Generator,
+            iterations: int = ITERATIONS) -> tuple[np.ndarray | None, np.ndarray]:
     """The plane through three of the (N, 3) [u, v, 1] rows that most rows' y lie within
-    ``INLIER_PX`` of, refitted to them by least squares; and its inliers (N,) bool."""
-    best, best_count = None, -1
-    for _ in range(ITERATIONS):
-        pick = rng.choice(len(y), 3, replace=False)
-        if abs(np.linalg.det(x[pick])) < 1e-9:  # collinear draw
-            continue
-        plane = np.linalg.solve(x[pick], y[pick])
-        count = int(np.count_nonzero(np.abs(x @ plane - y) < INLIER_PX))
-        if count > best_count:
-            best, best_count = plane, count
-    if best is None:
+    ``INLIER_PX`` of, refitted to them by least squares; and its inliers (N,) bool.
+
+    All hypotheses are drawn, solved and scored as arrays (a draw that repeats a row or is
+    collinear is skipped), in chunks that stay in cache: a numpy call or three per hypothesis
+    cost ~80 us each, 16-33 ms a plane; this takes ~2 ms."""
+    picks = rng.integers(0, len(y), (iterations, 3))
+    systems = x[picks]  # (I, 3, 3)
+    drawn = (picks[:, 0] != picks[:, 1]) & (picks[:, 0] != picks[:, 2]) & (picks[:, 1] != picks[:, 2])
+    drawn &= np.abs(np.linalg.det(systems)) >= 1e-9
+    if not drawn.any():
         return None, np.zeros(len(y), bool)
+    hypotheses = np.linalg.solve(systems[drawn], y[picks[drawn]][..., None])[..., 0]  # (I', 3)
+    step = max(1, 2**17 // len(y))  # hypotheses scored at once: ~1 MB of residuals
+    counts = np.concatenate([np.count_nonzero(np.abs(x @ hypotheses[i:i + step].T - y[:, None]) < INLIER_PX, axis=0)
+                             for i in range(0, len(hypotheses), step)])
+    best = hypotheses[int(np.argmax(counts))]
     inliers = np.abs(x @ best - y) < INLIER_PX
     best = np.linalg.lstsq(x[inliers], y[inliers], rcond=None)[0]
     return best, np.abs(x @ best - y) < INLIER_PX

@@ -46,10 +46,25 @@ def test_hidden_pixels_take_their_instance_plane_and_nothing_else_moves():
     strip = one & ~hidden & (u - truth < WINDOW // 2)
     assert changed[strip].all() and np.abs(out - truth)[strip].max() < 0.05
     # what the search accepted, instance 2, instance 3 (too few trusted pixels) and the background keep theirs
-    assert not changed[one & (u - truth >= WINDOW // 2) & accepted].any()
+    assert not changed[one & (u - truth >= WINDOW // 2 + 0.5) & accepted].any()  # (off the strip edge, where rounding decides)
     assert not changed[(ids == 2) | (ids == 3) | (ids == 0)].any()
     np.testing.assert_array_equal(out[~changed], d[~changed])
     assert (accepted & (ids == 3)).sum() < MIN_TRUSTED
+
+
+def test_unmatched_pixels_inside_the_view_take_the_mean_of_their_guess_and_the_plane():
+    """A blank patch in the middle of an instance far from the border: the search accepted nothing
+    there and the guess is 8 px off; the rest of the instance was matched."""
+    shape = (100, 200)
+    truth = _plane(shape, 0.02, -0.03, 30.0)
+    ids = np.zeros(shape, np.uint8)
+    ids[20:90, 60:190] = 1
+    blank = np.zeros(shape, bool)
+    blank[40:60, 100:140] = True
+    d = np.where(blank, truth + 8.0, truth).astype(np.float32)
+    out, changed = complete_objects(d, ~blank, ids, WINDOW)
+    assert changed[blank].all() and not changed[~blank].any()
+    assert np.abs(out - (truth + 8.0 * (1 - PLANE_WEIGHT)))[blank].max() < 0.05
 
 
 def test_no_instances_or_no_hidden_strip_changes_nothing():
