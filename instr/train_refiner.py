@@ -9,6 +9,7 @@ protocol beside the unrefined read. Never run on validation or held-out frames.
 
 from __future__ import annotations
 
+import hashlib
 import math
 import time
 from pathlib import Path
@@ -36,6 +37,10 @@ from .training_log import append_log, truncate_log
 
 WINDOW = (96, 96)  # training windows at half the input size
 SAVE_EVERY_S = 600.0  # the run's state is written at least this often (resumable across sessions)
+# The read pipeline's version, part of every reads cache's fingerprint: bump it when what
+# ``frame_reads`` returns for the same frame and weights changes (2: the objects' planes, which
+# change the disparity the refiner reads).
+READS_VERSION = 2
 
 
 def frame_reads(predictor: Predictor, root: str | Path, sensor: str) -> list[dict]:
@@ -187,14 +192,29 @@ def score(frames: list[dict], refiner: MaskRefiner | None) -> dict[str, float]:
     return {"miou": 100 * float(np.mean(ious)), "f1": 100 * float(np.mean(f1s))}
 
 
-def cached_reads(predictor: Predictor, root: str | Path, cache: Path | None) -> list[dict]:
-    """``frame_reads`` of every sensor under root, from ``cache`` when it holds them (they depend
-    only on the frames and the network's weights, so a cache belongs to one weights file)."""
+def reads_fingerprint(predictor: Predictor, weights_path: str | Path) -> dict:
+    """What a frame's reads depend on besides the frame: the weights file's bytes, how the
+    predictor reads (sizes, mirrored pass, snapping, the disparity refinement's settings) and
+    ``READS_VERSION``, the read pipeline's own code. A cache made under another fingerprint is stale."""
+    digest = hashlib.sha256(Path(weights_path).read_bytes()).hexdigest()
+    return {"version": READS_VERSION, "weights": digest, "input_size": list(predictor.input_size),
+            "extra_sizes": [list(sz) for sz in predictor.extra_sizes], "mirror": predictor.mirror,
+            "snap_edges": predictor.snap_edges, "refine": predictor.refine.to_config() if predictor.refine else None}
+
+
+def cached_reads(predictor: Predictor, root: str | Path, cache: Path | None, fingerprint: dict | None = None
+                 ) -> list[dict]:
+    """``frame_reads`` of every sensor under root, from ``cache`` when it holds them under the same
+    ``fingerprint`` (``reads_fingerprint``); recomputed and rewritten otherwise, so a cache from
+    other weights or an older read pipeline is never used."""
     if cache is not None and cache.is_file():
-        return torch.load(cache, weights_only=False)  # our own cache file, written below
+        held = torch.load(cache, weights_only=False)  # our own cache file, written below
+        if isinstance(held, dict) and held.get("fingerprint") == fingerprint:
+            return held["frames"]
+        print(f"{cache.name}: made by other weights or an older read pipeline; reading the frames again", flush=True)
     frames = [f for sensor in StiosDataset(root).sensors() for f in frame_reads(predictor, root, sensor)]
     if cache is not None:
-        atomic_torch_save(frames, cache)
+        atomic_torch_save({"fingerprint": fingerprint, "frames": frames}, cache)
     return frames
 
 
@@ -214,9 +234,11 @@ def train_into_checkpoint(weights: str, data: list[str], out: str | Path, steps:
     if predictor.refine is None:
         raise ValueError(f"{weights} does not refine its disparity: the mask refiner reads the refined disparity")
 
+    fingerprint = reads_fingerprint(predictor, resolve_weights_path(weights))
+
     def reads(root: str) -> list[dict]:
         cache = None if cache_dir is None else cache_dir / f"{Path(root).name}_reads.pt"
-        return cached_reads(predictor, root, cache)
+        return cached_reads(predictor, root, cache, fingerprint)
 
     samples = [c for root in data for fr in reads(root) for c in crops(fr)]
     print(f"{len(samples)} query crops from {', '.join(data)}", flush=True)

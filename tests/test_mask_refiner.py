@@ -172,3 +172,47 @@ def test_train_refiner_writes_the_weights_with_a_refiner(lite_checkpoint, tmp_pa
     p = Predictor.load(out)
     assert p.mask_refiner is not None and p.masks_refined
     assert safe_torch_load(out)[REFINER_KEY]["meta"]["steps"] == 3
+
+
+def test_a_reads_cache_is_used_only_under_its_own_fingerprint(tmp_path, monkeypatch):
+    """The cached reads are the predictor's outputs: a cache written by other weights, another
+    read or an older read pipeline (an unversioned list, or another ``READS_VERSION``) is read again."""
+    import instr.train_refiner as tr
+
+    calls = []
+
+    class Data:  # the one sensor of a STIOS root, without frames on disk
+        def __init__(self, root):
+            pass
+
+        def sensors(self):
+            return ["rc_visard"]
+
+    monkeypatch.setattr(tr, "StiosDataset", Data)
+    monkeypatch.setattr(tr, "frame_reads", lambda predictor, root, sensor: calls.append(sensor) or [{"key": len(calls)}])
+    cache = tmp_path / "split_reads.pt"
+    fp = {"version": tr.READS_VERSION, "weights": "abc"}
+    assert tr.cached_reads(None, "split", cache, fp) == [{"key": 1}]
+    assert tr.cached_reads(None, "split", cache, fp) == [{"key": 1}] and len(calls) == 1  # from the cache
+    assert tr.cached_reads(None, "split", cache, {**fp, "weights": "other"}) == [{"key": 2}]
+    assert tr.cached_reads(None, "split", cache, {**fp, "weights": "other"}) == [{"key": 2}] and len(calls) == 2
+    torch.save([{"key": "old"}], cache)  # a cache from before fingerprints
+    assert tr.cached_reads(None, "split", cache, fp) == [{"key": 3}]
+    assert tr.cached_reads(None, "split", cache, {**fp, "version": tr.READS_VERSION + 1}) == [{"key": 4}]
+
+
+def test_the_fingerprint_follows_the_weights_bytes_and_the_read(lite_checkpoint, tmp_path):
+    from dataclasses import replace
+
+    from instr.train_refiner import reads_fingerprint
+
+    p = Predictor.load(lite_checkpoint)
+    p.set_refine(True)
+    base = reads_fingerprint(p, lite_checkpoint)
+    assert reads_fingerprint(p, lite_checkpoint) == base
+    p.refine = replace(p.refine, object_planes=not p.refine.object_planes)
+    assert reads_fingerprint(p, lite_checkpoint) != base
+    p.set_refine(True)
+    other = tmp_path / "other.pt"
+    other.write_bytes(lite_checkpoint.read_bytes() + b"\0")
+    assert reads_fingerprint(p, other) != base
