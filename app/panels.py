@@ -32,8 +32,14 @@ def refine_note(refine: RefineSettings | None, masks_too: bool = False) -> str:
     if refine is None:
         return ""
     masks = ", then the masks with it by a small learned net (instr/mask_refiner.py)" if masks_too else ""
+    planes = []
+    if refine.planes:
+        planes.append("the background's")
+    if refine.object_planes:
+        planes.append("each object's")
+    completed = f", and sets the pixels no patch pins from {' and '.join(planes)} planes" if planes else ""
     return (f"; +refined moves each pixel's disparity to the best-matching right-view patch within "
-            f"{refine.radius} px of the network's (instr/photometric.py, about 0.1 s){masks}")
+            f"{refine.radius} px of the network's{completed} (instr/photometric.py, about 0.15 s){masks}")
 
 
 class TabUI:
