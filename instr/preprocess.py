@@ -17,5 +17,8 @@ def preprocess(rgb: np.ndarray, size: tuple[int, int]) -> torch.Tensor:
     h, w = size
     if rgb.shape[:2] != (h, w):
         rgb = np.array(Image.fromarray(rgb).resize((w, h), Image.BILINEAR))
-    x = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1).float() / 255
+    rgb = np.ascontiguousarray(rgb)
+    if not rgb.flags.writeable:  # torch cannot share read-only memory (a caller's view, a loaded array)
+        rgb = rgb.copy()
+    x = torch.from_numpy(rgb).permute(2, 0, 1).float() / 255
     return ((x - MEAN) / STD).unsqueeze(0)
