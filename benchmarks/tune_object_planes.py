@@ -1,11 +1,12 @@
 """The objects' planes (instr/object_planes.py) on and off, on rendered TRAINING-split frames.
 
     python benchmarks/tune_object_planes.py ~/.cache/instr/tune [~/.cache/instr/tune2 ...]
-        [--weights lite] [--min-trusted 300] [--threads 2]
+        [--weights lite] [--min-trusted 300] [--radius 0 3] [--threads 2]
 
 Each frame runs the weights' default read once (``Predictor.set_stereo_pair``); then its
 ``disparity`` is read without and with the objects' planes (the same search and background
-planes, ``RefineSettings.object_planes``), and at each ``--min-trusted``. Per sensor and setting,
+planes, ``RefineSettings.object_planes``), at each ``--min-trusted`` and each ``--radius`` (the
+search around an instance's plane, ``RefineSettings.object_plane_radius``; 0: none). Per sensor and setting,
 frame means of: object EPE (as ``instr eval``), the EPE on the object pixels whose gt match lies
 outside the right view (u < d), background EPE, and the time of the refinement (median ms: the search,
 the background planes and, when on, the objects' planes). Never run it on
@@ -36,6 +37,7 @@ def main() -> None:
     ap.add_argument("roots", nargs="+")
     ap.add_argument("--weights", default="lite")
     ap.add_argument("--min-trusted", type=int, nargs="+", default=[object_planes.MIN_TRUSTED])
+    ap.add_argument("--radius", type=int, nargs="+", default=[0, object_planes.RefineSettings().object_plane_radius])
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
@@ -43,7 +45,7 @@ def main() -> None:
     if pred.refine is None:
         raise SystemExit("these weights do not refine their disparity: the objects' planes need the search")
     base = pred.refine
-    settings = [("off", None)] + [(f"min_trusted {n}", n) for n in args.min_trusted]
+    settings = [("off", None, 0)] + [(f"min_trusted {n} r{r}", n, r) for n in args.min_trusted for r in args.radius]
     rows: dict[tuple[str, str], list[tuple[float, float, float, float]]] = defaultdict(list)
     for root in args.roots:
         for sensor in ("rc_visard", "zed"):
@@ -54,8 +56,8 @@ def main() -> None:
                 gt = fr.camera.depth_to_disparity(fr.depth)
                 objects, background = fr.gt > 0, (fr.gt == 0) & (gt > 0)
                 hidden = objects & (np.arange(gt.shape[1])[None] < gt)
-                for name, n in settings:
-                    pred.refine = replace(base, object_planes=n is not None)
+                for name, n, radius in settings:
+                    pred.refine = replace(base, object_planes=n is not None, object_plane_radius=radius)
                     if n is not None:
                         object_planes.MIN_TRUSTED = n
                     pred._disparities.refine = pred.refine  # the same network read, refined again
@@ -66,10 +68,10 @@ def main() -> None:
                     rows[(sensor, name)].append((float(err[objects].mean()),
                                                  float(err[hidden].mean()) if hidden.any() else np.nan,
                                                  float(err[background].mean()), ms))
-    print(f"{'sensor':<10}{'setting':<18}{'frames':>7}{'obj EPE':>9}{'hidden EPE':>12}{'bg EPE':>8}{'ms':>7}")
+    print(f"{'sensor':<10}{'setting':<22}{'frames':>7}{'obj EPE':>9}{'hidden EPE':>12}{'bg EPE':>8}{'ms':>7}")
     for (sensor, name), vals in rows.items():
         a = np.array(vals)
-        print(f"{sensor:<10}{name:<18}{len(a):>7}{a[:, 0].mean():>9.3f}{np.nanmean(a[:, 1]):>12.2f}"
+        print(f"{sensor:<10}{name:<22}{len(a):>7}{a[:, 0].mean():>9.3f}{np.nanmean(a[:, 1]):>12.2f}"
               f"{a[:, 2].mean():>8.3f}{np.median(a[:, 3]):>7.0f}")
 
 

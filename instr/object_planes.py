@@ -19,7 +19,11 @@ match lies at least a patch inside the right view. Their RANSAC plane
 (``background_planes.fit_planes``: on rectified views a scene plane's disparity is affine in pixel
 coordinates, and a small object's surface is near one) is a second estimate for each of its other
 pixels that the search did not accept or whose match the plane puts within half a patch of the
-right view's left edge, or beyond; the pixel takes the mean of the two. The plane alone is right
+right view's left edge, or beyond; the pixel takes the mean of the two. Inside the right view,
+the unaccepted pixels first search ``RefineSettings.object_plane_radius`` px around the plane
+(the background planes' second prior, for one object): where the network's guess was further off
+than its own search reached, the plane's search finds the match, and an accepted match there is
+the pixel's disparity. The plane alone is right
 where the surface continues the matched part and far off where it does not (a box's other face,
 two objects under one mask, an extrapolation over 200 px); the network's guess is short, but
 never that far off, and the mean bounds the harm. An instance with fewer than ``MIN_TRUSTED``
@@ -28,6 +32,9 @@ trusted pixels (wholly hidden from the right camera) keeps the network's.
 Chosen on training-split frames only: the tune frames (``benchmarks/tune_object_planes.py``) and 80
 fresh training-split renders (``synth.generate.render_frame`` seeds 2000-2039 per sensor,
 prototyped on their saved reads); the model card ("Objects' planes") has the table.
+The plane's search radius on the 72 tune frames (object EPE rc_visard / ZED, px): none 1.320 /
+3.695, 2 px 1.294 / 3.638, 3 px 1.288 / 3.623, 4 px 1.285 / 3.613, 6 px 1.280 / 3.601; 4 px
+ships (the gain flattens, the cost grows with it).
 """
 
 from __future__ import annotations
@@ -35,6 +42,7 @@ from __future__ import annotations
 import numpy as np
 
 from .background_planes import fit_planes
+from .photometric import RefineSettings, search_disparity
 
 MIN_TRUSTED = 300  # trusted pixels an instance needs for its plane
 # An object's plane from fewer samples than the background's (one plane of a few thousand pixels,
@@ -44,11 +52,15 @@ SAMPLES, ITERATIONS = 2000, 200
 PLANE_WEIGHT = 0.5  # a hidden pixel takes this share of its plane's value, the rest of the network's
 
 
-def complete_objects(disparity: np.ndarray, accepted: np.ndarray, instances: np.ndarray,
-                     window: int) -> tuple[np.ndarray, np.ndarray]:
+def complete_objects(disparity: np.ndarray, accepted: np.ndarray, instances: np.ndarray, window: int,
+                     views: tuple[np.ndarray, np.ndarray] | None = None,
+                     settings: RefineSettings | None = None) -> tuple[np.ndarray, np.ndarray]:
     """disparity (H, W) float32 px (refined); accepted (H, W) bool: where the photometric search
-    accepted a match; instances (H, W) int ids, 0 = no instance; window: the search's patch side ->
-    (disparity (H, W) float32 px, changed (H, W) bool: the pixels an instance's plane moved)."""
+    accepted a match; instances (H, W) int ids, 0 = no instance; window: the search's patch side;
+    views: the (H, W) float32 grey left and right images, and settings (its window must be
+    ``window``): where given (and ``settings.object_plane_radius`` > 0) the unaccepted pixels inside
+    the right view search around their plane -> (disparity (H, W) float32 px, changed (H, W) bool:
+    the pixels an instance's plane or its search moved)."""
     out = disparity.astype(np.float32, copy=True)
     changed = np.zeros(disparity.shape, bool)
     w = disparity.shape[1]
@@ -73,8 +85,35 @@ def complete_objects(disparity: np.ndarray, accepted: np.ndarray, instances: np.
         a, b, c = planes[0]
         plane = a * xs + b * ys + c
         # hidden from the right view by the plane's account, or left as the network guessed it
-        move = (xs - plane < half) | ~flat_accepted[rest]
+        hidden = xs - plane < half
+        move = hidden | ~flat_accepted[rest]
+        value = PLANE_WEIGHT * plane + (1 - PLANE_WEIGHT) * flat_out[rest]
+        if views is not None and settings is not None and settings.object_plane_radius > 0:
+            _search_near_plane(value, np.flatnonzero(move & ~hidden), ys, xs, (a, b, c), views, settings)
         at = rest[move]
-        flat_out[at] = PLANE_WEIGHT * plane[move] + (1 - PLANE_WEIGHT) * flat_out[at]
+        flat_out[at] = value[move]
         flat_changed[at] = True
     return out, changed
+
+
+def _search_near_plane(value: np.ndarray, sel: np.ndarray, ys: np.ndarray, xs: np.ndarray,
+                       plane: tuple[float, float, float], views: tuple[np.ndarray, np.ndarray],
+                       settings: RefineSettings) -> None:
+    """Write into ``value`` (N,) the matches that a search ``settings.object_plane_radius`` px
+    around ``plane`` accepts at the pixels ``sel`` (indices into ys, xs (N,): rows and columns).
+    The search runs on the left view's crop around them (half a patch more on each side, so their
+    patches and the speckle check's neighbourhood are whole) against the right view's same rows."""
+    if len(sel) == 0:
+        return
+    left, right = views
+    half = settings.window // 2 + 2
+    (h, w), yb, xb = left.shape, ys[sel], xs[sel]
+    y0, y1 = max(0, int(yb.min()) - half), min(h, int(yb.max()) + half + 1)
+    x0, x1 = max(0, int(xb.min()) - half), min(w, int(xb.max()) + half + 1)
+    v, u = np.mgrid[y0:y1, x0:x1].astype(np.float32)
+    a, b, c = plane
+    prior = (a * u + b * v + c).astype(np.float32)
+    found = search_disparity(left[y0:y1, x0:x1], right[y0:y1], prior, settings.object_plane_radius, settings, x0)
+    rows, cols = yb - y0, xb - x0
+    ok = found.accepted[rows, cols]
+    value[sel[ok]] = found.refined[rows[ok], cols[ok]]

@@ -39,7 +39,8 @@ class RefineSettings:
     min_zncc, min_texture: acceptance thresholds (see the module docstring); planes: how many
     background planes complete the pixels no mask claims (``instr/background_planes.py``);
     object_planes: whether object pixels whose match lies outside the right view take their
-    instance's plane (``instr/object_planes.py``; weights saved before it take it on).
+    instance's plane (``instr/object_planes.py``; weights saved before it take it on);
+    object_plane_radius: how far the other unaccepted object pixels search around it (the same).
 
     The defaults were chosen for the shipped lite weights on 72 rendered training-split frames
     (``benchmarks/tune_refine.py``, never validation): object EPE without refinement 2.11 (rc_visard)
@@ -55,6 +56,7 @@ class RefineSettings:
     max_speckle: float = 1.0  # 0: no speckle check
     planes: int = 3  # background planes completed (``instr/background_planes.py``); 0: none
     object_planes: bool = True  # hidden object pixels from their instance's plane (``instr/object_planes.py``)
+    object_plane_radius: int = 4  # px an object's unaccepted pixels search around its plane; 0: none
 
     @classmethod
     def from_config(cls, value: dict | bool | None) -> RefineSettings | None:
@@ -67,7 +69,7 @@ class RefineSettings:
     def to_config(self) -> dict:
         return {"radius": self.radius, "window": self.window, "min_zncc": self.min_zncc,
                 "min_texture": self.min_texture, "max_speckle": self.max_speckle, "planes": self.planes,
-                "object_planes": self.object_planes}
+                "object_planes": self.object_planes, "object_plane_radius": self.object_plane_radius}
 
 
 def to_gray(rgb: np.ndarray) -> np.ndarray:
@@ -81,15 +83,16 @@ def _box(x: np.ndarray, window: int) -> np.ndarray:
 
 
 def zncc_costs(left: np.ndarray, right: np.ndarray, disparity: np.ndarray, shifts: np.ndarray,
-               window: int) -> tuple[np.ndarray, np.ndarray]:
+               window: int, x0: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """ZNCC of each left patch with the right patch at x - (disparity + shift), for every shift.
 
-    left, right (H, W) float32 grey; disparity (H, W) px; shifts (S,) px -> (S, H, W) scores in
-    [-1, 1] (-2 where the match lies outside the right view), and (H, W) the left patches'
-    standard deviation in grey levels.
+    left (H, W) float32 grey, or a crop of the left view whose first column is the view's column
+    ``x0``; right (H, W') float32 grey, the right view's same rows (full width); disparity (H, W)
+    px; shifts (S,) px -> (S, H, W) scores in [-1, 1] (-2 where the match lies outside the right
+    view), and (H, W) the left patches' standard deviation in grey levels.
     """
     h, w = left.shape
-    src = np.arange(w, dtype=np.float32)[None] - disparity.astype(np.float32)  # right-view x of each match
+    src = np.arange(x0, x0 + w, dtype=np.float32)[None] - disparity.astype(np.float32)  # right-view x of each match
     ys = np.repeat(np.arange(h, dtype=np.float32)[:, None], w, 1)
     mean_l = _box(left, window)
     std_l = np.sqrt(np.maximum(_box(left * left, window) - mean_l * mean_l, 0))
@@ -101,7 +104,7 @@ def zncc_costs(left: np.ndarray, right: np.ndarray, disparity: np.ndarray, shift
         var_w = np.maximum(_box(warped * warped, window) - mean_w * mean_w, 0)
         cov = _box(warped * left, window) - mean_w * mean_l
         scores[k] = cov / (std_l * np.sqrt(var_w) + 1e-3)
-        scores[k][(xs < 0) | (xs > w - 1)] = -2.0
+        scores[k][(xs < 0) | (xs > right.shape[1] - 1)] = -2.0
     return scores, std_l
 
 
@@ -128,12 +131,13 @@ def refine_disparity(left: np.ndarray, right: np.ndarray, disparity: np.ndarray,
 
 
 def search_disparity(left: np.ndarray, right: np.ndarray, disparity: np.ndarray, radius: int,
-                     settings: RefineSettings = RefineSettings()) -> Search:
+                     settings: RefineSettings = RefineSettings(), x0: int = 0) -> Search:
     """``refine_disparity``'s search ``radius`` whole px either side of the prior ``disparity``
-    with its acceptance rules (``settings``' window and thresholds), with the scores it found."""
+    with its acceptance rules (``settings``' window and thresholds), with the scores it found.
+    left may be a crop from column ``x0`` with the right view's full rows (``zncc_costs``)."""
     shifts = np.arange(-radius, radius + 1, dtype=np.float32)
     prior = np.nan_to_num(disparity.astype(np.float32))
-    scores_np, std_l = zncc_costs(left, right, prior, shifts, settings.window)
+    scores_np, std_l = zncc_costs(left, right, prior, shifts, settings.window, x0)
     scores = torch.from_numpy(scores_np)  # torch: its reductions over the shift axis run ~10x faster here
     best_score, best = scores.max(0)
     i = best.clamp(1, len(shifts) - 2)[None]

@@ -5,10 +5,12 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+import cv2
 import numpy as np
 
 from instr.camera import Camera
 from instr.object_planes import MIN_TRUSTED, PLANE_WEIGHT, complete_objects
+from instr.photometric import RefineSettings
 from instr.predictor import Predictor
 from instr.synth.generate import render_frame
 
@@ -65,6 +67,34 @@ def test_unmatched_pixels_inside_the_view_take_the_mean_of_their_guess_and_the_p
     out, changed = complete_objects(d, ~blank, ids, WINDOW)
     assert changed[blank].all() and not changed[~blank].any()
     assert np.abs(out - (truth + 8.0 * (1 - PLANE_WEIGHT)))[blank].max() < 0.05
+
+
+def test_pixels_the_search_missed_find_their_match_around_the_plane():
+    """A textured pair whose right view is the left shifted by a planar disparity: in a block
+    inside one instance the network guessed 14 px too far, beyond the search's 8 px, so nothing
+    was accepted there. Given the views, the block's pixels search around the instance's plane and
+    land on the truth (sub-pixel); without them they take the mean of guess and plane; pixels
+    outside the block and the background keep theirs."""
+    shape = (120, 260)
+    truth = _plane(shape, 0.0, 0.02, 30.0)  # constant along rows, so the synthetic right view is exact
+    rng = np.random.default_rng(3)
+    left = cv2.GaussianBlur(rng.uniform(0, 255, shape).astype(np.float32), (0, 0), 1.2)
+    v, u = np.mgrid[0:shape[0], 0:shape[1]].astype(np.float32)
+    # right(x - d) = left(x): each right pixel samples the left view d px to its right
+    right = cv2.remap(left, u + truth, v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    ids = np.zeros(shape, np.uint8)
+    ids[20:110, 60:250] = 1
+    block = np.zeros(shape, bool)
+    block[50:80, 120:180] = True
+    d = np.where(block, truth + 14.0, truth).astype(np.float32)
+    settings = RefineSettings()
+    out, changed = complete_objects(d, ~block, ids, WINDOW, (left, right), settings)
+    assert changed[block].all() and not changed[~block].any()
+    assert np.abs(out - truth)[block].mean() < 0.1
+    mean_only, _ = complete_objects(d, ~block, ids, WINDOW)
+    assert np.abs(mean_only - (truth + 14.0 * (1 - PLANE_WEIGHT)))[block].max() < 0.05
+    off, _ = complete_objects(d, ~block, ids, WINDOW, (left, right), replace(settings, object_plane_radius=0))
+    np.testing.assert_array_equal(off, mean_only)
 
 
 def test_no_instances_or_no_hidden_strip_changes_nothing():

@@ -49,6 +49,23 @@ def test_blank_views_and_priors_beyond_the_search_keep_the_prior(rendered):
     assert np.abs(refined - far).max() <= 8.5
 
 
+def test_a_crop_of_the_left_view_searches_as_the_whole_view_does(rendered):
+    """search_disparity on a left crop from column x0 against the right view's full rows gives
+    what the full search gives there, wherever the crop holds a pixel's whole patch and the
+    speckle check's neighbourhood (the objects' planes search such crops)."""
+    fr = rendered
+    left, right = to_gray(fr.left), to_gray(fr.right)
+    prior = (fr.camera.depth_to_disparity(fr.depth) + 1.5).astype(np.float32)
+    full = search_disparity(left, right, prior, 4)
+    y0, y1, x0, x1 = 150, 300, 200, 420
+    crop = search_disparity(left[y0:y1, x0:x1], right[y0:y1], prior[y0:y1, x0:x1], 4, x0=x0)
+    m = 6 + 2  # half a patch and the speckle median's reach
+    inner = (slice(y0 + m, y1 - m), slice(x0 + m, x1 - m))
+    assert crop.accepted[m:-m, m:-m].mean() > 0.4
+    np.testing.assert_array_equal(crop.accepted[m:-m, m:-m], full.accepted[inner])
+    np.testing.assert_allclose(crop.refined[m:-m, m:-m], full.refined[inner], atol=1e-4)
+
+
 def test_nan_priors_stay_nan_and_settings_round_trip_through_a_config():
     left = np.random.default_rng(1).uniform(0, 255, (40, 60)).astype(np.float32)
     prior = np.full(left.shape, 3.0, np.float32)
