@@ -31,10 +31,12 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from labelled_frames import labelled_frames  # noqa: E402
 
 from instr.photometric import search_disparity, to_gray  # noqa: E402
 from instr.predictor import Predictor  # noqa: E402
-from instr.stios import StiosDataset  # noqa: E402
 
 CLASSES = ["unclaimed, background near", "unclaimed, background far", "unclaimed, ring", "hidden", "unmatched",
            "matched"]
@@ -71,22 +73,17 @@ def main() -> None:
         raise SystemExit("these weights do not refine their disparity: nothing to break down")
     sums: dict[tuple[str, str, str], float] = defaultdict(float)
     frames: dict[str, int] = defaultdict(int)
-    for root in args.roots:
-        for sensor in ("rc_visard", "zed"):
-            ds = StiosDataset(root, sensor)
-            for ref in [f for f in ds.frames if f.gt is not None and f.depth is not None]:
-                fr = ds.load(ref)
-                pred.set_stereo_pair(fr.left, fr.right, fr.camera)
-                gt = fr.camera.depth_to_disparity(fr.depth)
-                objects = (fr.gt > 0) & (gt > 0)
-                n = max(int(objects.sum()), 1)
-                err = np.abs(pred.disparity() - gt)
-                frames[sensor] += 1
-                sums[(sensor, "all", "epe")] += float(err[objects].sum()) / n
-                for name, m in classes(pred, gt, objects).items():
-                    sums[(sensor, name, "share")] += 100.0 * m.sum() / n
-                    sums[(sensor, name, "epe")] += float(err[m].sum()) / n
-                    sums[(sensor, name, "bad3")] += 100.0 * (m & (err > 3)).sum() / n
+    for sensor, fr, gt in labelled_frames(args.roots):
+        pred.set_stereo_pair(fr.left, fr.right, fr.camera)
+        objects = (fr.gt > 0) & (gt > 0)
+        n = max(int(objects.sum()), 1)
+        err = np.abs(pred.disparity() - gt)
+        frames[sensor] += 1
+        sums[(sensor, "all", "epe")] += float(err[objects].sum()) / n
+        for name, m in classes(pred, gt, objects).items():
+            sums[(sensor, name, "share")] += 100.0 * m.sum() / n
+            sums[(sensor, name, "epe")] += float(err[m].sum()) / n
+            sums[(sensor, name, "bad3")] += 100.0 * (m & (err > 3)).sum() / n
     print(f"{'sensor':<10}{'class':<30}{'% of pixels':>12}{'EPE part px':>13}{'> 3 px, % of pixels':>21}")
     for sensor, count in frames.items():
         for name in CLASSES:

@@ -26,10 +26,12 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from labelled_frames import labelled_frames  # noqa: E402
 
 from instr import object_planes  # noqa: E402
 from instr.predictor import Predictor  # noqa: E402
-from instr.stios import StiosDataset  # noqa: E402
 
 
 def main() -> None:
@@ -47,27 +49,22 @@ def main() -> None:
     base = pred.refine
     settings = [("off", None, 0)] + [(f"min_trusted {n} r{r}", n, r) for n in args.min_trusted for r in args.radius]
     rows: dict[tuple[str, str], list[tuple[float, float, float, float]]] = defaultdict(list)
-    for root in args.roots:
-        for sensor in ("rc_visard", "zed"):
-            ds = StiosDataset(root, sensor)
-            for ref in [f for f in ds.frames if f.gt is not None and f.depth is not None]:
-                fr = ds.load(ref)
-                pred.set_stereo_pair(fr.left, fr.right, fr.camera)
-                gt = fr.camera.depth_to_disparity(fr.depth)
-                objects, background = fr.gt > 0, (fr.gt == 0) & (gt > 0)
-                hidden = objects & (np.arange(gt.shape[1])[None] < gt)
-                for name, n, radius in settings:
-                    pred.refine = replace(base, object_planes=n is not None, object_plane_radius=radius)
-                    if n is not None:
-                        object_planes.MIN_TRUSTED = n
-                    pred._disparities.refine = pred.refine  # the same network read, refined again
-                    pred._disparities._cache.pop("disparity", None)
-                    t0 = time.perf_counter()
-                    err = np.abs(pred.disparity() - gt)
-                    ms = 1000 * (time.perf_counter() - t0)
-                    rows[(sensor, name)].append((float(err[objects].mean()),
-                                                 float(err[hidden].mean()) if hidden.any() else np.nan,
-                                                 float(err[background].mean()), ms))
+    for sensor, fr, gt in labelled_frames(args.roots):
+        pred.set_stereo_pair(fr.left, fr.right, fr.camera)
+        objects, background = fr.gt > 0, (fr.gt == 0) & (gt > 0)
+        hidden = objects & (np.arange(gt.shape[1])[None] < gt)
+        for name, n, radius in settings:
+            pred.refine = replace(base, object_planes=n is not None, object_plane_radius=radius)
+            if n is not None:
+                object_planes.MIN_TRUSTED = n
+            pred._disparities.refine = pred.refine  # the same network read, refined again
+            pred._disparities._cache.pop("disparity", None)
+            t0 = time.perf_counter()
+            err = np.abs(pred.disparity() - gt)
+            ms = 1000 * (time.perf_counter() - t0)
+            rows[(sensor, name)].append((float(err[objects].mean()),
+                                         float(err[hidden].mean()) if hidden.any() else np.nan,
+                                         float(err[background].mean()), ms))
     print(f"{'sensor':<10}{'setting':<22}{'frames':>7}{'obj EPE':>9}{'hidden EPE':>12}{'bg EPE':>8}{'ms':>7}")
     for (sensor, name), vals in rows.items():
         a = np.array(vals)
