@@ -52,15 +52,16 @@ SAMPLES, ITERATIONS = 2000, 200
 PLANE_WEIGHT = 0.5  # a hidden pixel takes this share of its plane's value, the rest of the network's
 
 
-def complete_objects(disparity: np.ndarray, accepted: np.ndarray, instances: np.ndarray, window: int,
-                     views: tuple[np.ndarray, np.ndarray] | None = None,
-                     settings: RefineSettings | None = None) -> tuple[np.ndarray, np.ndarray]:
+def complete_objects(disparity: np.ndarray, accepted: np.ndarray, instances: np.ndarray,
+                     settings: RefineSettings, views: tuple[np.ndarray, np.ndarray] | None = None
+                     ) -> tuple[np.ndarray, np.ndarray]:
     """disparity (H, W) float32 px (refined); accepted (H, W) bool: where the photometric search
-    accepted a match; instances (H, W) int ids, 0 = no instance; window: the search's patch side;
-    views: the (H, W) float32 grey left and right images, and settings (its window must be
-    ``window``): where given (and ``settings.object_plane_radius`` > 0) the unaccepted pixels inside
-    the right view search around their plane -> (disparity (H, W) float32 px, changed (H, W) bool:
-    the pixels an instance's plane or its search moved)."""
+    accepted a match; instances (H, W) int ids, 0 = no instance; settings: the search's (its
+    window, and ``object_plane_radius``); views: the (H, W) float32 grey left and right images:
+    where given (and the radius > 0) the unaccepted pixels inside the right view search around
+    their plane -> (disparity (H, W) float32 px, changed (H, W) bool: the pixels an instance's
+    plane or its search moved)."""
+    window = settings.window
     out = disparity.astype(np.float32, copy=True)
     changed = np.zeros(disparity.shape, bool)
     w = disparity.shape[1]
@@ -88,7 +89,7 @@ def complete_objects(disparity: np.ndarray, accepted: np.ndarray, instances: np.
         hidden = xs - plane < half
         move = hidden | ~flat_accepted[rest]
         value = PLANE_WEIGHT * plane + (1 - PLANE_WEIGHT) * flat_out[rest]
-        if views is not None and settings is not None and settings.object_plane_radius > 0:
+        if views is not None and settings.object_plane_radius > 0:
             _search_near_plane(value, np.flatnonzero(move & ~hidden), ys, xs, (a, b, c), views, settings)
         at = rest[move]
         flat_out[at] = value[move]

@@ -65,8 +65,7 @@ class PairDisparity:
             if self.refine.planes and self.background is not None:
                 disparity, planar = complete_background(left, right, network, found, self.background(), self.refine)
             if self.refine.object_planes and self.objects is not None:
-                disparity, _ = complete_objects(disparity, found.accepted, self.objects(), self.refine.window,
-                                                (left, right), self.refine)
+                disparity, _ = complete_objects(disparity, found.accepted, self.objects(), self.refine, (left, right))
             self._cache["disparity"], self._cache["planar"] = disparity, planar
         return self._cache["disparity"].copy()
 

@@ -15,6 +15,7 @@ from instr.predictor import Predictor
 from instr.synth.generate import render_frame
 
 WINDOW = 13
+SETTINGS = RefineSettings(window=WINDOW)
 SEED = 35  # a rendered ZED pair with an object cut by the right view's left edge
 
 
@@ -39,7 +40,7 @@ def test_hidden_pixels_take_their_instance_plane_and_nothing_else_moves():
     hidden = u < truth
     accepted = ~hidden & (ids != 3)
     d[hidden] -= 20.0  # the network's short guess where no match exists
-    out, changed = complete_objects(d, accepted, ids, WINDOW)
+    out, changed = complete_objects(d, accepted, ids, SETTINGS)
     one = ids == 1
     # every hidden pixel of instance 1 now holds the mean of its plane and the guess: half the error
     assert changed[one & hidden].all()
@@ -64,7 +65,7 @@ def test_unmatched_pixels_inside_the_view_take_the_mean_of_their_guess_and_the_p
     blank = np.zeros(shape, bool)
     blank[40:60, 100:140] = True
     d = np.where(blank, truth + 8.0, truth).astype(np.float32)
-    out, changed = complete_objects(d, ~blank, ids, WINDOW)
+    out, changed = complete_objects(d, ~blank, ids, SETTINGS)
     assert changed[blank].all() and not changed[~blank].any()
     assert np.abs(out - (truth + 8.0 * (1 - PLANE_WEIGHT)))[blank].max() < 0.05
 
@@ -87,13 +88,13 @@ def test_pixels_the_search_missed_find_their_match_around_the_plane():
     block = np.zeros(shape, bool)
     block[50:80, 120:180] = True
     d = np.where(block, truth + 14.0, truth).astype(np.float32)
-    settings = RefineSettings()
-    out, changed = complete_objects(d, ~block, ids, WINDOW, (left, right), settings)
+    settings = SETTINGS
+    out, changed = complete_objects(d, ~block, ids, settings, (left, right))
     assert changed[block].all() and not changed[~block].any()
     assert np.abs(out - truth)[block].mean() < 0.1
-    mean_only, _ = complete_objects(d, ~block, ids, WINDOW)
+    mean_only, _ = complete_objects(d, ~block, ids, settings)
     assert np.abs(mean_only - (truth + 14.0 * (1 - PLANE_WEIGHT)))[block].max() < 0.05
-    off, _ = complete_objects(d, ~block, ids, WINDOW, (left, right), replace(settings, object_plane_radius=0))
+    off, _ = complete_objects(d, ~block, ids, replace(settings, object_plane_radius=0), (left, right))
     np.testing.assert_array_equal(off, mean_only)
 
 
@@ -101,10 +102,10 @@ def test_no_instances_or_no_hidden_strip_changes_nothing():
     shape = (60, 100)
     d = _plane(shape, 0.0, 0.0, 5.0)
     ids = np.zeros(shape, np.uint8)
-    out, changed = complete_objects(d, np.ones(shape, bool), ids, WINDOW)
+    out, changed = complete_objects(d, np.ones(shape, bool), ids, SETTINGS)
     assert not changed.any() and np.array_equal(out, d)
     ids[10:50, 40:90] = 1  # leftmost column 40, disparity 5: well inside the right view
-    out, changed = complete_objects(d, np.zeros(shape, bool), ids, WINDOW)
+    out, changed = complete_objects(d, np.zeros(shape, bool), ids, SETTINGS)
     assert not changed.any() and np.array_equal(out, d)
 
 
