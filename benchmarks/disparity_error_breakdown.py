@@ -28,12 +28,11 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from labelled_frames import labelled_frames  # noqa: E402
+from labelled_frames import labelled_frames, refining_predictor  # noqa: E402
 
 from instr.photometric import search_disparity, to_gray  # noqa: E402
 from instr.predictor import Predictor  # noqa: E402
@@ -67,10 +66,7 @@ def main() -> None:
     ap.add_argument("--weights", default="lite")
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args()
-    torch.set_num_threads(args.threads)
-    pred = Predictor.load(args.weights)
-    if pred.refine is None:
-        raise SystemExit("these weights do not refine their disparity: nothing to break down")
+    pred = refining_predictor(args.weights, args.threads)
     sums: dict[tuple[str, str, str], float] = defaultdict(float)
     frames: dict[str, int] = defaultdict(int)
     for sensor, fr, gt in labelled_frames(args.roots):

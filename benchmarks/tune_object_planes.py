@@ -23,15 +23,14 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from labelled_frames import labelled_frames  # noqa: E402
+from labelled_frames import labelled_frames, refining_predictor  # noqa: E402
 
 from instr import object_planes  # noqa: E402
-from instr.predictor import Predictor  # noqa: E402
+from instr.photometric import RefineSettings  # noqa: E402
 
 
 def main() -> None:
@@ -39,13 +38,10 @@ def main() -> None:
     ap.add_argument("roots", nargs="+")
     ap.add_argument("--weights", default="lite")
     ap.add_argument("--min-trusted", type=int, nargs="+", default=[object_planes.MIN_TRUSTED])
-    ap.add_argument("--radius", type=int, nargs="+", default=[0, object_planes.RefineSettings().object_plane_radius])
+    ap.add_argument("--radius", type=int, nargs="+", default=[0, RefineSettings().object_plane_radius])
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args()
-    torch.set_num_threads(args.threads)
-    pred = Predictor.load(args.weights)
-    if pred.refine is None:
-        raise SystemExit("these weights do not refine their disparity: the objects' planes need the search")
+    pred = refining_predictor(args.weights, args.threads)
     base = pred.refine
     settings = [("off", None, 0)] + [(f"min_trusted {n} r{r}", n, r) for n in args.min_trusted for r in args.radius]
     rows: dict[tuple[str, str], list[tuple[float, float, float, float]]] = defaultdict(list)
