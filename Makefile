@@ -104,13 +104,16 @@ train-phase2: setup
 		--val-every 500 >> $(CACHE)/runs/lite/train.log 2>&1 & echo "training in the background: tail -f $(CACHE)/runs/lite/train.log"
 
 # Training-split frames for the tuning scripts (benchmarks/tune_*.py): 72 rendered frames, 36 per
-# sensor, in $(CACHE)/tune and $(CACHE)/tune2, never validation. `make tune-set` renders them if missing.
+# sensor, in $(CACHE)/tune and $(CACHE)/tune2, never validation, and 36 more in $(CACHE)/tune3 to check a
+# choice on frames it was not made on. `make tune-set` renders them if missing.
 TUNE_RENDER = $(VENV)/bin/instr render --surfaces 2 --frames-per-surface 9 --split train
 tune-set: setup
 	test -d $(CACHE)/tune/zed || ( $(TUNE_RENDER) --out $(CACHE)/tune --sensor rc_visard --seed 777 && \
 		$(TUNE_RENDER) --out $(CACHE)/tune --sensor zed --seed 778 )
 	test -d $(CACHE)/tune2/zed || ( $(TUNE_RENDER) --out $(CACHE)/tune2 --sensor rc_visard --seed 779 && \
 		$(TUNE_RENDER) --out $(CACHE)/tune2 --sensor zed --seed 780 )
+	test -d $(CACHE)/tune3/zed || ( $(TUNE_RENDER) --out $(CACHE)/tune3 --sensor rc_visard --seed 781 && \
+		$(TUNE_RENDER) --out $(CACHE)/tune3 --sensor zed --seed 782 )
 
 # The mask refiner the shipped weights carry (instr/mask_refiner.py, model card "Mask refiner"):
 # 1120 rendered training-split frames at 480x640 (560 per sensor, never validation: seeds 790-793 from
