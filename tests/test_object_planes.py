@@ -8,9 +8,8 @@ from dataclasses import replace
 import cv2
 import numpy as np
 
-from instr.background_planes import fit_planes
 from instr.camera import Camera
-from instr.object_planes import HIDDEN_WEIGHT, MIN_TRUSTED, PLANE_WEIGHT, SURFACE_CLIP_PX, complete_objects, fit_surface
+from instr.object_planes import MIN_TRUSTED, PLANE_WEIGHT, complete_objects
 from instr.photometric import RefineSettings
 from instr.predictor import Predictor
 from instr.synth.generate import render_frame
@@ -43,9 +42,9 @@ def test_hidden_pixels_take_their_instance_plane_and_nothing_else_moves():
     d[hidden] -= 20.0  # the network's short guess where no match exists
     out, changed = complete_objects(d, accepted, ids, SETTINGS)
     one = ids == 1
-    # every hidden pixel of instance 1 now holds its blend of plane and guess: a quarter of the error
+    # every hidden pixel of instance 1 now holds the mean of its plane and the guess: half the error
     assert changed[one & hidden].all()
-    assert np.abs(out - (truth - 20.0 * (1 - HIDDEN_WEIGHT)))[one & hidden].max() < 0.05
+    assert np.abs(out - (truth - 20.0 * (1 - PLANE_WEIGHT)))[one & hidden].max() < 0.05
     # the strip within half a patch of the edge, matched but not trusted, keeps the plane's value
     strip = one & ~hidden & (u - truth < WINDOW // 2)
     assert changed[strip].all() and np.abs(out - truth)[strip].max() < 0.05
@@ -97,26 +96,6 @@ def test_pixels_the_search_missed_find_their_match_around_the_plane():
     assert np.abs(mean_only - (truth + 14.0 * (1 - PLANE_WEIGHT)))[block].max() < 0.05
     off, _ = complete_objects(d, ~block, ids, replace(settings, object_plane_radius=0), (left, right))
     np.testing.assert_array_equal(off, mean_only)
-
-
-def test_a_curved_instance_extends_its_curve_and_a_flat_one_its_plane():
-    """A can's face seen from the front: disparity rises along u as a parabola (its middle is
-    nearer). Matched on its right two thirds, the surface continues the curve over the hidden
-    third, to within SURFACE_CLIP_PX of the plane; on a flat instance it is the plane."""
-    shape = (80, 300)
-    v, u = np.mgrid[0:shape[0], 0:shape[1]].astype(np.float32)
-    truth = 50.0 + 0.02 * v + 4.0 - 4.0 * ((u - 150.0) / 150.0) ** 2
-    trusted = np.flatnonzero((u >= 100).ravel())
-    rng = np.random.default_rng(0)
-    plane = fit_planes(truth, trusted, 1)[0]
-    surface = fit_surface(truth, trusted, plane, rng)(u.ravel(), v.ravel()).reshape(shape)
-    flat = plane[0] * u + plane[1] * v + plane[2]
-    assert np.abs(surface - truth)[:, 100:].max() < 0.01  # where it was fitted
-    assert np.abs(surface - truth)[:, :100].mean() < 0.5 * np.abs(flat - truth)[:, :100].mean()  # the hidden third
-    assert np.abs(surface - flat).max() <= SURFACE_CLIP_PX + 1e-6
-    level = _plane(shape, 0.01, -0.02, 30.0)
-    flat_fit = fit_surface(level, trusted, np.array([0.01, -0.02, 30.0]), rng)(u.ravel(), v.ravel())
-    assert np.abs(flat_fit - level.ravel()).max() < 1e-3
 
 
 def test_no_instances_or_no_hidden_strip_changes_nothing():
