@@ -25,9 +25,9 @@ SENSORS = ("rc_visard", "zed")
 
 def labelled_frames(roots: list[str]) -> Iterator[tuple[str, Frame, np.ndarray]]:
     """(sensor, frame, gt disparity (H, W) px) for every frame with gt masks and depth, per root
-    rc_visard then ZED."""
+    rc_visard then ZED (a root may hold one of them)."""
     for root in roots:
-        for sensor in SENSORS:
+        for sensor in [s for s in SENSORS if (Path(root) / s).is_dir()]:
             ds = StiosDataset(root, sensor)
             for ref in [f for f in ds.frames if f.gt is not None and f.depth is not None]:
                 fr = ds.load(ref)
