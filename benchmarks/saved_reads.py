@@ -6,15 +6,17 @@ refinement can be scored in seconds a frame instead of re-running the network.
     python benchmarks/saved_reads.py score DIR
 
 ``save`` runs the weights' default read once per frame (``Predictor.set_stereo_pair``) and writes
-one ``NNN_<sensor>.npz`` per frame: the grey views, the network's disparity at the image's size
+one ``NNN_<sensor>.npz`` per frame: the views, the network's disparity at the image's size
 (``PairDisparity.network``), the pixels no mask claims (``Predictor.unclaimed_pixels``), the
-instances the objects' planes read (``Predictor.network_instances``), the gt disparity and ids,
-and the shipped refinement's disparity. ``score`` re-runs the refinement (``refine``: the search,
-the background planes, the objects' planes, as ``PairDisparity.disparity`` chains them) on each
-saved read and prints, per sensor, the frame means of the object and background EPE and the
-refinement's median time, and how far it is from the saved shipped disparity (0 unless the code
-changed). A prototype imports ``load`` and ``refine``, swaps a step, and scores it the same way.
-The reads belong to the weights and read settings they were saved with. Never save validation or
+instances the objects' planes read first (``Predictor.network_instances``) and the final ones
+(``Predictor.instances``, which the mask refiner made from the first completion), the gt
+disparity and ids, and the shipped disparity. ``score`` refines each saved read again
+(``refine``: a ``PairDisparity`` over the saved arrays, so the shipped code) and prints, per
+sensor, the frame means of the object and background EPE, the refinement's median time, and how
+far it is from the saved shipped disparity (0 unless the code changed). A prototype imports
+``load`` and ``refine``, swaps a step, and scores it the same way; the final masks stay the saved
+ones (a change to the first completion would move them a little through the mask refiner). The
+reads belong to the weights and read settings they were saved with. Never save validation or
 held-out frames.
 """
 
@@ -28,15 +30,15 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
+import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from labelled_frames import labelled_frames, refining_predictor  # noqa: E402
 
-from instr.background_planes import complete_background  # noqa: E402
-from instr.object_planes import complete_objects  # noqa: E402
-from instr.photometric import RefineSettings, search_disparity, to_gray  # noqa: E402
+from instr.pair_disparity import PairDisparity  # noqa: E402
+from instr.photometric import RefineSettings  # noqa: E402
 
 
 def save(roots: list[str], out: Path, weights: str, threads: int) -> None:
@@ -47,9 +49,9 @@ def save(roots: list[str], out: Path, weights: str, threads: int) -> None:
         pred.set_stereo_pair(fr.left, fr.right, fr.camera)
         pair = pred._disparities
         assert pair is not None
-        np.savez_compressed(out / f"{i:03d}_{sensor}.npz", left=to_gray(pair.left), right=to_gray(pair.right),
-                            network=pair.network(), background=pred.unclaimed_pixels(),
-                            instances=pred.network_instances(), gt=gt.astype(np.float32), gt_ids=fr.gt,
+        np.savez_compressed(out / f"{i:03d}_{sensor}.npz", left=pair.left, right=pair.right, network=pair.network(),
+                            background=pred.unclaimed_pixels(), instances=pred.network_instances(),
+                            final=pred.instances().instances, gt=gt.astype(np.float32), gt_ids=fr.gt,
                             shipped=pred.disparity())
         print(f"saved {i:03d} {sensor}", flush=True)
 
@@ -61,15 +63,12 @@ def load(folder: Path) -> Iterator[tuple[str, dict[str, np.ndarray]]]:
 
 
 def refine(read: dict[str, np.ndarray], settings: RefineSettings = RefineSettings()) -> np.ndarray:
-    """The refined disparity (H, W) px of one saved read, as ``PairDisparity.disparity`` computes it."""
-    left, right, network = read["left"], read["right"], read["network"]
-    found = search_disparity(left, right, network, settings.radius, settings)
-    disparity = found.refined
-    if settings.planes:
-        disparity, _ = complete_background(left, right, network, found, read["background"], settings)
-    if settings.object_planes:
-        disparity, _ = complete_objects(disparity, found.accepted, read["instances"], settings, (left, right))
-    return disparity
+    """The refined disparity (H, W) px of one saved read: ``PairDisparity.disparity`` over it."""
+    network = read["network"]
+    pair = PairDisparity(torch.from_numpy(network)[None, None], None, None, 1.0, network.shape, read["left"],
+                         read["right"], settings, lambda: read["background"], lambda: read["instances"],
+                         lambda: read["final"])
+    return pair.disparity()
 
 
 def score(folder: Path) -> None:

@@ -9,7 +9,8 @@ planes, ``RefineSettings.object_planes``), at each ``--min-trusted`` and each ``
 search around an instance's plane, ``RefineSettings.object_plane_radius``; 0: none). Per sensor and setting,
 frame means of: object EPE (as ``instr eval``), the EPE on the object pixels whose gt match lies
 outside the right view (u < d), background EPE, and the time of the refinement (median ms: the search,
-the background planes and, when on, the objects' planes). Never run it on
+the background planes and, when on, the objects' planes, then the final masks' completion with the
+mask refiner those masks need). Never run it on
 validation or held-out frames.
 """
 
@@ -53,8 +54,9 @@ def main() -> None:
             pred.refine = replace(base, object_planes=n is not None, object_plane_radius=radius)
             if n is not None:
                 object_planes.MIN_TRUSTED = n
-            pred._disparities.refine = pred.refine  # the same network read, refined again
-            pred._disparities._cache.pop("disparity", None)
+            pred._disparities.refine = pred.refine  # the same network read, refined again (and its
+            pred._disparities._cache.clear()  # final masks, which the mask refiner makes from the refinement)
+            pred._half_cache, pred._probs_cache = {}, {}
             t0 = time.perf_counter()
             err = np.abs(pred.disparity() - gt)
             ms = 1000 * (time.perf_counter() - t0)

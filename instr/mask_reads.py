@@ -49,10 +49,7 @@ class MaskReads:
     left_image: np.ndarray
     refine: RefineSettings | None
 
-    def disparity(self) -> np.ndarray:  # pragma: no cover - Predictor's
-        raise NotImplementedError
-
-    def planar_pixels(self) -> np.ndarray | None:  # pragma: no cover - Predictor's
+    def refiner_disparity(self) -> tuple[np.ndarray, np.ndarray | None]:  # pragma: no cover - Predictor's
         raise NotImplementedError
 
     def _require(self) -> INSTROutput:  # pragma: no cover - Predictor's
@@ -141,9 +138,10 @@ class MaskReads:
 
     def refiner_features(self) -> PairFeatures:
         """What the mask refiner reads of this pair besides the masks, at the guide's (half) size:
-        the left image, ``disparity`` and the background planes' pixels."""
-        return PairFeatures.from_numpy(self.left_image, self.disparity(), self.planar_pixels(),
-                                       tuple(self.guide().shape))
+        the left image, the disparity and the background planes' pixels (``refiner_disparity``:
+        completed from the network's own masks, since the final ones are this refiner's)."""
+        disparity, planar = self.refiner_disparity()
+        return PairFeatures.from_numpy(self.left_image, disparity, planar, tuple(self.guide().shape))
 
     def guide(self) -> torch.Tensor:
         """The left image as gray in [0, 1] at half the input size: what masks are snapped to."""

@@ -40,7 +40,10 @@ class RefineSettings:
     background planes complete the pixels no mask claims (``instr/background_planes.py``);
     object_planes: whether object pixels whose match lies outside the right view take their
     instance's plane (``instr/object_planes.py``; weights saved before it take it on);
-    object_plane_radius: how far the other unaccepted object pixels search around it (the same).
+    object_plane_radius: how far the other unaccepted object pixels search around it (the same);
+    final_masks: whether the final masks (edge-snapped, refined) complete the disparity again:
+    their pixels keep their own match where the background planes set them, and the objects'
+    planes run on them (``PairDisparity.disparity``; weights saved before it take it on).
 
     The defaults were chosen for the shipped lite weights on 72 rendered training-split frames
     (``benchmarks/tune_refine.py``, never validation): object EPE without refinement 2.11 (rc_visard)
@@ -57,6 +60,7 @@ class RefineSettings:
     planes: int = 3  # background planes completed (``instr/background_planes.py``); 0: none
     object_planes: bool = True  # hidden object pixels from their instance's plane (``instr/object_planes.py``)
     object_plane_radius: int = 4  # px an object's unaccepted pixels search around its plane; 0: none
+    final_masks: bool = True  # complete again from the final masks (``instr/pair_disparity.py``)
 
     @classmethod
     def from_config(cls, value: dict | bool | None) -> RefineSettings | None:
@@ -69,7 +73,8 @@ class RefineSettings:
     def to_config(self) -> dict:
         return {"radius": self.radius, "window": self.window, "min_zncc": self.min_zncc,
                 "min_texture": self.min_texture, "max_speckle": self.max_speckle, "planes": self.planes,
-                "object_planes": self.object_planes, "object_plane_radius": self.object_plane_radius}
+                "object_planes": self.object_planes, "object_plane_radius": self.object_plane_radius,
+                "final_masks": self.final_masks}
 
 
 def to_gray(rgb: np.ndarray) -> np.ndarray:

@@ -236,7 +236,7 @@ class Predictor(MaskReads):
         self._disparities = PairDisparity(
             disparity, None if mirror_disparity is None else out.disparity.float(), mirror_disparity,
             self._disparity_scale(), (self.camera.height, self.camera.width), self.left_image, self.right_image,
-            self.refine, self.unclaimed_pixels, self.network_instances)
+            self.refine, self.unclaimed_pixels, self.network_instances, lambda: self.instances().instances)
         self._probs_cache, self._half_cache = {}, {}
         self._ensemble = None
         self.latency_ms = (time.perf_counter() - t0) * 1000
@@ -310,6 +310,14 @@ class Predictor(MaskReads):
         self._require()
         assert self._disparities is not None
         return self._disparities.network()
+
+    def refiner_disparity(self) -> tuple[np.ndarray, np.ndarray | None]:
+        """What the mask refiner reads of the disparity: (H, W) float32 px completed from the
+        network's own masks, and the pixels its background planes set (None without the
+        refinement): ``PairDisparity.read``, before the final masks complete it again."""
+        self._require()
+        assert self._disparities is not None
+        return self._disparities.read()
 
     def planar_pixels(self) -> np.ndarray | None:
         """(H, W) bool: the pixels whose ``disparity`` the background planes set

@@ -111,19 +111,22 @@ def test_no_instances_or_no_hidden_strip_changes_nothing():
 
 def test_the_shipped_read_of_a_rendered_pair_improves_its_hidden_object_pixels():
     """Through the Predictor, on a rendered training-split ZED pair with an object at the left
-    border: the objects' planes (on by default) move only pixels of the network's instances, and
-    the object pixels whose match lies outside the right view come out closer to the truth."""
+    border: the objects' planes (on by default) move only pixels of instances (the network's own,
+    or the final ones, which complete the disparity again), and the object pixels whose match lies
+    outside the right view come out closer to the truth."""
     cam = Camera.preset("zed", 640, 480)
     fr = render_frame(SEED, cam)
     pred = Predictor.load("lite")
-    assert pred.refine is not None and pred.refine.object_planes
+    assert pred.refine is not None and pred.refine.object_planes and pred.refine.final_masks
     pred.set_stereo_pair(fr.left, fr.right, cam)
     with_planes, ids = pred.disparity(), pred.network_instances()
+    claimed = (ids > 0) | (pred.instances().instances > 0)
     pred.refine = replace(pred.refine, object_planes=False)
     pred.set_stereo_pair(fr.left, fr.right, cam)
     without = pred.disparity()
+    claimed |= pred.instances().instances > 0  # the final masks read the refinement, so they may differ
     moved = with_planes != without
-    assert moved.any() and not moved[ids == 0].any()
+    assert moved.any() and not moved[~claimed].any()
     gt = cam.depth_to_disparity(fr.depth)
     hidden = (fr.gt > 0) & (np.arange(gt.shape[1])[None] < gt)
     assert np.abs(with_planes - gt)[hidden].mean() < np.abs(without - gt)[hidden].mean() - 1.0
