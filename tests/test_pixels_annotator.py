@@ -16,7 +16,7 @@ from .pixels import (
     find_marks,
     fit_image_to_screen,
     mark_centres,
-    screenshot,
+    steady_screenshot,
     to_screen,
     write_pattern_dataset,
 )
@@ -66,7 +66,7 @@ def test_every_tool_lands_under_the_pointer(pattern_root, browser, lite_checkpoi
         time.sleep(2.0)
         dismiss_notifications(page)
         time.sleep(0.5)
-        found = find_marks(screenshot(page))
+        found = find_marks(steady_screenshot(page))  # the view settled: not measured while it re-aims
         assert all(len(v) == 1 for v in found.values()), f"corner marks not all visible: {found}"
         marks = {k: v[0][:2] for k, v in found.items()}
         # the image is upright and unmirrored on screen: red top-left, green top-right, blue bottom-left
@@ -197,7 +197,7 @@ def test_zoomed_out_and_panned_view_still_maps_to_the_pixel(pattern_root, browse
         page.mouse.up(button="right")
         time.sleep(1.5)
         assert np.linalg.norm(np.array(ui.client.camera.position) - before) > 0.05, "the view did not move"
-        found = find_marks(screenshot(page))
+        found = find_marks(steady_screenshot(page))  # the view settled: not measured while it re-aims
         assert all(len(v) == 1 for v in found.values()), f"corner marks not all visible: {found}"
         A = fit_image_to_screen({k: v[0][:2] for k, v in found.items()}, shape)
         page.get_by_role("button", name="Add instance").click()
