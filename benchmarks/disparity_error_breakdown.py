@@ -34,7 +34,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from labelled_frames import labelled_frames, refining_predictor  # noqa: E402
 
-from instr.photometric import search_disparity, to_gray  # noqa: E402
 from instr.predictor import Predictor  # noqa: E402
 
 CLASSES = ["unclaimed, background near", "unclaimed, background far", "unclaimed, ring", "hidden", "unmatched",
@@ -43,10 +42,13 @@ NEAR_PX = 10
 
 
 def classes(pred: Predictor, gt_disparity: np.ndarray, objects: np.ndarray) -> dict[str, np.ndarray]:
-    """(H, W) bool per class over ``objects`` for the predictor's current pair (see the docstring)."""
+    """(H, W) bool per class over ``objects`` for the predictor's current pair (see the docstring),
+    after its ``disparity``: the classes read the search that refinement ran."""
     pair = pred._disparities
     assert pair is not None and pair.refine is not None
-    found = search_disparity(to_gray(pair.left), to_gray(pair.right), pair.network(), pair.refine.radius, pair.refine)
+    pair.read()
+    found = pair._found
+    assert found is not None
     inst, background = pred.network_instances(), pred.unclaimed_pixels()
     near = cv2.dilate((inst > 0).astype(np.uint8), np.ones((2 * NEAR_PX + 1,) * 2, np.uint8)) > 0
     hidden = np.arange(gt_disparity.shape[1])[None] - gt_disparity < pair.refine.window // 2
