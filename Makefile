@@ -2,7 +2,7 @@
 VENV ?= .venv
 PY := $(VENV)/bin/python
 
-.PHONY: app test setup lint bench tune-set train-refiner train train-phase2 train-phase3 train-phase4 train-phase5 train-phase6 train-phase7 eval
+.PHONY: app test setup lint bench tune-set train-refiner train train-fast train-phase2 train-phase3 train-phase4 train-phase5 train-phase6 train-phase7 eval
 
 setup:
 	VENV=$(VENV) bash .ci/setup.sh
@@ -66,6 +66,19 @@ endef
 train: setup
 	$(call bg_train,deep_p1,$(RENDER_P4) && $(RENDER_P5) && $(call mix,trainmix5,b c),--init assets/instr_lite.pt \
 		--data $(CACHE)/trainmix5 --steps $(DEEP_STEPS) --lr 1.5e-4 --seed 36,lite_deep)
+
+# The fast preset (instr/presets.py: lite cut to 7 of its 16 EfficientNet blocks, 1 + 2 transformer
+# layers, a 128x160 input; the speed target's model): the shipped lite weights' kept tensors,
+# fine-tuned with every level training on phase 4's frames, in $(CACHE)/runs/fast.
+FAST_STEPS ?= 6000
+train-fast: setup
+	$(VENV)/bin/pip install -q -e .[train]
+	mkdir -p $(CACHE)/runs/fast
+	$(VAL_SET)
+	nohup nice sh -c '$(RENDER_P4) && $(VENV)/bin/instr train --preset fast --out $(CACHE)/runs/fast \
+		--data $(CACHE)/trainset320b --steps $(FAST_STEPS) --lr 2e-4 --seed 40 --threads 2 --workers 0 \
+		--val-data $(CACHE)/val --val-every 1000' >> $(CACHE)/runs/fast/train.log 2>&1 & \
+		echo "rendering, then training in the background: tail -f $(CACHE)/runs/fast/train.log"
 
 # Phase 7 (scored at step 1600, not shipped: domain 2 gained 2-4 mIoU, validation fell 1-3): the shipped
 # weights on phase 4's frames plus 7200 from the broader generator (--split train2, seed 35).

@@ -112,6 +112,18 @@ PRESETS: dict[str, dict[str, Any]] = {
 # only sees the layers before it, so those three predict exactly what lite did at step 0, and the
 # three fresh layers on top learn to refine their queries.
 PRESETS["lite_deep"] = {**copy.deepcopy(PRESETS["lite"]), "dec_layers": 6}
+# lite cut down to run no slower than OpenCV SGBM at 480x640 on 2 CPU cores (issue #12, item 6; the
+# model card's speed / quality table): the EfficientNet levels keep the blocks that change shape and
+# drop the ones with an identity skip (16 -> 7 blocks), one encoder and two decoder layers instead
+# of three and three, and a 128x160 network input. Trained from the shipped lite weights, which
+# fill every tensor it keeps (instr/efficientnet.py's state_for_levels). The correlation keeps its
+# channels but searches half the level pixels, so each channel stands for the same disparity at
+# 640-px width as in lite at its 240x320 input (192 px at the training camera), with 13 integer
+# shifts instead of 25 at stride 4.
+PRESETS["fast"] = {**copy.deepcopy(PRESETS["lite"]), "level_blocks": [[0, 1], [3], [5, 8], [11, 15]],
+                   "enc_layers": 1, "dec_layers": 2, "input_size": [128, 160], "infer_size": [128, 160],
+                   "corr": [{"reduced": 16, "channels": 24, "d_max": 12.0},
+                            {"reduced": 16, "channels": 12, "d_max": 6.0}]}
 
 
 def get_config(preset: str | dict[str, Any]) -> dict[str, Any]:
@@ -245,7 +257,7 @@ def build_model(preset: str | dict[str, Any] = "paper", corr_method: str | None 
     corr_method = corr_method or cfg.get("corr_method", "shift")
     pretrained_levels = cfg.get("backbone") == "efficientnet_lite0"
     if pretrained_levels:
-        layer1, layer2, layer3, layer4 = make_levels()
+        layer1, layer2, layer3, layer4 = make_levels(cfg.get("level_blocks"))
         c1, c2, c3, c4 = LEVEL_CHANNELS
         if cfg["reduction"] != c2:
             raise ValueError(f"the EfficientNet backbone needs reduction == {c2} (the stride-16 blocks take {c2} channels)")

@@ -21,7 +21,7 @@ from tqdm import tqdm
 from .checkpoint import describe_mismatch, extract, load_strict, safe_torch_load, save_checkpoint, transfer_weights
 from .criterion import SetCriterion
 from .data import RenderedStream, StiosTrainSet, training_disparity
-from .efficientnet import load_imagenet_backbone
+from .efficientnet import load_imagenet_backbone, state_for_levels
 from .ema import WeightAverage
 from .metrics import stios_scores
 from .preprocess import MEAN, STD, preprocess
@@ -72,6 +72,8 @@ RECIPES: dict[str, dict] = {
               "ema": 0.0, "object_disp_weight": 1.0},
 }
 RECIPES["lite_deep"] = {**RECIPES["lite"], "init": "lite"}  # lite's recipe, grown from the shipped weights
+# cut down from the shipped lite weights: every level trains (the blocks left have new neighbours)
+RECIPES["fast"] = {**RECIPES["lite"], "init": "lite", "freeze": ()}
 
 
 def _dist_setup(device: str) -> tuple[int, int]:
@@ -143,7 +145,7 @@ def init_weights(model: torch.nn.Module, path: Path | str) -> list[str]:
     Returns the keys left fresh. A head that regressed disparity on its own is not carried into
     a model where it adds a residual to the correlation read-out: that starts at zero."""
     path = resolve_weights_path(path)  # a shipped name ("lite") or a file
-    sd = extract(safe_torch_load(path))[0]
+    sd = state_for_levels(model, extract(safe_torch_load(path))[0])  # a pruned model takes its blocks' weights
     if describe_mismatch(model, sd) is None:
         load_strict(model, sd, str(path))
         return []

@@ -3,6 +3,8 @@ normalisation fold is exact, and frozen levels really stay fixed during training
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -173,3 +175,30 @@ def test_frozen_batchnorm_statistics_stay_while_the_weights_train():
     assert not torch.equal(later.running_mean, later_stats) and later.training
     with pytest.raises(ValueError, match="--freeze-bn: no module 'layer9'"):
         set_train_mode(model, (), ("layer9",))
+
+
+def test_pruned_levels_take_the_full_networks_weights_block_by_block():
+    """The fast preset keeps 7 of the 16 blocks: each kept block gets the same global block's
+    weights from a full lite network, and the pruned levels keep every stride and channel count."""
+    from instr.efficientnet import state_for_levels
+    from instr.train import init_weights
+
+    full = build_model("lite")
+    fast = build_model("fast")
+    assert [m.block_ids for m in (fast.layer1, fast.layer2, fast.layer3, fast.layer4)] == [[0, 1], [3], [5, 8], [11, 15]]
+    sd = state_for_levels(fast, full.state_dict())
+    assert torch.equal(sd["layer3._blocks.1._expand_conv.weight"], full.state_dict()["layer3._blocks.3._expand_conv.weight"])
+    assert torch.equal(sd["layer4._blocks.1._project_conv.weight"], full.state_dict()["layer4._blocks.4._project_conv.weight"])
+    assert not any(k.startswith("layer3._blocks.2.") for k in sd)  # layer3 keeps two blocks
+    assert state_for_levels(full, full.state_dict()) is not None
+    path = Path(__file__).resolve().parents[1] / "assets" / "instr_lite.pt"
+    assert init_weights(fast, path) == []  # every tensor the fast model has comes from the lite weights
+    x = torch.rand(2, 3, 64, 96)
+    with torch.no_grad():
+        shapes = [tuple(level(x).shape) for level in (full.layer1, fast.layer1)]
+    assert shapes[0] == shapes[1] == (2, 24, 16, 24)
+
+
+def test_only_blocks_with_an_identity_skip_can_be_dropped():
+    with pytest.raises(ValueError, match="block 5 changes the shape"):
+        make_levels([[0, 1, 2], [3, 4], [6, 7, 8, 9, 10], [11, 12, 13, 14, 15]])
