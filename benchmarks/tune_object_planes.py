@@ -56,7 +56,7 @@ def main() -> None:
                 object_planes.MIN_TRUSTED = n
             pred._disparities.refine = pred.refine  # the same network read, refined again (and its
             pred._disparities._cache.clear()  # final masks, which the mask refiner makes from the refinement)
-            pred._half_cache, pred._probs_cache = {}, {}
+            pred._half_cache, pred._probs_cache, pred._instances_cache = {}, {}, {}
             t0 = time.perf_counter()
             err = np.abs(pred.disparity() - gt)
             ms = 1000 * (time.perf_counter() - t0)

@@ -42,6 +42,7 @@ class MaskReads:
     _size_reads: list[torch.Tensor]
     _sizes_read: torch.Tensor | None
     _half_cache: dict[int | str, torch.Tensor]
+    _instances_cache: dict[tuple, Instances]  # the last instances() of this pair, by its arguments
     mask_refiner: MaskRefiner | None
 
     # provided by Predictor
@@ -163,9 +164,13 @@ class MaskReads:
         ``postprocess.default_min_area`` of the image, 0: keep every fragment."""
         idx = self._layer_index(layer)  # may re-run with all layers decoded
         size = (self.camera.height, self.camera.width)
-        return instances_from_logits(self._layer_logits(idx), size, score_threshold,
-                                     default_min_area(size) if min_area is None else min_area,
-                                     snapped=self._half_probabilities(idx) if self.snap_edges else None)
+        key = (idx, float(score_threshold), min_area, self.snap_edges)
+        if key not in self._instances_cache:  # predict() asks again after the disparity's completion did
+            self._instances_cache = {key: instances_from_logits(
+                self._layer_logits(idx), size, score_threshold, default_min_area(size) if min_area is None else min_area,
+                snapped=self._half_probabilities(idx) if self.snap_edges else None)}
+        inst = self._instances_cache[key]
+        return Instances(inst.instances.copy(), inst.masks.copy(), inst.scores.copy(), inst.query_ids.copy())
 
     def network_instances(self, score_threshold: float = 0.5) -> np.ndarray:
         """(H, W) uint8 instance ids of the default read straight from the network's logits, before

@@ -28,6 +28,7 @@ from .model import INSTR, INSTROutput
 from .pair_disparity import PairDisparity
 from .palette import instance_colors
 from .photometric import RefineSettings
+from .postprocess import Instances
 from .precision import autocast, cast_weights_bf16, resolve_precision
 from .preprocess import preprocess
 from .presets import extra_sizes, inference_size, mask_layer, mask_read, mirror_pass
@@ -113,6 +114,7 @@ class Predictor(MaskReads):
         self._pair: tuple[torch.Tensor, torch.Tensor] | None = None
         self._probs_cache: dict[int | str, torch.Tensor] = {}
         self._half_cache: dict[int | str, torch.Tensor] = {}
+        self._instances_cache: dict[tuple, Instances] = {}
         self._ensemble: torch.Tensor | None = None
         self._size_reads: list[torch.Tensor] = []  # the extra inputs' default reads, at the main resolution
         self._sizes_read: torch.Tensor | None = None
@@ -237,7 +239,7 @@ class Predictor(MaskReads):
             disparity, None if mirror_disparity is None else out.disparity.float(), mirror_disparity,
             self._disparity_scale(), (self.camera.height, self.camera.width), self.left_image, self.right_image,
             self.refine, self.unclaimed_pixels, self.network_instances, lambda: self.instances().instances)
-        self._probs_cache, self._half_cache = {}, {}
+        self._probs_cache, self._half_cache, self._instances_cache = {}, {}, {}
         self._ensemble = None
         self.latency_ms = (time.perf_counter() - t0) * 1000
 
