@@ -13,6 +13,7 @@ uses the parity weights (../shared/reference/parity/make_weights.py) when presen
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import resource
 import subprocess
@@ -56,6 +57,10 @@ CONFIGS = {
                                             "extra": [], "mirror": False, "layer": -1, "refine": False},
     "lite fp32 192x256 only (fast)": {"preset": "lite", "mode": "predictor", "precision": "fp32",
                                       "size": (192, 256), "extra": [], "mirror": False, "refine": False},
+    # the fast preset (instr/presets.py: the speed target's model) with its shipped weights, as they
+    # read by default (last decoder layer at 128x160, edge snapping), and without the snapping
+    "fast fp32": {"preset": "fast", "mode": "predictor", "precision": "fp32"},
+    "fast fp32, not snapped": {"preset": "fast", "mode": "predictor", "precision": "fp32", "snap": False},
     "OpenCV SGBM 3-way": {"mode": "sgbm"},
 }
 
@@ -98,6 +103,17 @@ def make_predictor(cfg: dict, paper_weights: str | None, lite_weights: str | Non
     if cfg["preset"] == "paper":
         model = paper_model(paper_weights, cfg.get("corr"))
         config = {**get_config("paper"), "preset": "paper"}
+    elif cfg["preset"] == "fast":  # its shipped weights, else the lite weights' kept tensors (same speed)
+        path = ROOT / "assets" / "instr_fast.pt"
+        if path.is_file():
+            model, config, _, refiner = load_model_and_refiner(path)
+        else:
+            from instr.train import init_weights
+
+            model, config = build_model("fast"), {**get_config("fast"), "preset": "fast"}
+            with contextlib.redirect_stdout(sys.stderr):  # a worker's stdout carries its timings
+                init_weights(model, "lite")
+            model.eval()
     else:
         torch.manual_seed(0)
         model, config = build_model("lite"), {**get_config("lite"), "preset": "lite"}
@@ -106,7 +122,8 @@ def make_predictor(cfg: dict, paper_weights: str | None, lite_weights: str | Non
             model, config, _, refiner = load_model_and_refiner(path)
     return Predictor(model, config, precision=precision, fuse=cfg.get("fuse"), input_size=cfg.get("size"),
                      layer=cfg.get("layer"), extra_sizes=cfg.get("extra"), mirror=cfg.get("mirror"),
-                     refine=cfg.get("refine"), mask_refiner=None if cfg.get("refine_masks") is False else refiner)
+                     refine=cfg.get("refine"), mask_refiner=None if cfg.get("refine_masks") is False else refiner,
+                     snap_edges=cfg.get("snap", True))
 
 
 def vm_hwm_mb() -> float:

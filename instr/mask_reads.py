@@ -166,9 +166,13 @@ class MaskReads:
         size = (self.camera.height, self.camera.width)
         key = (idx, float(score_threshold), min_area, self.snap_edges)
         if key not in self._instances_cache:  # predict() asks again after the disparity's completion did
+            # every query snapped when the refiner needs them all (or they are at hand), else only the
+            # kept ones: the filter treats each map on its own, so their instances are the same
+            every = self.snap_edges and (self.masks_refined or idx in self._half_cache)
             self._instances_cache = {key: instances_from_logits(
                 self._layer_logits(idx), size, score_threshold, default_min_area(size) if min_area is None else min_area,
-                snapped=self._half_probabilities(idx) if self.snap_edges else None)}
+                snapped=self._half_probabilities(idx) if every else None,
+                guide=self.guide() if self.snap_edges and not every else None)}
         inst = self._instances_cache[key]
         return Instances(inst.instances.copy(), inst.masks.copy(), inst.scores.copy(), inst.query_ids.copy())
 

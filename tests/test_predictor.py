@@ -159,3 +159,21 @@ def test_mask_layer_from_the_weights_decodes_and_reads_that_layer(lite_checkpoin
     with pytest.raises(ValueError, match="out of range"):
         mask_layer({"mask_layer": 7}, n)
     assert cli_main(["export-weights", str(lite_checkpoint), str(tmp_path / "bad.pt"), "--mask-layer", "9"]) == 2
+
+
+def test_instances_are_the_same_whichever_queries_were_snapped_and_a_caller_cannot_change_them(stereo_pair):
+    """Without the mask refiner, instances snap only the kept queries; with every query's snapped
+    maps at hand they use those: the same ids and scores. A second call returns the cached
+    instances as fresh arrays. (The shipped weights, so there are instances to compare.)"""
+    left, right = stereo_pair
+    predictor = Predictor.load("lite", input_size=(192, 256), extra_sizes=[], mirror=False, refine=False,
+                               refine_masks=False)
+    predictor.set_stereo_pair(left, right, Camera.preset("rc_visard"))
+    kept_only = predictor.instances(score_threshold=0.0)
+    kept_only.instances[:] = 0  # a caller's edit must not reach the cache
+    again = predictor.instances(score_threshold=0.0)
+    assert again.instances.any()
+    predictor._instances_cache = {}
+    predictor.half_probabilities()  # every query snapped
+    every = predictor.instances(score_threshold=0.0)
+    assert np.array_equal(again.instances, every.instances) and np.array_equal(again.scores, every.scores)
