@@ -70,7 +70,7 @@ train: setup
 # The fast preset (instr/presets.py: lite cut to 7 of its 16 EfficientNet blocks, 1 + 2 transformer
 # layers, a 128x160 input; the speed target's model): the shipped lite weights' kept tensors,
 # fine-tuned with every level training on phase 4's frames, in $(CACHE)/runs/fast.
-FAST_STEPS ?= 6000
+FAST_STEPS ?= 3200
 train-fast: setup
 	$(VENV)/bin/pip install -q -e .[train]
 	mkdir -p $(CACHE)/runs/fast
