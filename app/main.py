@@ -92,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--host", default="127.0.0.1")
     ap.add_argument("--port", type=int, default=8080)
     ap.add_argument("--data", help="a STIOS-layout folder to browse beside the demo scenes")
-    ap.add_argument("--weights", default="lite", help="lite or fast (shipped; fast: smaller and quicker) or a checkpoint path")
+    ap.add_argument("--weights", default="lite", help="lite (shipped) or a checkpoint path")
     ap.add_argument("--precision", default="fp32", choices=["fp32", "bf16", "auto"])
     ap.add_argument("--input-size", type=size_arg, metavar="HxW", help=INPUT_SIZE_HELP)
     ap.add_argument("--extra-sizes", type=sizes_arg, metavar="HxW,...", help=EXTRA_SIZES_HELP)

@@ -57,10 +57,12 @@ CONFIGS = {
                                             "extra": [], "mirror": False, "layer": -1, "refine": False},
     "lite fp32 192x256 only (fast)": {"preset": "lite", "mode": "predictor", "precision": "fp32",
                                       "size": (192, 256), "extra": [], "mirror": False, "refine": False},
-    # the fast preset (instr/presets.py: the speed target's model) with its shipped weights, as they
-    # read by default (last decoder layer at 128x160, edge snapping), and without the snapping
-    "fast fp32": {"preset": "fast", "mode": "predictor", "precision": "fp32"},
-    "fast fp32, not snapped": {"preset": "fast", "mode": "predictor", "precision": "fp32", "snap": False},
+    # the fast preset (instr/presets.py: lite cut down for the speed target; trained once and not
+    # shipped, model card "The fast preset"): the last decoder layer at 128x160, with and without
+    # edge snapping; lite's kept tensors stand in for its weights (the speed does not depend on them)
+    "fast fp32 (not shipped)": {"preset": "fast", "mode": "predictor", "precision": "fp32", "layer": -1},
+    "fast fp32, not snapped (not shipped)": {"preset": "fast", "mode": "predictor", "precision": "fp32",
+                                             "layer": -1, "snap": False},
     "OpenCV SGBM 3-way": {"mode": "sgbm"},
 }
 
@@ -103,17 +105,13 @@ def make_predictor(cfg: dict, paper_weights: str | None, lite_weights: str | Non
     if cfg["preset"] == "paper":
         model = paper_model(paper_weights, cfg.get("corr"))
         config = {**get_config("paper"), "preset": "paper"}
-    elif cfg["preset"] == "fast":  # its shipped weights, else the lite weights' kept tensors (same speed)
-        path = ROOT / "assets" / "instr_fast.pt"
-        if path.is_file():
-            model, config, _, refiner = load_model_and_refiner(path)
-        else:
-            from instr.train import init_weights
+    elif cfg["preset"] == "fast":  # the lite weights' kept tensors (the speed does not depend on them)
+        from instr.train import init_weights
 
-            model, config = build_model("fast"), {**get_config("fast"), "preset": "fast"}
-            with contextlib.redirect_stdout(sys.stderr):  # a worker's stdout carries its timings
-                init_weights(model, "lite")
-            model.eval()
+        model, config = build_model("fast"), {**get_config("fast"), "preset": "fast"}
+        with contextlib.redirect_stdout(sys.stderr):  # a worker's stdout carries its timings
+            init_weights(model, "lite")
+        model.eval()
     else:
         torch.manual_seed(0)
         model, config = build_model("lite"), {**get_config("lite"), "preset": "lite"}

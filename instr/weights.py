@@ -12,7 +12,7 @@ from .model import INSTR
 from .presets import PRESETS, build_model
 
 ASSETS = Path(os.environ.get("INSTR_ASSETS", Path(__file__).resolve().parent.parent / "assets"))
-SHIPPED = {"lite": "instr_lite.pt", "fast": "instr_fast.pt"}  # the default; the speed target's model
+SHIPPED = {"lite": "instr_lite.pt"}
 
 
 def resolve_weights_path(weights: str | Path) -> Path:
