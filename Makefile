@@ -68,8 +68,9 @@ train: setup
 		--data $(CACHE)/trainmix5 --steps $(DEEP_STEPS) --lr 1.5e-4 --seed 36,lite_deep)
 
 # The fast preset (instr/presets.py: lite cut to 7 of its 16 EfficientNet blocks, 1 + 2 transformer
-# layers, a 128x160 input; the speed target's model): the shipped lite weights' kept tensors,
-# fine-tuned with every level training on phase 4's frames, in $(CACHE)/runs/fast.
+# layers, a 128x160 input, for the speed target): the shipped lite weights' kept tensors, fine-tuned
+# with every level training on phase 4's frames, in $(CACHE)/runs/fast. Run once (62 minutes) and not
+# shipped: it segments at the classical baseline's level at 1.12x SGBM's time (model card).
 FAST_STEPS ?= 3200
 train-fast: setup
 	$(VENV)/bin/pip install -q -e .[train]

@@ -112,8 +112,9 @@ PRESETS: dict[str, dict[str, Any]] = {
 # only sees the layers before it, so those three predict exactly what lite did at step 0, and the
 # three fresh layers on top learn to refine their queries.
 PRESETS["lite_deep"] = {**copy.deepcopy(PRESETS["lite"]), "dec_layers": 6}
-# lite cut down to run no slower than OpenCV SGBM at 480x640 on 2 CPU cores (issue #12, item 6; the
-# model card's speed / quality table): the EfficientNet levels keep the blocks that change shape and
+# lite cut down to come near OpenCV SGBM's time at 480x640 on 2 CPU cores (issue #12, item 6; the
+# model card's "The fast preset": trained once, 1.12x SGBM's time, masks at the classical
+# baseline's level, so not shipped): the EfficientNet levels keep the blocks that change shape and
 # drop the ones with an identity skip (16 -> 7 blocks), one encoder and two decoder layers instead
 # of three and three, and a 128x160 network input. Trained from the shipped lite weights, which
 # fill every tensor it keeps (instr/efficientnet.py's state_for_levels). The correlation keeps its
