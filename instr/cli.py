@@ -133,7 +133,6 @@ def module_list(text: str) -> tuple[str, ...]:
 
 def cmd_train(args: argparse.Namespace) -> int:
     from .train import RECIPES, TrainOptions, train
-    from .weights import SHIPPED
 
     recipe = RECIPES.get(args.preset, RECIPES["paper"])  # explicit options win over the preset's recipe
     init = args.init or recipe["init"]
@@ -145,7 +144,7 @@ def cmd_train(args: argparse.Namespace) -> int:
                         workers=args.workers,
                         seed=args.seed, val_data=Path(args.val_data) if args.val_data else None,
                         val_every=args.val_every, save_every=args.save_every, save_minutes=args.save_minutes,
-                        init=None if init == "none" else init if init == "imagenet" or init in SHIPPED else Path(init),
+                        init=None if init == "none" else init,  # init_weights resolves a shipped name or a path
                         freeze=freeze,
                         freeze_bn=module_list(args.freeze_bn or ""),
                         backbone_lr_scale=recipe["backbone_lr_scale"] if args.backbone_lr_scale is None

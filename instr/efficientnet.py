@@ -81,9 +81,10 @@ class EfficientLevel(nn.Module):
             self._conv_stem = nn.Conv2d(3, 32, 3, 2, 1, bias=False)
             self._bn0 = nn.BatchNorm2d(32, eps=BN_EPS)
         specs = _block_specs()
-        self.block_ids = list(range(first, last)) if keep is None else sorted(int(g) for g in keep)
-        for g in range(first, last):
-            k, stride, _, cin, cout = specs[g]
+        self.full_ids = list(range(first, last))  # the level's blocks in the full network
+        self.block_ids = self.full_ids if keep is None else sorted(int(g) for g in keep)
+        for g in self.full_ids:
+            _, stride, _, cin, cout = specs[g]
             if g not in self.block_ids and not (stride == 1 and cin == cout):
                 raise ValueError(f"EfficientNet block {g} changes the shape ({cin} -> {cout} channels, stride "
                                  f"{stride}): only blocks with an identity skip can be dropped")
@@ -140,17 +141,17 @@ def state_for_levels(model: nn.Module, sd: dict[str, Tensor]) -> dict[str, Tenso
     of the same global block; a dropped block's weights are left out. Unchanged when ``model``
     keeps them all. Used to start training a pruned network from a full one's weights."""
     levels = {name: m for name, m in model.named_children() if isinstance(m, EfficientLevel)}
-    if all(m.block_ids == list(range(a, b)) for m, (a, b) in zip(levels.values(), LEVEL_BLOCKS)):
+    if all(m.block_ids == m.full_ids for m in levels.values()):
         return sd
     out = {}
     for key, value in sd.items():
         name, _, rest = key.partition(".")
         if name in levels and rest.startswith("_blocks."):
             _, j, tail = rest.split(".", 2)
-            g = LEVEL_BLOCKS[int(name[-1]) - 1][0] + int(j)
-            ids = levels[name].block_ids
-            if g in ids:
-                out[f"{name}._blocks.{ids.index(g)}.{tail}"] = value
+            level = levels[name]
+            g = level.full_ids[int(j)]
+            if g in level.block_ids:
+                out[f"{name}._blocks.{level.block_ids.index(g)}.{tail}"] = value
             continue
         out[key] = value
     return out
