@@ -165,9 +165,11 @@ def screenshot(page) -> np.ndarray:
     return cv2.cvtColor(cv2.imdecode(np.frombuffer(buf, np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
 
 
-def steady_screenshot(page, tries: int = 8, interval: float = 0.5, tol: float = 0.5) -> np.ndarray:
+def steady_screenshot(page, tries: int = 20, interval: float = 0.5, tol: float = 0.5) -> np.ndarray:
     """The page once two screenshots ``interval`` s apart agree (mean absolute difference <= tol
-    grey levels): a view still re-aiming its camera or swapping a texture is not measured half-way."""
+    grey levels): a view still re-aiming its camera or swapping a texture is not measured half-way.
+    Up to 10 s: late in a full test run, on 2 loaded cores, 4 s was not always enough (an annotator
+    pixel test then measured a half-aimed view)."""
     last = screenshot(page)
     for _ in range(tries):
         time.sleep(interval)
