@@ -1,11 +1,14 @@
 """An annotation document: instances with masks, labels and z-order, edited through undoable diffs.
 
 Pure numpy; no GUI. Each edit replaces the pixels of one instance's mask inside a bounding box;
-the history stores only that box before and after (bounded memory on large images).
+the history stores only that box before and after (bounded memory on large images). The edits of one
+user action (a pre-label is an instance and its mask; "accept all" is several) are one undo step.
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -26,7 +29,8 @@ class Instance:
 
 @dataclass
 class Edit:
-    """One undoable step. kind: "mask" (pixels of one instance), "add", "delete", "order", "rename"."""
+    """One undoable step. kind: "mask" (pixels of one instance), "add", "delete", "order", "rename",
+    or "action": the edits of one user action (``data["edits"]``, applied in order)."""
 
     kind: str
     tool: str
@@ -38,13 +42,40 @@ class Edit:
 
     @property
     def pixels(self) -> int:
+        if self.kind == "action":
+            return sum(e.pixels for e in self.data["edits"])
         if self.before is None or self.after is None:
             return 0
         return int((self.before != self.after).sum())
 
     @property
     def nbytes(self) -> int:
+        if self.kind == "action":
+            return sum(e.nbytes for e in self.data["edits"])
         return sum(a.nbytes for a in (self.before, self.after) if a is not None)
+
+    def describe(self) -> str:
+        """What the step did, in a user's words (the status line after an undo or redo)."""
+        if self.kind == "action":
+            return self.data["what"]
+        if self.kind == "mask":
+            return f"{self.tool} on instance {self.instance} ({self.pixels} px)"
+        if self.kind == "add":
+            return f"add instance {self.instance} '{self.data['label']}'"
+        if self.kind == "delete":
+            return f"delete instance {self.instance} '{self.data['instance'].label}'"
+        if self.kind == "rename":
+            return f"rename instance {self.instance} '{self.data['old']}' -> '{self.data['new']}'"
+        return f"move instance {self.instance} {'forward' if self.data['to'] > self.data['from'] else 'back'}"
+
+
+@dataclass
+class Action:
+    """A user action in progress: the edits it has made so far, and how the status line names it."""
+
+    tool: str
+    what: str
+    edits: list[Edit] = field(default_factory=list)
 
 
 def bbox(mask: np.ndarray) -> tuple[int, int, int, int] | None:
@@ -66,6 +97,7 @@ class Document:
         self.redo_stack: list[Edit] = []
         self.history_limit = max(50, history_limit)
         self.revision = 0  # bumps on every change; saved files carry it
+        self._action: Action | None = None  # the user action in progress (``action``)
 
     # ---------------------------------------------------------------- lookup
     def get(self, iid: int) -> Instance:
@@ -82,7 +114,30 @@ class Document:
         raise AnnotationError("all 255 instance ids are in use")
 
     # --------------------------------------------------------------- editing
+    @contextmanager
+    def action(self, tool: str, what: str) -> Iterator[Action]:
+        """The edits made inside are one undo step, described as ``what`` (the caller may set
+        ``.what`` once it knows more). Nested actions join the outer one. Edits made before an error
+        stay one step too, so nothing applied is left out of the history."""
+        if self._action is not None:
+            yield self._action
+            return
+        self._action = act = Action(tool, what)
+        try:
+            yield act
+        finally:
+            self._action = None
+            if len(act.edits) == 1:
+                self._push(act.edits[0])
+            elif act.edits:
+                self._push(Edit("action", tool, act.edits[-1].instance,
+                                data={"edits": act.edits, "what": act.what}))
+
     def _push(self, edit: Edit) -> Edit:
+        if self._action is not None:
+            self._action.edits.append(edit)
+            self.revision += 1
+            return edit
         self.undo_stack.append(edit)
         if len(self.undo_stack) > self.history_limit:
             self.undo_stack.pop(0)
@@ -97,10 +152,11 @@ class Document:
         if any(i.id == iid for i in self.instances):
             raise AnnotationError(f"instance id {iid} already exists")
         inst = Instance(iid, label or f"object {iid}", np.zeros(self.shape, bool))
-        self.instances.append(inst)
-        self._push(Edit("add", "add", iid, data={"index": len(self.instances) - 1, "label": inst.label}))
-        if mask is not None:
-            self.set_mask(iid, mask, tool="add")
+        with self.action("add", f"add instance {iid} '{inst.label}' with its mask"):
+            self.instances.append(inst)
+            self._push(Edit("add", "add", iid, data={"index": len(self.instances) - 1, "label": inst.label}))
+            if mask is not None:
+                self.set_mask(iid, mask, tool="add")
         return inst
 
     def delete_instance(self, iid: int) -> None:
@@ -146,7 +202,10 @@ class Document:
 
     # ----------------------------------------------------------- undo / redo
     def _apply(self, e: Edit, undo: bool) -> None:
-        if e.kind == "mask":
+        if e.kind == "action":
+            for sub in reversed(e.data["edits"]) if undo else e.data["edits"]:
+                self._apply(sub, undo)
+        elif e.kind == "mask":
             y0, y1, x0, x1 = e.box
             self.get(e.instance).mask[y0:y1, x0:x1] = e.before if undo else e.after
         elif e.kind == "add":

@@ -59,6 +59,18 @@ class FrameLock:
             self._fd = None
 
 
+def read_saved(surface_dir: Path, name: str) -> tuple[Document | None, float]:
+    """The frame's saved labels without taking its lock (a read-only view of a frame another tab
+    edits): the full state if there is one, else the gt PNG, else None; with that file's mtime, so a
+    viewer can tell when it changed."""
+    paths = frame_paths(Path(surface_dir), name)
+    if paths["state"].is_file():
+        return load_state(paths["state"]), paths["state"].stat().st_mtime
+    if paths["gt"].is_file():
+        return read_stios(paths["gt"]), paths["gt"].stat().st_mtime
+    return None, 0.0
+
+
 class FrameSession:
     """Resumes from the saved state, else existing gt, else an empty document."""
 

@@ -8,13 +8,12 @@ import numpy as np
 from annotator import tools
 from annotator.document import AnnotationError
 from annotator.formats import write_coco, ycb_labels
-
-PRELABEL_SAME_IOU = 0.9  # a pre-label this close to an existing instance was accepted already
+from annotator.prelabels import place_prelabels
 
 
 def wire(ui, b: dict) -> None:
-    ui.sensor.on_update(lambda _: ui.surfaces_changed())
-    ui.surface.on_update(lambda _: ui._fill_frames())
+    ui.sensor.on_update(lambda _: ui.guarded(ui.surfaces_changed)())
+    ui.surface.on_update(lambda _: ui.guarded(ui.fill_frames)())
     ui.frame.on_update(lambda _: ui.guarded(ui.open_frame)())
     ui.opacity.on_update(lambda _: ui.guarded(ui.redraw)())
     _wire_instances(ui, b)
@@ -23,11 +22,16 @@ def wire(ui, b: dict) -> None:
     @b["history"].on_click
     def _(event) -> None:
         def go():
-            e = ui.doc.undo() if event.target.value == "Undo" else ui.doc.redo()
-            if e is not None:
-                ui.s.session.commit(e)
-                ui.fill_instances()
-                ui.redraw()
+            undo = event.target.value == "Undo"
+            e = ui.doc.undo() if undo else ui.doc.redo()
+            if e is None:
+                ui.status.content = f"nothing to {'undo' if undo else 'redo'}"
+                return
+            ui.s.session.commit(e)
+            ui.fill_instances()
+            ui.redraw()
+            ui.status.content = (f"saved · {'undid' if undo else 'redid'}: {e.describe()} · "
+                                 f"revision {ui.doc.revision}")
         ui.guarded(go)()
 
     @b["coco"].on_click
@@ -98,27 +102,19 @@ def _wire_instances(ui, b: dict) -> None:
 
 
 def accept_prelabels(ui, every: bool) -> None:
-    """Add INSTR's predicted masks as instances; one already accepted (IoU >= 0.9 with an existing
-    instance) is not added again."""
+    """Add INSTR's predicted masks as instances (``annotator.prelabels``): only unlabelled pixels
+    unless 'Paint over other instances' is on; one that mostly covers an instance is skipped."""
     if every:
         masks = ui.s.prelabels
     elif ui.pre_sel.value == "-":
         raise AnnotationError("choose a predicted instance first")
     else:
         masks = [ui.s.prelabels[int(ui.pre_sel.value.split()[0]) - 1]]
-    added = skipped = 0
-    last = None
-    for m in masks:
-        if any((m & i.mask).sum() >= PRELABEL_SAME_IOU * max((m | i.mask).sum(), 1) for i in ui.doc.instances):
-            skipped += 1
-            continue
-        inst = ui.doc.add_instance("instr prediction")
-        last = ui.doc.set_mask(inst.id, m, tool="prelabel")
-        added += 1
-    if last is not None:
-        ui.commit(last, "prelabel")
-    ui.fill_instances()
-    ui.status.content = f"pre-labels: {added} added" + (f", {skipped} already accepted" if skipped else "")
+    result = place_prelabels(ui.doc, masks, paint_over=ui.overwrite.value)
+    if result.added:
+        ui.commit(ui.doc.undo_stack[-1], "prelabel")
+        ui.fill_instances(select=result.added[-1])
+    ui.status.content = result.summary() + (f" · saved · revision {ui.doc.revision}" if result.added else "")
 
 
 def _wire_tools(ui, b: dict) -> None:

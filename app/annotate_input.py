@@ -39,6 +39,7 @@ def on_drag(ui):
 def click_at(ui, px: tuple[float, float]) -> None:
     tool, (u, v) = ui.tool.value, px
     s = ui.s
+    ui.doc  # noqa: B018 (every tool edits: a read-only tab says why nothing happens)
     if tool == "polygon":
         s.polygon.append((u, v))
         ui.draw_pending()
@@ -91,6 +92,10 @@ def preview_fill(ui, seed: tuple[float, float]) -> None:
 
 def drag_at(ui, phase: str, px, start=None) -> None:
     s, tool = ui.s, ui.tool.value
+    if s.read_only or s.session is None:  # say why once, when the drag begins
+        if phase == "start":
+            ui.doc  # noqa: B018 (raises the reason)
+        return
     if tool == "polygon":
         _drag_vertex(ui, phase, px, start)
         return

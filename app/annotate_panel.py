@@ -9,14 +9,15 @@ Scene tree: /annotate/image (the left image with labels, as on disk), /annotate/
 from __future__ import annotations
 
 import threading
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
 import viser
 
 from annotator.document import AnnotationError
-from annotator.formats import read_stios, ycb_labels
-from annotator.session import FrameLockedError, FrameSession
+from annotator.formats import ycb_labels
+from annotator.session import FrameLockedError, FrameSession, read_saved
 from instr.palette import PALETTE
 
 from . import annotate_actions, annotate_input
@@ -37,10 +38,15 @@ TOOL_HINTS = {
 }
 TOOLS = list(TOOL_HINTS)
 PREVIEW_COLOR = np.array([0, 255, 255], np.float32)
+WATCH_S = 1.0  # how often a read-only tab tries to take its frame over (and shows the other tab's edits)
+READ_ONLY = ("**Read-only:** {why}. Nothing can be edited here; this tab becomes editable by itself when "
+             "that tab closes or opens another frame.")
 
 
 @dataclass
 class AnnotateState:
+    key: tuple[str, str, str] | None = None  # (sensor, surface, frame) of the open frame
+    ref: object | None = None  # its instr.stios.FrameRef
     session: FrameSession | None = None
     left: np.ndarray | None = None
     right: np.ndarray | None = None
@@ -53,8 +59,9 @@ class AnnotateState:
     drag_vertex: int | None = None
     clicks: list[tuple[float, float]] = field(default_factory=list)  # GrabCut foreground clicks
     preview: np.ndarray | None = None  # a stereo fill waiting for Accept / Discard
-    read_only: bool = False
+    read_only: str = ""  # why the frame cannot be edited here ("" when it can)
     readonly_doc: object | None = None
+    readonly_mtime: float = 0.0  # of the gt PNG shown read-only
 
 
 class AnnotateUI:
@@ -68,10 +75,13 @@ class AnnotateUI:
         # stays on the client (a re-added node rebinds late and a stroke begun meanwhile orbits the view)
         self._image: viser.ImageHandle | None = None
         self._image_plane: ImagePlane | None = None
+        self._gone = False  # the tab has disconnected (or the server stops)
+        self._restoring = False  # the dropdowns are being put back on the open frame
         gui = client.gui
         self.sensor = gui.add_dropdown("Sensor", self.ds.sensors())
         self.surface = gui.add_dropdown("Surface", self.ds.surfaces(self.sensor.value))
         self.frame = gui.add_dropdown("Frame", ["-"])
+        self.banner = gui.add_markdown("", visible=False)
         self.tool = gui.add_dropdown("Tool", TOOLS, initial_value="brush")
         self.hint = gui.add_markdown(f"*{TOOL_HINTS['brush']}*")
         self.size = gui.add_slider("Brush size (px)", 1, 60, 1, 8)
@@ -107,45 +117,123 @@ class AnnotateUI:
         annotate_actions.wire(self, buttons)
         self.tool.on_update(lambda _: self.guarded(self._tool_changed)())
         client.scene.on_click()(annotate_input.on_click(self))
-        self._fill_frames()
+        self.fill_frames()
 
     # ---------------------------------------------------------------------------- frames
-    def _fill_frames(self) -> None:
-        names = [f.name for f in self.ds.frames if f.sensor == self.sensor.value and f.surface == self.surface.value]
-        self.frame.options = names
-        if self.frame.value != names[0]:
-            self.frame.value = names[0]
-        else:
-            self.open_frame()
+    def dropdown_key(self) -> tuple[str, str, str]:
+        return self.sensor.value, self.surface.value, self.frame.value
+
+    def fill_frames(self) -> None:
+        if self._restoring:
+            return
+        # a frame name the surface lacks moves to its first, whose callback opens it
+        self.frame.options = [f.name for f in self.ds.frames
+                              if f.sensor == self.sensor.value and f.surface == self.surface.value]
+        self.open_frame()  # nothing to do when that callback opened it already
 
     def surfaces_changed(self) -> None:
+        if self._restoring:
+            return
         self.surface.options = self.ds.surfaces(self.sensor.value)
-        self.surface.value = self.surface.options[0]
-        self._fill_frames()
+        self.fill_frames()
 
     def open_frame(self) -> None:
-        ref = self.ds.find(f"{self.sensor.value}/{self.surface.value}/{self.frame.value}")
-        fr = self.ds.load(ref)
-        self.close()
-        shape = fr.left.shape[:2]
-        self.s = AnnotateState(left=fr.left, right=fr.right, plane=ImagePlane((0.0, 0.0), 1.0, shape))
+        """Open the frame the dropdowns name. A frame that cannot be opened leaves the open one open
+        and the dropdowns on it, with the error shown: no edit reaches a frame the user did not choose."""
+        key = self.dropdown_key()
+        if self._restoring or key == self.s.key or "-" in key:
+            return
         try:
-            self.s.session = FrameSession(ref.left.parent.parent, ref.name, shape, who=f"tab {self.client.client_id}",
-                                          scheme="custom" if self.label_scheme.value == "custom" else "ycb")
-        except FrameLockedError as exc:
-            self.s.read_only = True
-            self.client.add_notification("Read-only", str(exc), color="yellow", auto_close_seconds=10.0)
-            self.s.readonly_doc = read_stios(ref.gt) if ref.gt else None
+            ref = self.ds.find("/".join(key))
+            fr = self.ds.load(ref)
+            shape = fr.left.shape[:2]
+            state = AnnotateState(key=key, ref=ref, left=fr.left, right=fr.right,
+                                  plane=ImagePlane((0.0, 0.0), 1.0, shape))
+            try:
+                state.session = self._session(ref, shape)
+            except FrameLockedError as exc:
+                state.read_only = str(exc)
+                state.readonly_doc, state.readonly_mtime = read_saved(ref.left.parent.parent, ref.name)
+        except (ValueError, OSError) as exc:
+            self._back_to_open_frame()
+            notify_error(self.client, f"Cannot open frame {'/'.join(key)}", exc)
+            where = f"frame {'/'.join(self.s.key)} stays open" if self.s.key else "no frame is open"
+            self.status.content = f"**could not open {'/'.join(key)}:** {str(exc).splitlines()[0]} · {where}"
+            return
+        self._release()
+        self.s = state
+        self._show_read_only()
         aim_camera(self.client, lambda: fit_camera(self.client, self.s.plane.bounds), 30.0)
         self._predict(fr)
         self.redraw()
         self.fill_instances()
+        self.status.content = f"opened {'/'.join(key)}" + (" (read-only)" if state.read_only else "")
+        if state.read_only:
+            threading.Thread(target=self._watch, args=(state,), daemon=True, name="annotate-watch").start()
 
-    def close(self) -> None:
-        """Release the frame (its lock); called on frame change, disconnect and shutdown."""
+    def _session(self, ref, shape: tuple[int, int]) -> FrameSession:
+        return FrameSession(ref.left.parent.parent, ref.name, shape, who=f"tab {self.client.client_id}",
+                            scheme="custom" if self.label_scheme.value == "custom" else "ycb")
+
+    def _back_to_open_frame(self) -> None:
+        """Put the dropdowns back on the open frame (their callbacks find it open and do nothing)."""
+        if self.s.key is None:
+            return
+        sensor, surface, frame = self.s.key
+        self._restoring = True  # the callbacks these assignments set off (synchronously) do nothing
+        try:
+            self.sensor.value = sensor
+            self.surface.options = self.ds.surfaces(sensor)
+            self.surface.value = surface
+            self.frame.options = [f.name for f in self.ds.frames if f.sensor == sensor and f.surface == surface]
+            self.frame.value = frame
+        finally:
+            self._restoring = False
+
+    def _show_read_only(self) -> None:
+        why = self.s.read_only
+        self.banner.content = READ_ONLY.format(why=why.rstrip(".")) if why else ""
+        self.banner.visible = bool(why)
+
+    def _watch(self, state: AnnotateState) -> None:
+        """While the tab shows ``state`` read-only: take the frame over as soon as its lock is free,
+        and meanwhile show the other tab's saved edits."""
+        while True:
+            time.sleep(WATCH_S)
+            with self.lock:
+                if self._gone or self.s is not state or not state.read_only:
+                    return
+                try:
+                    state.session = self._session(state.ref, state.left.shape[:2])
+                except FrameLockedError:
+                    doc, mtime = read_saved(state.ref.left.parent.parent, state.ref.name)
+                    if mtime != state.readonly_mtime:
+                        state.readonly_doc, state.readonly_mtime = doc, mtime
+                        self.redraw()
+                    continue
+                except (ValueError, OSError) as exc:  # the other tab left a file we cannot read: say so, stay
+                    state.read_only = f"the saved labels cannot be read ({str(exc).splitlines()[0]})"
+                    self._show_read_only()
+                    return
+                state.read_only, state.readonly_doc = "", None
+                self._show_read_only()
+                self.fill_instances()
+                self.redraw()
+                self.status.content = f"{'/'.join(state.key)} is editable now (the other tab let it go)"
+                self.client.add_notification("Editable", f"frame {'/'.join(state.key)} is yours to edit now",
+                                             color="green", auto_close_seconds=6.0)
+                return
+
+    def _release(self) -> None:
         if self.s.session is not None:
             self.s.session.close()
             self.s.session = None
+
+    def close(self) -> None:
+        """The tab has gone (disconnect, shutdown): release its frame lock and stop watching."""
+        with self.lock:
+            self._gone = True
+            self._release()
 
     def _predict(self, fr) -> None:
         try:
@@ -160,11 +248,20 @@ class AnnotateUI:
     # ---------------------------------------------------------------------------- helpers
     @property
     def doc(self):
+        """The open frame's document, for an edit: refused while the frame is read-only here, and
+        whenever the dropdowns name another frame than the open one."""
+        if self.s.read_only:
+            raise AnnotationError(f"read-only: {self.s.read_only}; this tab becomes editable when that tab "
+                                  "closes or opens another frame")
         if self.s.session is None:
-            raise AnnotationError("this frame is read-only (open in another tab)")
+            raise AnnotationError("no frame is open: choose a frame")
+        if self.dropdown_key() != self.s.key:
+            raise AnnotationError(f"the dropdowns name {'/'.join(self.dropdown_key())} but "
+                                  f"{'/'.join(self.s.key)} is open: choose the frame again")
         return self.s.session.doc
 
     def selected(self) -> int:
+        self.doc  # noqa: B018 (a read-only tab says so first, not "select an instance")
         v = self.current.value
         if v == "-":
             raise AnnotationError("add or select an instance first")
@@ -202,7 +299,7 @@ class AnnotateUI:
         self.s.session.commit(edit)
         if self.ctx.recorder is not None:
             self.ctx.recorder.log_edit(tool, edit.instance, edit.pixels)
-        self.status.content = f"saved · {tool} on {edit.instance}: {edit.pixels} px · revision {self.doc.revision}"
+        self.status.content = f"saved · {edit.describe()} · revision {self.doc.revision}"
         self.redraw()
 
     def guarded(self, fn):

@@ -238,6 +238,6 @@ def test_annotator_usability_in_browser(tmp_path, page):
         n = len(ui.doc.instances)
         page.get_by_role("button", name="All").click()
         # (the first accept may already name some: pre-labels that match an instance of the gt)
-        wait_for(lambda: " 0 added" in ui.status.content and "already accepted" in ui.status.content,
+        wait_for(lambda: " 0 added" in ui.status.content and "already labelled" in ui.status.content,
                  what="second accept")
         assert len(ui.doc.instances) == n
