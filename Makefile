@@ -67,8 +67,8 @@ train: setup
 	$(call bg_train,deep_p1,$(RENDER_P4) && $(RENDER_P5) && $(call mix,trainmix5,b c),--init assets/instr_lite.pt \
 		--data $(CACHE)/trainmix5 --steps $(DEEP_STEPS) --lr 1.5e-4 --seed 36,lite_deep)
 
-# The fast preset (instr/presets.py: lite cut to 7 of its 16 EfficientNet blocks, 1 + 2 transformer
-# layers, a 128x160 input, for the speed target): the shipped lite weights' kept tensors, fine-tuned
+# The fast preset (instr/model/presets.py: lite cut to 7 of its 16 EfficientNet blocks, 1 + 2 transformer
+# layers, a 128x160 input, to run in about SGBM's time): the shipped lite weights' kept tensors, fine-tuned
 # with every level training on phase 4's frames, in $(CACHE)/runs/fast. Run once (62 minutes) and not
 # shipped: it segments at the classical baseline's level at 1.12x SGBM's time (model card).
 FAST_STEPS ?= 3200
@@ -117,7 +117,7 @@ train-phase2: setup
 		--data $(CACHE)/trainset --steps $(PHASE2_STEPS) --seed 31 --threads 2 --workers 0 --val-data $(CACHE)/val \
 		--val-every 500 >> $(CACHE)/runs/lite/train.log 2>&1 & echo "training in the background: tail -f $(CACHE)/runs/lite/train.log"
 
-# Training-split frames for the tuning scripts (benchmarks/tune_*.py): 72 rendered frames, 36 per
+# Training-split frames for the tuning scripts (benchmarks/tune.py): 72 rendered frames, 36 per
 # sensor, in $(CACHE)/tune and $(CACHE)/tune2, never validation, and 36 more in $(CACHE)/tune3 to check a
 # choice on frames it was not made on. `make tune-set` renders them if missing.
 TUNE_RENDER = $(VENV)/bin/instr render --surfaces 2 --frames-per-surface 9 --split train
@@ -129,7 +129,7 @@ tune-set: setup
 	test -d $(CACHE)/tune3/zed || ( $(TUNE_RENDER) --out $(CACHE)/tune3 --sensor rc_visard --seed 781 && \
 		$(TUNE_RENDER) --out $(CACHE)/tune3 --sensor zed --seed 782 )
 
-# The mask refiner the shipped weights carry (instr/mask_refiner.py, model card "Mask refiner"):
+# The mask refiner the shipped weights carry (instr/read/mask_refiner.py, model card, "Training"):
 # 1120 rendered training-split frames at 480x640 (560 per sensor, never validation: seeds 790-793 from
 # the training generator, 794-795 from its broader train2 variant), the shipped network's reads of them
 # cached in $(CACHE)/refiner, then 16000 steps on their query crops (resumable: its state is written

@@ -11,7 +11,7 @@ import numpy as np
 
 from annotator import tools
 from annotator.document import AnnotationError
-from instr.sgbm import sgbm_disparity
+from instr.eval.sgbm import sgbm_disparity
 
 
 def on_click(ui):

@@ -22,7 +22,7 @@ from instr.palette import PALETTE
 
 from . import annotate_actions, annotate_input
 from .image_plane import ImagePlane, aim_camera, fit_camera
-from .panels import notify_error
+from .notify import notify_error
 from .state import AppContext
 
 TOOL_HINTS = {
@@ -299,7 +299,7 @@ class AnnotateUI:
         self.s.session.commit(edit)
         if self.ctx.recorder is not None:
             self.ctx.recorder.log_edit(tool, edit.instance, edit.pixels)
-        self.status.content = f"saved · {edit.describe()} · revision {self.doc.revision}"
+        self.status.content = f"saved · {edit.describe()} · revision {self.s.session.doc.revision}"
         self.redraw()
 
     def guarded(self, fn):

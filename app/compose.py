@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 
 from instr.palette import PALETTE, colorize
-from instr.postprocess import Instances
+from instr.read.postprocess import Instances
 
 
 def instance_overlay(left: np.ndarray, inst: Instances, opacity: float, hidden: set[int]) -> np.ndarray:

@@ -18,8 +18,8 @@ from pathlib import Path
 import numpy as np
 
 from instr.export import write_prediction
-from instr.postprocess import Instances
 from instr.predictor import Prediction
+from instr.read.postprocess import Instances
 
 from .inference import PredictionBundle
 

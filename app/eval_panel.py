@@ -3,18 +3,36 @@ first, jump to one."""
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import Protocol
 
-from .state import eval_key
+import viser
 
-if TYPE_CHECKING:
-    from .panels import TabUI
+from instr.stios import StiosDataset
+
+from .inference import NetworkInput
+from .state import AppContext, eval_key
+
+
+class EvalHost(Protocol):
+    """What the panel reads of its tab (``panels.TabUI``): the client, the shared context, the
+    chosen dataset, sensor, surface, frame and network input."""
+
+    client: viser.ClientHandle
+    ctx: AppContext
+    dataset: viser.GuiDropdownHandle
+    sensor: viser.GuiDropdownHandle
+    surface: viser.GuiDropdownHandle
+    frame: viser.GuiDropdownHandle
+
+    def input_size(self) -> NetworkInput: ...
+
+    def _ds(self) -> StiosDataset: ...
 
 
 class EvalPanel:
     """Built inside the tab's Eval tab; reads the dataset, sensor and network input from ``ui``."""
 
-    def __init__(self, ui: TabUI):
+    def __init__(self, ui: EvalHost):
         self.ui = ui
         gui = ui.client.gui
         run = gui.add_button("Evaluate this sensor (STIOS protocol)")
@@ -28,9 +46,9 @@ class EvalPanel:
         return eval_key(ui.dataset.value, ui.sensor.value, ui.input_size().label)
 
     def run(self) -> None:
-        from instr.evaluate import evaluate
+        from instr.eval.evaluate import evaluate
 
-        from .panels import notify_error
+        from .notify import notify_error
 
         ui = self.ui
         ds, sensor, key, size = ui._ds(), ui.sensor.value, self.key(), ui.input_size()

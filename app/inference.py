@@ -11,11 +11,11 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from instr.camera import Camera
-from instr.layer_ensemble import ENSEMBLE, ensemble_logits
-from instr.metrics import gt_masks, stios_scores
-from instr.postprocess import Instances, default_min_area, instances_from_logits, token_coverage
+from instr.eval.metrics import gt_masks, stios_scores
+from instr.model.presets import format_sizes, input_size_choices
 from instr.predictor import SIZES, Predictor
-from instr.presets import format_sizes, input_size_choices
+from instr.read.layer_ensemble import ENSEMBLE, ensemble_logits
+from instr.read.postprocess import Instances, default_min_area, instances_from_logits, token_coverage
 
 from . import compose
 

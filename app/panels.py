@@ -7,23 +7,19 @@ import threading
 import viser
 
 from instr.camera import CAMERA_PRESETS, Camera, CameraError
-from instr.correlation import max_disparity_for
+from instr.eval.sgbm import sgbm_disparity
 from instr.image_io import ImageError, decode_image
-from instr.photometric import RefineSettings
-from instr.presets import format_sizes
-from instr.sgbm import sgbm_disparity
+from instr.model.correlation import max_disparity_for
+from instr.model.presets import format_sizes
+from instr.read.photometric import RefineSettings
 
 from . import compose
 from .download import archive_name, prediction_zip
 from .eval_panel import EvalPanel
 from .inference import NetworkInput
+from .notify import notify_error
 from .scene_view import MEAN_OF_LAYERS, DisplaySettings, layer_label, layer_value, refresh, show_mode
 from .state import AppContext, ClientState, FrameInput
-
-
-def notify_error(client: viser.ClientHandle, title: str, exc: BaseException) -> None:
-    msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-    client.add_notification(title, msg, color="red", auto_close_seconds=8.0)
 
 
 def refine_note(refine: RefineSettings | None, masks_too: bool = False) -> str:
@@ -31,7 +27,7 @@ def refine_note(refine: RefineSettings | None, masks_too: bool = False) -> str:
     masks_too, their masks with it)."""
     if refine is None:
         return ""
-    masks = ", then the masks with it by a small learned net (instr/mask_refiner.py)" if masks_too else ""
+    masks = ", then the masks with it by a small learned net (instr/read/mask_refiner.py)" if masks_too else ""
     planes = []
     if refine.planes:
         planes.append("the background's")
@@ -39,7 +35,7 @@ def refine_note(refine: RefineSettings | None, masks_too: bool = False) -> str:
         planes.append("each object's")
     completed = f", and sets the pixels no patch pins from {' and '.join(planes)} planes" if planes else ""
     return (f"; +refined moves each pixel's disparity to the best-matching right-view patch within "
-            f"{refine.radius} px of the network's{completed} (instr/photometric.py, about 0.15 s){masks}")
+            f"{refine.radius} px of the network's{completed} (instr/read/photometric.py, about 0.15 s){masks}")
 
 
 class TabUI:
@@ -84,6 +80,7 @@ class TabUI:
                              + ". With a + the network also runs at the other sizes (and, mirrored, on both "
                              "views flipped and swapped) and the masks are their matched mean (one more pass "
                              "each)" + refine_note(predictor.refine, predictor.mask_refiner is not None) + ".")
+            gui.add_markdown(f"**These weights' read:** {predictor.read.describe()}")
 
         with tabs.add_tab("Display", viser.Icon.EYE):
             self.opacity = gui.add_slider("Mask opacity", 0.0, 1.0, 0.05, 0.5)

@@ -23,8 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 import viser
 
-from instr.layer_ensemble import ENSEMBLE
 from instr.palette import instance_colors
+from instr.read.layer_ensemble import ENSEMBLE
 
 from . import compose
 from .image_plane import ImagePlane, aim_camera, fit_camera

@@ -29,20 +29,20 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 CONFIGS = {
     "published (paper fp32)": {"preset": "paper", "mode": "published"},
-    # the same, with the allocator setting our Predictor makes (instr/memory.py): how much of a
+    # the same, with the allocator setting our Predictor makes (instr/model/memory.py): how much of a
     # ratio is that setting rather than our arithmetic
     "published, our allocator setting": {"preset": "paper", "mode": "published", "keep_memory": True},
     # the default paper fp32 path: parity-tested against the published outputs (tests/test_parity.py)
     "paper fp32 (exact)": {"preset": "paper", "mode": "predictor", "precision": "fp32"},
-    # BatchNorm folded (instr/fusion.py): the same function up to rounding, which the chaotic
+    # BatchNorm folded (instr/model/fusion.py): the same function up to rounding, which the chaotic
     # parity weights amplify past the parity tolerance, so it is not the default
     "paper fp32 (BN folded)": {"preset": "paper", "mode": "predictor", "precision": "fp32", "fuse": True},
     "paper bf16": {"preset": "paper", "mode": "predictor", "precision": "bf16", "corr": "shift"},
     # lite as shipped: what its config reads (the layer mean at 240x320, averaged with the layer
     # means at the weights' extra_sizes and, when its config says mirror_read, of the mirrored pair:
-    # instr/layer_ensemble.py, instr/mirror.py; the disparity refined photometrically when it says
-    # photometric_refine: instr/photometric.py, and the masks by the refiner the file carries:
-    # instr/mask_refiner.py); then without the mask refiner, without either refinement, the three inputs
+    # instr/read/layer_ensemble.py, instr/read/mirror.py; the disparity refined photometrically when it says
+    # photometric_refine: instr/read/photometric.py, and the masks by the refiner the file carries:
+    # instr/read/mask_refiner.py); then without the mask refiner, without either refinement, the three inputs
     # without the mirrored pass, one network input only, the last layer only, and the fast input it
     # was trained at (all of these unrefined)
     "lite fp32": {"preset": "lite", "mode": "predictor", "precision": "fp32"},
@@ -57,8 +57,8 @@ CONFIGS = {
                                             "extra": [], "mirror": False, "layer": -1, "refine": False},
     "lite fp32 192x256 only (fast)": {"preset": "lite", "mode": "predictor", "precision": "fp32",
                                       "size": (192, 256), "extra": [], "mirror": False, "refine": False},
-    # the fast preset (instr/presets.py: lite cut down for the speed target; trained once and not
-    # shipped, model card "The fast preset"): the last decoder layer at 128x160, with and without
+    # the fast preset (instr/model/presets.py: lite cut down to run in about SGBM's time; trained once and not
+    # shipped, model card, "Training"): the last decoder layer at 128x160, with and without
     # edge snapping; lite's kept tensors stand in for its weights (the speed does not depend on them)
     "fast fp32 (not shipped)": {"preset": "fast", "mode": "predictor", "precision": "fp32", "layer": -1},
     "fast fp32, not snapped (not shipped)": {"preset": "fast", "mode": "predictor", "precision": "fp32",
@@ -78,7 +78,7 @@ def scene(seed: int = 3):
 def paper_model(paper_weights: str | None, corr: str | None = None):
     """The paper preset as built and loaded, nothing rewritten (eval mode): ``paper_weights``, else
     the parity weights when present, else random (speed does not depend on the values)."""
-    from instr.presets import build_model
+    from instr.model.presets import build_model
     from instr.weights import load_model
 
     model = build_model("paper", corr)
@@ -97,8 +97,8 @@ def paper_model(paper_weights: str | None, corr: str | None = None):
 def make_predictor(cfg: dict, paper_weights: str | None, lite_weights: str | None, precision: str):
     import torch
 
+    from instr.model.presets import build_model, get_config
     from instr.predictor import Predictor
-    from instr.presets import build_model, get_config
     from instr.weights import load_model_and_refiner
 
     refiner = None
@@ -106,7 +106,7 @@ def make_predictor(cfg: dict, paper_weights: str | None, lite_weights: str | Non
         model = paper_model(paper_weights, cfg.get("corr"))
         config = {**get_config("paper"), "preset": "paper"}
     elif cfg["preset"] == "fast":  # the lite weights' kept tensors (the speed does not depend on them)
-        from instr.train import init_weights
+        from instr.train.loop import init_weights
 
         model, config = build_model("fast"), {**get_config("fast"), "preset": "fast"}
         with contextlib.redirect_stdout(sys.stderr):  # a worker's stdout carries its timings
@@ -140,7 +140,7 @@ def make_call(name: str, paper_weights: str | None, lite_weights: str | None):
     cfg = CONFIGS[name]
     left, right = scene()
     if cfg["mode"] == "sgbm":
-        from instr.sgbm import sgbm_disparity
+        from instr.eval.sgbm import sgbm_disparity
 
         return (lambda: sgbm_disparity(left, right)), "-"
     from instr.camera import Camera
@@ -149,12 +149,12 @@ def make_call(name: str, paper_weights: str | None, lite_weights: str | None):
     if cfg["mode"] == "published":
         from published_equivalent import published_forward
 
-        from instr.preprocess import preprocess
+        from instr.model.preprocess import preprocess
 
         # a plain model: a Predictor's would carry our inference rewrites and allocator setting
         model = paper_model(paper_weights)
         if cfg.get("keep_memory"):
-            from instr.memory import keep_freed_memory
+            from instr.model.memory import keep_freed_memory
 
             keep_freed_memory()
         model.adapt_to_intrinsics(cam.focal_640, cam.baseline)
@@ -167,7 +167,7 @@ def make_call(name: str, paper_weights: str | None, lite_weights: str | None):
                 probs[probs < 0.5] = 0
                 probs.argmax(0)
         return call, "fp32"
-    from instr.precision import resolve_precision
+    from instr.model.precision import resolve_precision
 
     precision = resolve_precision(cfg["precision"])
     p = make_predictor(cfg, paper_weights, lite_weights, precision)
@@ -243,6 +243,7 @@ def main() -> None:
     ap.add_argument("--child")
     ap.add_argument("--agreement")
     ap.add_argument("--json")
+    ap.add_argument("--markdown", metavar="FILE", help="also write the table as Markdown, with the machine and date")
     args = ap.parse_args()
     if args.child:
         child(args.child, args.paper_weights, args.lite_weights)
@@ -252,7 +253,7 @@ def main() -> None:
         return
     extra = [f"--paper-weights={args.paper_weights}"] if args.paper_weights else []
     extra += [f"--lite-weights={args.lite_weights}"] if args.lite_weights else []
-    from instr.precision import cpu_has_fast_bf16
+    from instr.model.precision import cpu_has_fast_bf16
 
     # without bf16 hardware a 2048^3 bf16 matmul takes ~40 s (a reference loop): not timed there
     mm_types = ["fp32", "bf16"] if cpu_has_fast_bf16() else ["fp32"]
@@ -298,6 +299,39 @@ def main() -> None:
           f"lite instance agreement {100 * agree['lite']:.2f}%")
     if args.json:
         Path(args.json).write_text(json.dumps({"rows": rows, "matmul": [mm, mm_after], "agreement": agree}, indent=1))
+    if args.markdown:
+        Path(args.markdown).write_text(markdown_table(rows, base, sgbm, mm, mm_after, agree, args.runs))
+
+
+def machine() -> str:
+    """'AMD EPYC ..., 2 cores, AVX2 (no AVX-512)': what the figures were measured on."""
+    model = next((line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
+                  if line.startswith("model name")), "unknown CPU") if Path("/proc/cpuinfo").is_file() else "unknown CPU"
+    flags = Path("/proc/cpuinfo").read_text() if Path("/proc/cpuinfo").is_file() else ""
+    isa = "AVX-512" if "avx512f" in flags else ("AVX2 (no AVX-512)" if "avx2" in flags else "no AVX2")
+    import os
+
+    return f"{model}, {os.cpu_count()} cores, {isa}"
+
+
+def markdown_table(rows: list[dict], base: float | None, sgbm: float | None, mm: dict, mm_after: dict,
+                   agree: dict, runs: int) -> str:
+    """The printed table as Markdown, headed by the machine and the date of this one run."""
+    import datetime
+
+    lines = [f"Measured on {machine()}, {datetime.date.today().isoformat()}: one run, {runs} interleaved rounds, "
+             "batch 1, 480x640, 2 threads.", "",
+             "| configuration | median ms | min ms | peak RSS MB | vs published | x SGBM's time |",
+             "|---|---:|---:|---:|---:|---:|"]
+    for r in rows:
+        vs = f"{base / r['median_ms']:.2f}x" if base else "-"
+        vsg = f"{r['median_ms'] / sgbm:.2f}" if sgbm else "-"
+        lines.append(f"| {r['name']} | {r['median_ms']:.1f} | {r['min_ms']:.1f} | {r['peak_rss_mb']:.0f} | {vs} | {vsg} |")
+    lines += ["", "matmul 2048^3 GFLOP/s before -> after the table: "
+              + ", ".join(f"{t} {mm[t]:.0f} -> {mm_after[t]:.0f}" for t in mm),
+              f"bf16 against fp32 on rendered scenes: paper logits correlation {agree['paper']:.4f}, "
+              f"lite instance agreement {100 * agree['lite']:.2f}%.", ""]
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":

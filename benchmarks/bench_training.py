@@ -24,10 +24,10 @@ from torch.utils.data import DataLoader
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from instr.criterion import SetCriterion  # noqa: E402
-from instr.data import RenderedStream, StiosTrainSet  # noqa: E402
-from instr.presets import build_model, get_config  # noqa: E402
-from instr.train import RECIPES, TrainOptions, make_optimizer, set_train_mode  # noqa: E402
+from instr.model.presets import build_model, get_config  # noqa: E402
+from instr.train.criterion import SetCriterion  # noqa: E402
+from instr.train.data import RenderedStream, StiosTrainSet  # noqa: E402
+from instr.train.loop import RECIPES, TrainOptions, make_optimizer, set_train_mode  # noqa: E402
 
 
 def pairs_per_s(size: tuple[int, int], threads: int, workers: int, data: Path | None, steps: int,

@@ -89,6 +89,7 @@ def main() -> None:
                 ann.client, ann.ctx, ann.s = ui.client, ctx, AnnotateState(session=sess, left=left, right=right,
                                                                       plane=ImagePlane((0.0, 0.0), 1.0, (h, w)))
                 ann.opacity, ann.tool, ann.size, ann.status = ui.opacity, ui.map_kind, ui.opacity, ui.metrics
+                ann._image = ann._image_plane = None  # the first commit adds the image node, later ones its texture
                 k = [0]
 
                 def edit(ann=ann, inst=inst, h=h, w=w, k=k, sess=sess):

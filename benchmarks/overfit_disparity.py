@@ -24,11 +24,11 @@ import torch.nn.functional as F
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from instr.criterion import SetCriterion, disparity_loss  # noqa: E402
-from instr.data import make_sample  # noqa: E402
-from instr.presets import build_model  # noqa: E402
+from instr.model.presets import build_model  # noqa: E402
 from instr.synth.generate import random_camera, render_frame  # noqa: E402
-from instr.train import init_weights, set_train_mode  # noqa: E402
+from instr.train.criterion import SetCriterion, disparity_loss  # noqa: E402
+from instr.train.data import make_sample  # noqa: E402
+from instr.train.loop import init_weights, set_train_mode  # noqa: E402
 
 ASSETS = Path(__file__).resolve().parents[1] / "assets"
 
@@ -100,7 +100,7 @@ def main() -> None:
 
 
 def model_input_size(preset: str) -> list[int]:
-    from instr.presets import get_config
+    from instr.model.presets import get_config
 
     return get_config(preset)["input_size"]
 

@@ -27,7 +27,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from bench_inference import make_predictor, scene  # noqa: E402
 
-from instr.heads import FPNDecoder  # noqa: E402
+from instr.model.heads import FPNDecoder  # noqa: E402
 
 
 def timed_modules(model: torch.nn.Module) -> list[tuple[str, torch.nn.Module]]:

@@ -21,11 +21,11 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from instr import axial
-from instr.backbone import MaxPoolChannelsLast
-from instr.heads import FPNDecoder
-from instr.model import INSTR
-from instr.transformer import expand_attention
+from instr.model import axial
+from instr.model.backbone import MaxPoolChannelsLast
+from instr.model.heads import FPNDecoder
+from instr.model.network import INSTR
+from instr.model.transformer import expand_attention
 
 
 def _repeat_merge(skip: torch.Tensor, x: torch.Tensor) -> torch.Tensor:

@@ -37,8 +37,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from labelled_frames import labelled_frames, refining_predictor  # noqa: E402
 
-from instr.pair_disparity import PairDisparity  # noqa: E402
-from instr.photometric import RefineSettings  # noqa: E402
+from instr.read.pair_disparity import PairDisparity  # noqa: E402
+from instr.read.photometric import RefineSettings  # noqa: E402
 
 
 def save(roots: list[str], out: Path, weights: str, threads: int) -> None:

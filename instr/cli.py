@@ -8,10 +8,10 @@ import multiprocessing
 import sys
 from pathlib import Path
 
-from .camera import CAMERA_PRESETS, Camera, CameraError
-from .checkpoint import CheckpointError
-from .image_io import ImageError
-from .stios import StiosError
+from instr.camera import CAMERA_PRESETS, Camera, CameraError
+from instr.checkpoint import CheckpointError
+from instr.image_io import ImageError
+from instr.stios import StiosError
 
 USER_ERRORS = (ImageError, CameraError, CheckpointError, StiosError, FileNotFoundError, IsADirectoryError,
                NotADirectoryError, PermissionError, ValueError)
@@ -35,7 +35,7 @@ def sizes_arg(text: str) -> list[tuple[int, int]]:
 
 def size_arg(text: str) -> tuple[int, int]:
     """--input-size HxW; a malformed value is argparse's usage error (exit 2)."""
-    from .presets import parse_size
+    from instr.model.presets import parse_size
 
     try:
         return parse_size(text)
@@ -48,8 +48,8 @@ LAYER_HELP = ("decoder layer whose masks are read, 0-based, or 'mean': the match
 
 
 def parse_layer(text: str) -> int | str:
-    """--layer: a decoder layer index or "mean" (the layer ensemble, instr/layer_ensemble.py)."""
-    from .layer_ensemble import ENSEMBLE
+    """--layer: a decoder layer index or "mean" (the layer ensemble, instr/read/layer_ensemble.py)."""
+    from instr.read.layer_ensemble import ENSEMBLE
 
     if text.strip().lower() in ("mean", ENSEMBLE):
         return ENSEMBLE
@@ -63,18 +63,18 @@ EXTRA_SIZES_HELP = ("further network inputs whose masks are averaged with --inpu
 MIRROR_HELP = ("also read the mirrored pair (both views flipped and swapped, one more network pass) into the "
                "masks, warped back with the disparity (default: the weights' own; the shipped lite does)")
 REFINE_HELP = ("move each pixel's disparity to the best-matching right-view patch within a few pixels of the "
-               "network's (instr/photometric.py; default: the weights' own; the shipped lite does)")
+               "network's (instr/read/photometric.py; default: the weights' own; the shipped lite does)")
 REFINE_MASKS_HELP = ("refine the masks with the small learned net the weights carry, from the refined disparity "
-                     "(instr/mask_refiner.py; it runs with --refine; default: yes when the weights carry one, "
+                     "(instr/read/mask_refiner.py; it runs with --refine; default: yes when the weights carry one, "
                      "as the shipped lite does)")
 INPUT_SIZE_HELP = ("network input HxW, multiples of 16 (default: the weights' own, 240x320 for lite; "
                    "192x256 is lite's fast choice; the paper preset only runs at 480x640)")
 
 
 def cmd_predict(args: argparse.Namespace) -> int:
-    from .export import write_prediction
-    from .image_io import read_image
-    from .predictor import Predictor
+    from instr.export import write_prediction
+    from instr.image_io import read_image
+    from instr.predictor import Predictor
 
     left, right = read_image(args.left), read_image(args.right)
     if left.shape != right.shape:
@@ -92,15 +92,16 @@ def cmd_predict(args: argparse.Namespace) -> int:
     files = write_prediction(out, Path(args.left).stem, pred, points, colors, predictor.disparity_disagreement(),
                              predictor.network_disparity() if predictor.refine is not None else None)
     if args.rerun:
-        from .rerun_log import log_prediction_file
+        from instr.rerun_log import log_prediction_file
 
         log_prediction_file(args.rerun, predictor, pred)
+    print(f"read: {predictor.read.describe()}")
     print(f"{len(pred.scores)} instances in {pred.latency_ms:.0f} ms; wrote {', '.join(p.name for p in files)} to {out}")
     return 0
 
 
 def cmd_render(args: argparse.Namespace) -> int:
-    from .synth.generate import render_dataset, training_camera
+    from instr.synth.generate import render_dataset, training_camera
 
     if args.random_cameras:  # a training set: one folder per random camera, as RenderedStream draws them
         fork = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
@@ -132,7 +133,7 @@ def module_list(text: str) -> tuple[str, ...]:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from .train import RECIPES, TrainOptions, train
+    from instr.train.loop import RECIPES, TrainOptions, train
 
     recipe = RECIPES.get(args.preset, RECIPES["paper"])  # explicit options win over the preset's recipe
     init = args.init or recipe["init"]
@@ -159,20 +160,20 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_plot_log(args: argparse.Namespace) -> int:
-    from .training_log import plot_log
+    from instr.train.log import plot_log
 
     print(f"wrote {plot_log(args.csv, args.png, args.title)}")
     return 0
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from .evaluate import evaluate, format_table
-    from .predictor import Predictor
+    from instr.eval.evaluate import evaluate, format_table
+    from instr.predictor import Predictor
 
     predictor = Predictor.load(args.weights, precision=args.precision, snap_edges=not args.no_snap,
                                input_size=args.input_size, layer=args.layer, extra_sizes=args.extra_sizes,
                                mirror=args.mirror, refine=args.refine, refine_masks=args.refine_masks)
-    from .baseline import PlaneBaseline
+    from instr.eval.baseline import PlaneBaseline
 
     res = evaluate(predictor, args.data, args.sensor, with_sgbm=not args.no_sgbm, limit=args.limit,
                    baseline=None if args.no_baseline else PlaneBaseline())
@@ -181,7 +182,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(res, indent=1))
     if args.rerun:
-        from .rerun_log import log_eval_file
+        from instr.rerun_log import log_eval_file
 
         log_eval_file(args.rerun, res)
     return 0
@@ -190,8 +191,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
 def cmd_export(args: argparse.Namespace) -> int:
     """Strip a training checkpoint to weights + config (what assets/ ships): its moving average of
     the weights when the run kept one (``--raw``: the last step's)."""
-    from .checkpoint import extract, safe_torch_load, save_checkpoint
-    from .weights import load_model
+    from instr.checkpoint import extract, safe_torch_load, save_checkpoint
+    from instr.weights import load_model
 
     model, config, meta = load_model(args.checkpoint)
     raw = safe_torch_load(args.checkpoint)
@@ -202,23 +203,23 @@ def cmd_export(args: argparse.Namespace) -> int:
         model.load_state_dict(ema["weights"])
         meta["ema"] = {"decay": float(ema["decay"]), "updates": int(ema["updates"])}
     if args.mask_layer is not None:
-        from .presets import mask_layer
+        from instr.read.settings import mask_layer
 
         config = {**config, "mask_layer": mask_layer(config, len(model.transformer.decoder.layers), args.mask_layer)}
     if args.mask_ensemble is not None:
         config = {**config, "mask_ensemble": args.mask_ensemble}
     if args.extra_sizes is not None:
-        from .presets import extra_sizes
+        from instr.read.settings import resolve_extra_sizes
 
-        config = {**config, "extra_sizes": [list(sz) for sz in extra_sizes(config, args.extra_sizes)]}
+        config = {**config, "extra_sizes": [list(sz) for sz in resolve_extra_sizes(config, args.extra_sizes)]}
     if args.mirror is not None:
         config = {**config, "mirror_read": args.mirror}
     if args.refine is not None:
-        from .photometric import RefineSettings
+        from instr.read.photometric import RefineSettings
 
         config = {**config, "photometric_refine": RefineSettings().to_config() if args.refine else False}
     save_checkpoint(args.out, model, config, meta)
-    from .presets import read_phrase
+    from instr.read.settings import read_phrase
 
     layer = read_phrase(bool(config.get("mask_ensemble")), config.get("mask_layer"))
     if config.get("extra_sizes"):
@@ -232,7 +233,7 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 
 def cmd_train_refiner(args: argparse.Namespace) -> int:
-    from .train_refiner import train_into_checkpoint
+    from instr.train.refiner import train_into_checkpoint
 
     scores = train_into_checkpoint(args.weights, args.data.split(","), args.out, args.steps,
                                    Path(args.cache) if args.cache else None, args.seed,
@@ -327,18 +328,18 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("out")
     ex.add_argument("--raw", action="store_true", help="the last step's weights, not the run's moving average")
     ex.add_argument("--mask-layer", type=int, metavar="K",
-                    help="store K as the decoder layer predictors read masks from (benchmarks/tune_layer.py)")
+                    help="store K as the decoder layer predictors read masks from (benchmarks/tune.py layer)")
     ex.add_argument("--extra-sizes", type=sizes_arg, metavar="HxW,...",
                     help="store the network inputs predictors average into their masks besides the main one "
                          "('none' to clear)")
     ex.add_argument("--mask-ensemble", action=argparse.BooleanOptionalAction, default=None,
                     help="store whether predictors read the matched mean of every decoder layer's masks, "
-                         "matched to the mask layer (instr/layer_ensemble.py; benchmarks/tune_layer.py)")
+                         "matched to the mask layer (instr/read/layer_ensemble.py; benchmarks/tune.py layer)")
     ex.add_argument("--mirror", action=argparse.BooleanOptionalAction, default=None,
-                    help="store whether predictors also read the mirrored pair into their masks (instr/mirror.py)")
+                    help="store whether predictors also read the mirrored pair into their masks (instr/read/mirror.py)")
     ex.add_argument("--refine", action=argparse.BooleanOptionalAction, default=None,
                     help="store whether predictors refine the disparity photometrically, with the default settings "
-                         "(instr/photometric.py; benchmarks/tune_refine.py)")
+                         "(instr/read/photometric.py; benchmarks/tune.py refine)")
     ex.set_defaults(func=cmd_export)
 
     rf = sub.add_parser("train-refiner", help="train the mask refiner on rendered training-split frames and "

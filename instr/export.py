@@ -6,9 +6,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .palette import colorize
-from .predictor import Prediction
-from .stios import atomic_write_bytes, encode_png
+from instr.palette import colorize
+from instr.predictor import Prediction
+from instr.stios import atomic_write_bytes, encode_png
 
 
 def write_ply(path: Path, points: np.ndarray, colors: np.ndarray) -> None:

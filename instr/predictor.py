@@ -15,26 +15,27 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from .camera import Camera
-from .correlation import TRAIN_BASELINE, TRAIN_FOCAL
-from .fusion import channels_last_stem, fuse_for_inference, inplace_batchnorm
-from .image_io import ImageError, to_rgb_uint8
-from .layer_ensemble import ENSEMBLE, ensemble_logits
-from .mask_reads import SIZES, MaskReads
-from .mask_refiner import MaskRefiner
-from .memory import keep_freed_memory
-from .mirror import mirrored_pair, read_back
-from .model import INSTR, INSTROutput
-from .pair_disparity import PairDisparity
-from .palette import instance_colors
-from .photometric import RefineSettings
-from .postprocess import Instances
-from .precision import autocast, cast_weights_bf16, resolve_precision
-from .preprocess import preprocess
-from .presets import extra_sizes, inference_size, mask_layer, mask_read, mirror_pass
-from .weights import load_model_and_refiner
+from instr.camera import Camera
+from instr.image_io import ImageError, to_rgb_uint8
+from instr.model.correlation import TRAIN_BASELINE, TRAIN_FOCAL
+from instr.model.fusion import channels_last_stem, fuse_for_inference, inplace_batchnorm
+from instr.model.memory import keep_freed_memory
+from instr.model.network import INSTR, INSTROutput
+from instr.model.precision import autocast, cast_weights_bf16, resolve_precision
+from instr.model.preprocess import preprocess
+from instr.model.presets import inference_size
+from instr.palette import instance_colors
+from instr.read.layer_ensemble import ENSEMBLE, ensemble_logits
+from instr.read.mask_reads import SIZES, MaskReads
+from instr.read.mask_refiner import MaskRefiner
+from instr.read.mirror import mirrored_pair, read_back
+from instr.read.pair_disparity import PairDisparity
+from instr.read.photometric import RefineSettings
+from instr.read.postprocess import Instances
+from instr.read.settings import ReadSettings, resolve_extra_sizes
+from instr.weights import load_model_and_refiner
 
-__all__ = ["ENSEMBLE", "SIZES", "Prediction", "Predictor"]
+__all__ = ["ENSEMBLE", "SIZES", "Prediction", "Predictor", "ReadSettings"]
 
 @dataclass
 class Prediction:
@@ -51,38 +52,40 @@ class Prediction:
     latency_ms: float
 
 
+class _ReadField:
+    """A field of the predictor's ``read``, read and set through the predictor."""
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.name = name
+
+    def __get__(self, obj: Predictor | None, owner: type | None = None) -> Any:
+        if obj is None:
+            return self
+        value = getattr(obj.read, self.name)
+        return list(value) if self.name == "extra_sizes" else value
+
+    def __set__(self, obj: Predictor, value: Any) -> None:
+        obj.read = obj.read.changed(**{self.name: tuple(value) if self.name == "extra_sizes" else value})
+
+
 class Predictor(MaskReads):
     """INSTR inference on one stereo pair at a time. Thread-safe: one lock per model. The mask reads
-    (logits, probabilities, instances) are ``MaskReads``'s (``instr/mask_reads.py``)."""
+    (logits, probabilities, instances) are ``MaskReads``'s (``instr/read/mask_reads.py``)."""
 
-    def __init__(self, model: INSTR, config: dict[str, Any], device: str = "cpu", precision: str = "fp32",
-                 name: str = "", fuse: bool | None = None, snap_edges: bool = True,
-                 input_size: tuple[int, int] | None = None, layer: int | str | None = None,
-                 extra_sizes: list[tuple[int, int]] | None = None, mirror: bool | None = None,
-                 refine: bool | None = None, mask_refiner: MaskRefiner | None = None) -> None:
-        """fuse: fold BatchNorm into the convs and the axial attention (``instr/fusion.py``; the same
+    def __init__(self, model: INSTR, config: dict[str, Any], read: ReadSettings | None = None, *,
+                 device: str = "cpu", precision: str = "fp32", name: str = "", fuse: bool | None = None,
+                 mask_refiner: MaskRefiner | None = None, **changes: Any) -> None:
+        """read: what is done to each pair around the network (``instr/read/settings.py``); None:
+        the weights' own read (``ReadSettings.of_weights`` of ``config``), with ``changes`` to it
+        (input_size, extra_sizes, mirror, layer, refine, refine_masks, snap_edges). ValueError for a
+        read the network cannot run.
+        fuse: fold BatchNorm into the convs and the axial attention (``instr/model/fusion.py``; the same
         function up to float rounding, faster; the model is then for inference only). None (default)
         fuses except for the paper preset in fp32, which stays bit-close to the published arithmetic
         (its parity test; on the chaotic parity weights folding alone moves logits by ~0.5).
-        snap_edges: masks and probabilities at the input resolution follow the left image's edges
-        (``instr/edges.py``); False gives the network's upsampled maps as they are.
-        input_size: (H, W) the pairs are resized to for the network; None: the weights' default
-        (``presets.inference_size``). ValueError for a size the network cannot take.
-        layer: what masks are read from by default (``mask_read``): a decoder layer, ``ENSEMBLE``
-        (the matched mean of every layer, ``instr/layer_ensemble.py``), or None: the weights' own
-        choice (``presets.mask_read``: the ensemble if the config says ``mask_ensemble``, else the
-        config's ``mask_layer``, else the last layer). ``mask_layer`` is the one layer read, or the
-        one the ensemble is matched to (its query slots and attention maps).
-        extra_sizes: further network inputs whose masks are averaged into the default read
-        (``set_extra_sizes``); None: the weights' own (the config's ``extra_sizes``), []: none.
-        mirror: also read the mirrored pair into the default read (``set_mirror``); None: the
-        weights' own (the config's ``mirror_read``).
-        refine: refine ``disparity`` photometrically around the network's (``set_refine``); None:
-        the weights' own (the config's ``photometric_refine``).
         mask_refiner: refines the default read's masks with the refined disparity (``masks_refined``,
-        ``instr/mask_refiner.py``); ``load`` passes the one the weights carry."""
-        keep_freed_memory()  # no page faults on each pass's large activations (instr/memory.py)
-        self.snap_edges = snap_edges
+        ``instr/read/mask_refiner.py``); ``load`` passes the one the weights carry."""
+        keep_freed_memory()  # no page faults on each pass's large activations (instr/model/memory.py)
         self.model = model.eval().to(device)
         self.config = config
         self.device = device
@@ -98,14 +101,11 @@ class Predictor(MaskReads):
             cast_weights_bf16(self.model)  # it only runs under bf16 autocast from here on
         self.fused = fuse
         self.name = name
-        self.set_input_size(input_size)
-        self.set_extra_sizes(extra_sizes)
-        self.set_mirror(mirror)
-        self.set_refine(refine)
-        self.mask_refiner = None if mask_refiner is None else mask_refiner.eval()
         n_layers = len(self.model.transformer.decoder.layers)
-        self.mask_layer = mask_layer(config, n_layers, layer)
-        self.mask_read = mask_read(config, n_layers, layer)
+        if read is not None and changes:
+            raise TypeError("pass a ReadSettings or changes to the weights' read, not both")
+        self.read = read or ReadSettings.of_weights(config, n_layers, mask_refiner is not None, **changes)
+        self._mask_refiner = None if mask_refiner is None else mask_refiner.eval()
         self.lock = threading.Lock()
         self._out: INSTROutput | None = None
         self._left: np.ndarray | None = None
@@ -124,53 +124,72 @@ class Predictor(MaskReads):
         if self.precision == "bf16":
             self.model = self.model.to(memory_format=torch.channels_last)
 
+    # The read's fields, as the mask reads and callers use them; ``self.read`` holds them, and
+    # assigning one (``predictor.refine = ...``) replaces the read with that field changed.
+    input_size = _ReadField()
+    extra_sizes = _ReadField()
+    mirror = _ReadField()
+    refine = _ReadField()
+    mask_layer = _ReadField()
+    snap_edges = _ReadField()
+    mask_read = property(lambda self: self.read.mask_read)
+
+    @property
+    def mask_refiner(self) -> MaskRefiner | None:
+        return self._mask_refiner
+
+    @mask_refiner.setter
+    def mask_refiner(self, refiner: MaskRefiner | None) -> None:
+        """A refiner given (or taken away) after loading runs in (or leaves) the read."""
+        self._mask_refiner = None if refiner is None else refiner.eval()
+        self.read = self.read.changed(refine_masks=refiner is not None)
+
     def set_input_size(self, size: tuple[int, int] | None) -> None:
         """Resize pairs to (H, W) for the network from the next ``set_stereo_pair`` on; None: the
         weights' default. ValueError for a size the network cannot take."""
-        self.input_size = inference_size(self.config, size)
+        self.read = self.read.changed(input_size=inference_size(self.config, size))
 
     def set_extra_sizes(self, sizes: list[tuple[int, int]] | None) -> None:
         """From the next ``set_stereo_pair`` on, also run the network at these (H, W) inputs and
         average their masks into the default read (``layer=None``): each size's read (``mask_read``)
         resized to the main input's resolution, its queries matched to the main read's
         (``layer_ensemble.matched_mean``), a scale ensemble at one network pass per size. Explicit
-        layers, attention and disparity stay the main input's. None: the weights' own
-        (``presets.extra_sizes``), []: none. ValueError for a size the network cannot take."""
-        self.extra_sizes = extra_sizes(self.config, sizes)
+        layers, attention and disparity stay the main input's. None: the weights' own, []: none.
+        ValueError for a size the network cannot take."""
+        self.read = self.read.changed(extra_sizes=tuple(resolve_extra_sizes(self.config, sizes)))
 
     def set_mirror(self, mirror: bool | None) -> None:
         """From the next ``set_stereo_pair`` on, also run the network on the mirrored pair (both views
-        flipped and swapped, ``instr/mirror.py``) at the main input: ``disparity`` becomes the mean of
+        flipped and swapped, ``instr/read/mirror.py``) at the main input: ``disparity`` becomes the mean of
         both views' estimates, and the mirrored masks, warped back to the left view with it, are
         averaged into the default read like an extra size's. Explicit layers and attention stay the
-        main input's. None: the weights' own (``presets.mirror_pass``)."""
-        self.mirror = mirror_pass(self.config, mirror)
+        main input's. None: the weights' own (the config's ``mirror_read``)."""
+        self.read = self.read.changed(mirror=bool(self.config.get("mirror_read", False)) if mirror is None
+                                      else bool(mirror))
 
     def set_refine(self, refine: bool | None) -> None:
         """Whether ``disparity`` (and depth, point clouds) moves each pixel's network estimate to the
-        best-matching right-view patch within a few pixels (``instr/photometric.py``), from the next
+        best-matching right-view patch within a few pixels (``instr/read/photometric.py``), from the next
         ``set_stereo_pair`` on. None: the weights' own (the config's ``photometric_refine``, with its
         settings); True without stored settings: ``RefineSettings()``."""
         stored = RefineSettings.from_config(self.config.get("photometric_refine"))
-        self.refine = stored if refine is None else ((stored or RefineSettings()) if refine else None)
+        self.read = self.read.changed(refine=stored if refine is None else ((stored or RefineSettings()) if refine
+                                                                           else None))
 
     @classmethod
-    def load(cls, weights: str | Path = "lite", device: str = "cpu", precision: str = "fp32",
-             fuse: bool | None = None, snap_edges: bool = True,
-             input_size: tuple[int, int] | None = None, layer: int | str | None = None,
-             extra_sizes: list[tuple[int, int]] | None = None, mirror: bool | None = None,
-             refine: bool | None = None, refine_masks: bool | None = None) -> Predictor:
+    def load(cls, weights: str | Path = "lite", read: ReadSettings | None = None, *, device: str = "cpu",
+             precision: str = "fp32", fuse: bool | None = None, **changes: Any) -> Predictor:
         """Shipped weights by name ("lite"), our checkpoint, or the released .pth (raw or Lightning),
-        with the mask refiner the file carries, if any (refine_masks False: without it; True: it
-        must carry one, ValueError otherwise)."""
+        with the mask refiner the file carries, if any, and the read it carries with ``changes``
+        (``ReadSettings.of_weights``; refine_masks False: without the refiner; True: the file must
+        carry one, ValueError otherwise)."""
         model, config, _, mask_refiner = load_model_and_refiner(weights)
-        if refine_masks is False:
-            mask_refiner = None
-        elif refine_masks and mask_refiner is None:
+        if changes.get("refine_masks") and mask_refiner is None:
             raise ValueError(f"{weights} carries no mask refiner: drop --refine-masks (instr train-refiner adds one)")
-        return cls(model, config, device=device, precision=precision, name=str(weights), fuse=fuse,
-                   snap_edges=snap_edges, input_size=input_size, layer=layer, extra_sizes=extra_sizes,
-                   mirror=mirror, refine=refine, mask_refiner=mask_refiner)
+        if changes.get("refine_masks") is False:
+            mask_refiner = None
+        return cls(model, config, read, device=device, precision=precision, name=str(weights), fuse=fuse,
+                   mask_refiner=mask_refiner, **changes)
 
     # ----------------------------------------------------------------------------------- input
     def set_stereo_pair(self, left: np.ndarray, right: np.ndarray, camera: Camera | None = None,
@@ -210,6 +229,9 @@ class Predictor(MaskReads):
         assert self._pair is not None and self._camera is not None
         t0 = time.perf_counter()
         with self.lock, torch.inference_mode(), autocast(self.precision, self.device):
+            # the read's stages 1-3 (instr/read/settings.py): the network on the pair, the mirrored
+            # pair and the extra inputs, each pass's masks read; the disparity's and the masks' later
+            # stages run when first asked for (PairDisparity, MaskReads)
             self.model.adapt_to_intrinsics(self._camera.focal_640, self._camera.baseline)
             single = decode == "mask" and self.mask_read != ENSEMBLE
             left, right = self._pair
@@ -301,7 +323,7 @@ class Predictor(MaskReads):
         """(H, W) float32 disparity in pixels of this camera at the input resolution: the main
         pass's, or with the mirrored pass (``mirror``) the mean of the left view's estimate and the
         right view's at each left pixel's match, which are two estimates of the same surface point;
-        with ``refine``, then moved to the best-matching right patch near it (``instr/photometric.py``)."""
+        with ``refine``, then moved to the best-matching right patch near it (``instr/read/photometric.py``)."""
         self._require()
         assert self._disparities is not None
         return self._disparities.disparity()
@@ -323,7 +345,7 @@ class Predictor(MaskReads):
 
     def planar_pixels(self) -> np.ndarray | None:
         """(H, W) bool: the pixels whose ``disparity`` the background planes set
-        (``instr/background_planes.py``); None without the refinement."""
+        (``instr/read/background_planes.py``); None without the refinement."""
         self._require()
         assert self._disparities is not None
         return self._disparities.planar()

@@ -25,9 +25,9 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from .camera import Camera
-from .palette import PALETTE, colorize
-from .stios import YCB_OBJECTS
+from instr.camera import Camera
+from instr.palette import PALETTE, colorize
+from instr.stios import YCB_OBJECTS
 
 APP_ID = "instr"
 DISAGREEMENT_RANGE_PX = 8.0  # beyond about 8 px the disparity is wrong on most pixels (model card)

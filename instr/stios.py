@@ -22,8 +22,8 @@ import cv2
 import numpy as np
 import yaml
 
-from .camera import CAMERA_PRESETS, Camera, CameraError
-from .image_io import ImageError, read_image
+from instr.camera import CAMERA_PRESETS, Camera, CameraError
+from instr.image_io import ImageError, read_image
 
 IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 YCB_OBJECTS = (

@@ -6,10 +6,10 @@ import os
 from pathlib import Path
 from typing import Any
 
-from .checkpoint import CheckpointError, describe_mismatch, extract, load_strict, safe_torch_load
-from .mask_refiner import MaskRefiner, load_refiner
-from .model import INSTR
-from .presets import PRESETS, build_model
+from instr.checkpoint import CheckpointError, describe_mismatch, extract, load_strict, safe_torch_load
+from instr.model.network import INSTR
+from instr.model.presets import PRESETS, build_model
+from instr.read.mask_refiner import MaskRefiner, load_refiner
 
 ASSETS = Path(os.environ.get("INSTR_ASSETS", Path(__file__).resolve().parent.parent / "assets"))
 SHIPPED = {"lite": "instr_lite.pt"}
@@ -36,7 +36,7 @@ def load_model(weights: str | Path, corr_method: str | None = None) -> tuple[INS
 
 def load_model_and_refiner(weights: str | Path, corr_method: str | None = None
                            ) -> tuple[INSTR, dict[str, Any], dict, MaskRefiner | None]:
-    """``load_model``, plus the mask refiner our checkpoints may carry (``instr/mask_refiner.py``)."""
+    """``load_model``, plus the mask refiner our checkpoints may carry (``instr/read/mask_refiner.py``)."""
     path = resolve_weights_path(weights)
     raw = safe_torch_load(path)
     refiner = load_refiner(raw, str(path))

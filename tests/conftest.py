@@ -32,7 +32,7 @@ def lite_checkpoint(tmp_path_factory) -> Path:
     import torch
 
     from instr.checkpoint import save_checkpoint
-    from instr.presets import build_model, get_config
+    from instr.model.presets import build_model, get_config
 
     torch.manual_seed(0)
     path = tmp_path_factory.mktemp("ckpt") / "lite_random.pt"

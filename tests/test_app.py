@@ -15,8 +15,8 @@ from app.main import DEMO, build_server
 from app.scene_view import panel_layout
 from app.state import AppContext, eval_key
 from instr.camera import Camera
-from instr.postprocess import token_coverage
 from instr.predictor import Predictor
+from instr.read.postprocess import token_coverage
 from instr.stios import StiosDataset
 
 from .conftest import ARGS, CHROMIUM  # noqa: F401  (re-exported for the other browser tests)
@@ -86,7 +86,7 @@ def test_image_plane_maps_rows_down_and_round_trips():
 
 def test_frame_scores_follow_the_protocol_and_are_memoised():
     from instr.camera import Camera
-    from instr.metrics import stios_scores
+    from instr.eval.metrics import stios_scores
 
     gt = np.zeros((32, 48), np.uint8)
     gt[4:12, 4:20], gt[16:28, 24:44] = 1, 2
@@ -105,7 +105,7 @@ def test_frame_scores_follow_the_protocol_and_are_memoised():
 
 
 def test_shown_instances_are_the_predictors_snapped_and_filtered_ones():
-    from instr.postprocess import default_min_area
+    from instr.read.postprocess import default_min_area
 
     ds = StiosDataset(DEMO, "rc_visard")
     fr = ds.load(ds.frames[1])
@@ -124,7 +124,7 @@ def test_mean_of_all_layers_in_the_app_is_the_predictors_ensemble(lite_checkpoin
     """The "Decoder layer" choice "mean of all" reads the matched mean of every layer (the instances
     Predictor.instances(layer=ENSEMBLE) gives) and shows its reference layer's attention."""
     from app.scene_view import MEAN_OF_LAYERS, layer_label, layer_value
-    from instr.layer_ensemble import ENSEMBLE
+    from instr.read.layer_ensemble import ENSEMBLE
 
     assert layer_value(MEAN_OF_LAYERS) == ENSEMBLE and layer_label(ENSEMBLE) == MEAN_OF_LAYERS
     assert layer_value(layer_label(2)) == 2

@@ -1,4 +1,4 @@
-"""Background-plane completion (instr/background_planes.py): the planes it finds, the pixels it
+"""Background-plane completion (instr/read/background_planes.py): the planes it finds, the pixels it
 sets, and what it does to the shipped weights' disparity on the demo frames."""
 
 from __future__ import annotations
@@ -8,9 +8,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from instr.background_planes import complete_background, fit_planes
-from instr.photometric import RefineSettings, search_disparity, to_gray
 from instr.predictor import Predictor
+from instr.read.background_planes import complete_background, fit_planes
+from instr.read.photometric import RefineSettings, search_disparity, to_gray
 
 DEMO = Path(__file__).resolve().parent.parent / "assets" / "demo"
 
@@ -70,7 +70,7 @@ def test_on_the_demo_frames_the_shipped_weights_background_error_falls_and_objec
     """Background pixels (gt id 0) of every demo frame with gt depth: the completed disparity's mean
     error is below the refinement's alone on average and on most frames; the object EPE moves by
     less than 0.3 px on average (the demo frames were not used to choose the planes)."""
-    from instr.metrics import disparity_errors
+    from instr.eval.metrics import disparity_errors
     from instr.stios import StiosDataset
 
     predictor = Predictor.load("lite")
@@ -118,7 +118,7 @@ def test_edge_halo_and_the_unmatchable_left_strip_take_the_plane_and_nothing_els
     within half a patch of a claimed pixel (the strip everywhere); the missed
     part of the box keeps its own disparity (a small patch matches it there); the claimed box and
     the table away from both keep what the search found."""
-    from instr.photometric import Search
+    from instr.read.photometric import Search
 
     rng = np.random.default_rng(3)
     h, w = 160, 240

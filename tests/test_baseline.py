@@ -10,9 +10,9 @@ import sys
 import numpy as np
 import pytest
 
-from instr.baseline import PlaneBaseline, classical_instances, table_plane
 from instr.camera import Camera
-from instr.metrics import gt_masks, stios_scores
+from instr.eval.baseline import PlaneBaseline, classical_instances, table_plane
+from instr.eval.metrics import gt_masks, stios_scores
 from instr.stios import write_camera, write_frame
 from instr.synth.generate import render_frame
 
@@ -62,7 +62,7 @@ def small_set(tmp_path_factory):
 
 
 def test_eval_scores_the_baseline_beside_instr(small_set, lite_checkpoint):
-    from instr.evaluate import evaluate, format_table
+    from instr.eval.evaluate import evaluate, format_table
     from instr.predictor import Predictor
 
     res = evaluate(Predictor.load(lite_checkpoint), small_set, "rc_visard", progress=False)
@@ -102,7 +102,7 @@ def test_table_flatness_is_zero_on_gt_depth_and_grows_with_noise():
     import numpy as np
 
     from instr.camera import Camera
-    from instr.metrics import table_flatness
+    from instr.eval.metrics import table_flatness
     from instr.synth.generate import render_frame
 
     cam = Camera.preset("rc_visard", 320, 240)
@@ -118,7 +118,7 @@ def test_table_flatness_at_06_m_uses_the_table_pixels_about_06_m_away():
     the whole table grows with its far end, the figure at 0.5-0.7 m is that band's own; a table
     nowhere near 0.6 m has none."""
     from instr.camera import Camera
-    from instr.metrics import table_flatness
+    from instr.eval.metrics import table_flatness
 
     cam = Camera.preset("rc_visard", 320, 240)
     noise = np.random.default_rng(1).normal(0, 0.5, (240, 320)).astype(np.float32)  # disparity error, px
@@ -142,7 +142,7 @@ def test_table_flatness_at_06_m_uses_the_table_pixels_about_06_m_away():
 def test_false_instances_counts_what_is_not_an_object():
     import numpy as np
 
-    from instr.metrics import false_instances
+    from instr.eval.metrics import false_instances
 
     gt = np.zeros((20, 20), np.uint8)
     gt[:10, :10], gt[:10, 10:] = 1, 2

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from instr.camera import Camera, CameraError
-from instr.correlation import max_disparity_for
+from instr.model.correlation import max_disparity_for
 
 
 def test_stios_presets_scaled_to_network_size():

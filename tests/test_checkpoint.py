@@ -9,8 +9,8 @@ import pytest
 import torch
 
 from instr.checkpoint import CheckpointError, describe_mismatch, extract, safe_torch_load, strip_prefixes
+from instr.model.presets import build_model
 from instr.predictor import Predictor
-from instr.presets import build_model
 from instr.weights import load_model
 
 from .conftest import reference_module

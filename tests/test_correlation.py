@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from instr.correlation import grid_correlation, subpixel_correlation
+from instr.model.correlation import grid_correlation, subpixel_correlation
 
 
 def explicit(left, right, d_max, c):

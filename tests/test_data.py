@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from instr.camera import Camera
-from instr.metrics import disparity_errors, stios_scores, xie_scores
+from instr.eval.metrics import disparity_errors, stios_scores, xie_scores
 from instr.stios import StiosDataset, StiosError, write_camera, write_frame
 from instr.synth.generate import render_frame
 

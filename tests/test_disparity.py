@@ -1,4 +1,4 @@
-"""The correlation read-out and refinement (instr/disparity.py), the training log, weight transfer."""
+"""The correlation read-out and refinement (instr/model/disparity.py), the training log, weight transfer."""
 
 from __future__ import annotations
 
@@ -8,10 +8,10 @@ import pytest
 import torch
 
 from instr.checkpoint import transfer_weights
-from instr.correlation import SubpixelCorrelation
-from instr.disparity import CostVolumeReadout, DisparityRefinement, RefinedDisparity
-from instr.presets import build_model
-from instr.training_log import append_log, plot_log, read_log, truncate_log
+from instr.model.correlation import SubpixelCorrelation
+from instr.model.disparity import CostVolumeReadout, DisparityRefinement, RefinedDisparity
+from instr.model.presets import build_model
+from instr.train.log import append_log, plot_log, read_log, truncate_log
 
 
 def test_readout_units_follow_the_level_and_input_width():
@@ -50,7 +50,7 @@ def test_refined_disparity_reaches_input_resolution_and_names_its_estimates():
 
 
 def test_warp_right_undoes_a_known_shift_and_the_stage_reads_it_in_the_right_units():
-    from instr.disparity import warp_right
+    from instr.model.disparity import warp_right
 
     torch.manual_seed(0)
     left = torch.randn(2, 3, 16, 40)
@@ -133,8 +133,8 @@ def test_deeper_decoder_starts_as_the_model_it_grows_from(tmp_path):
     """lite_deep from lite weights: decoder layers 0-2 see only what lite's did, so they predict
     exactly what lite did; only the three layers on top start fresh."""
     from instr.checkpoint import save_checkpoint
-    from instr.presets import get_config
-    from instr.train import init_weights
+    from instr.model.presets import get_config
+    from instr.train.loop import init_weights
 
     torch.manual_seed(0)
     lite = build_model("lite").eval()

@@ -11,7 +11,7 @@ import numpy as np
 
 from app.download import archive_name, shown_instances
 from instr.camera import Camera
-from instr.postprocess import Instances
+from instr.read.postprocess import Instances
 
 from .test_app import open_tab, wait_for
 from .test_pixels_cloud import shipped_app  # noqa: F401  (fixture: the app on the shipped weights)

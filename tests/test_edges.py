@@ -1,4 +1,4 @@
-"""Mask snapping to image edges (instr/edges.py)."""
+"""Mask snapping to image edges (instr/read/edges.py)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from instr.edges import DEFAULT_RADIUS, gray_guide, guided_filter, radius_for
+from instr.read.edges import DEFAULT_RADIUS, gray_guide, guided_filter, radius_for
 
 
 def _ramp_and_edge(h: int = 96, w: int = 160, edge: int = 80, centre: int = 90, width: float = 12.0):

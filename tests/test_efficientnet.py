@@ -11,17 +11,17 @@ import torch
 
 from instr.camera import Camera
 from instr.checkpoint import CheckpointError, extract, safe_torch_load
-from instr.efficientnet import (
+from instr.model.efficientnet import (
     imagenet_checkpoint,
     imagenet_state_for_levels,
     load_imagenet_backbone,
     make_levels,
     unit_scale_levels,
 )
-from instr.preprocess import MEAN, STD
-from instr.presets import build_model, get_config
+from instr.model.preprocess import MEAN, STD
+from instr.model.presets import build_model, get_config
 from instr.synth.generate import render_dataset
-from instr.train import TrainOptions, train
+from instr.train.loop import TrainOptions, train
 
 TINY_ENET = {**get_config("lite"), "input_size": [64, 96]}
 
@@ -123,7 +123,7 @@ def test_correlation_injection_starts_as_the_identity_on_left_features():
 
 
 def test_validation_restores_every_module_mode(tmp_path):
-    from instr.train import set_train_mode, validate
+    from instr.train.loop import set_train_mode, validate
 
     render_dataset(tmp_path, Camera.preset("zed", 96, 64), "zed", 1, 2, seed=4, workers=1, progress=False)
     model = build_model(TINY_ENET)
@@ -155,7 +155,7 @@ def test_inference_predictor_folds_batchnorm_exactly(lite_checkpoint, stereo_pai
 
 def test_frozen_batchnorm_statistics_stay_while_the_weights_train():
     """--freeze '' --freeze-bn layer1,layer2: the levels' convs learn, their BN running statistics do not move."""
-    from instr.train import TrainOptions, make_optimizer, set_train_mode
+    from instr.train.loop import TrainOptions, make_optimizer, set_train_mode
 
     model = build_model(TINY_ENET)
     opts = TrainOptions(out=None, freeze=(), freeze_bn=("layer1", "layer2"), lr=1e-2)
@@ -180,8 +180,8 @@ def test_frozen_batchnorm_statistics_stay_while_the_weights_train():
 def test_pruned_levels_take_the_full_networks_weights_block_by_block():
     """The fast preset keeps 7 of the 16 blocks: each kept block gets the same global block's
     weights from a full lite network, and the pruned levels keep every stride and channel count."""
-    from instr.efficientnet import state_for_levels
-    from instr.train import init_weights
+    from instr.model.efficientnet import state_for_levels
+    from instr.train.loop import init_weights
 
     full = build_model("lite")
     fast = build_model("fast")

@@ -9,8 +9,8 @@ from torch import nn
 
 from instr.checkpoint import safe_torch_load
 from instr.cli import main as cli_main
-from instr.ema import WeightAverage
-from instr.train import TrainOptions, train
+from instr.train.ema import WeightAverage
+from instr.train.loop import TrainOptions, train
 from instr.weights import load_model
 
 from .test_training import TINY, tiny_set  # noqa: F401  (fixture)

@@ -6,10 +6,10 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from instr.factored_conv import expanded_conv, fits_upsampled_conv, phase_kernels, upsampled_conv
-from instr.heads import FPNDecoder
-from instr.presets import build_model
-from instr.transformer import expand_attention
+from instr.model.factored_conv import expanded_conv, fits_upsampled_conv, phase_kernels, upsampled_conv
+from instr.model.heads import FPNDecoder
+from instr.model.presets import build_model
+from instr.model.transformer import expand_attention
 
 
 def _attention(b: int, heads: int, q: int, hw: tuple[int, int], dh: int, seed: int):

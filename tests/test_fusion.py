@@ -1,4 +1,4 @@
-"""Inference rewrites (instr/fusion.py, the axial softmax clamp): the same function as before."""
+"""Inference rewrites (instr/model/fusion.py, the axial softmax clamp): the same function as before."""
 
 from __future__ import annotations
 
@@ -7,13 +7,13 @@ import copy
 import torch
 from torch import nn
 
-from instr.axial import AxialAttention, AxialBlock, softmax_without_denormals
-from instr.backbone import Bottleneck
-from instr.efficientnet import EfficientLevel
-from instr.fusion import fuse_for_inference
-from instr.pointwise import TWINS, PointwiseMBConv
+from instr.model.axial import AxialAttention, AxialBlock, softmax_without_denormals
+from instr.model.backbone import Bottleneck
+from instr.model.efficientnet import EfficientLevel
+from instr.model.fusion import fuse_for_inference
+from instr.model.pointwise import TWINS, PointwiseMBConv
+from instr.model.presets import build_model
 from instr.predictor import Predictor
-from instr.presets import build_model
 
 
 def _random_statistics(module: nn.Module) -> nn.Module:
@@ -92,8 +92,8 @@ def test_paper_predictor_keeps_the_exact_path_in_fp32_and_folds_otherwise():
 def test_channels_last_stem_keeps_the_exact_bits():
     """The paper stem's conv and BN in channels-last, the pool native: not one bit may move on the
     exact path, which hands NCHW on; the folded path hands channels-last on."""
-    from instr.backbone import make_stem_stage
-    from instr.fusion import channels_last_stem, inplace_batchnorm
+    from instr.model.backbone import make_stem_stage
+    from instr.model.fusion import channels_last_stem, inplace_batchnorm
 
     stem = _random_statistics(make_stem_stage(Bottleneck, 16, 8, 1))
     x = torch.randn(2, 3, 64, 80)
@@ -111,7 +111,7 @@ def test_channels_last_stem_keeps_the_exact_bits():
 def test_allocator_keeps_freed_memory_on_glibc():
     import platform
 
-    from instr.memory import keep_freed_memory
+    from instr.model.memory import keep_freed_memory
 
     expected = platform.system() == "Linux" and platform.libc_ver()[0] == "glibc"
     assert keep_freed_memory() is expected and keep_freed_memory() is expected  # once, idempotent

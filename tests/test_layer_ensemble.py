@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from instr.layer_ensemble import ENSEMBLE, ensemble_logits, match_queries
-from instr.postprocess import instances_from_logits
 from instr.predictor import Predictor
+from instr.read.layer_ensemble import ENSEMBLE, ensemble_logits, match_queries
+from instr.read.postprocess import instances_from_logits
 
 
 def blob_logits(centres: list[tuple[int, int]], size: int = 40, r: int = 5) -> torch.Tensor:
@@ -81,7 +81,7 @@ def test_weights_with_mask_ensemble_read_the_matched_mean_by_default(lite_checkp
 
 
 def test_tune_layer_recommends_the_ensemble_only_when_it_wins_everywhere():
-    from benchmarks.tune_layer import recommend
+    from benchmarks.tuning.tune_layer import recommend
 
     def rows(miou: float, false: float) -> np.ndarray:
         return np.array([[miou, 0.8, 0.5, false]] * 4)
@@ -100,7 +100,7 @@ def test_extra_sizes_average_their_reads_into_the_default_read(lite_checkpoint, 
     it, is averaged into layer=None; explicit layers, attention and disparity stay the main input's."""
     import torch.nn.functional as F
 
-    from instr.layer_ensemble import matched_mean
+    from instr.read.layer_ensemble import matched_mean
 
     left, right = stereo_pair
     main = Predictor.load(lite_checkpoint, input_size=(96, 128), layer=ENSEMBLE)

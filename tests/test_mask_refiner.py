@@ -8,10 +8,10 @@ import pytest
 import torch
 
 from instr.checkpoint import CheckpointError, safe_torch_load
-from instr.mask_refiner import REFINER_KEY, MaskRefiner, PairFeatures, crop_box, refine_probabilities, refiner_entry
 from instr.predictor import Predictor
-from instr.train_refiner import crops, score, train
-from instr.training_log import append_log, plot_log, read_log
+from instr.read.mask_refiner import REFINER_KEY, MaskRefiner, PairFeatures, crop_box, refine_probabilities, refiner_entry
+from instr.train.log import append_log, plot_log, read_log
+from instr.train.refiner import crops, score, train
 
 
 def _disk_frame(seed: int, size: tuple[int, int] = (96, 128)) -> dict:
@@ -64,7 +64,7 @@ def test_training_recovers_the_rim_a_coarse_mask_misses(tmp_path):
 
 
 def test_an_interrupted_training_run_resumes_where_it_stopped(tmp_path, monkeypatch):
-    import instr.train_refiner as tr
+    import instr.train.refiner as tr
 
     samples = [c for fr in (_disk_frame(s) for s in range(6)) for c in crops(fr)]
     kw = {"steps": 8, "batch": 4, "log_every": 2, "save_every_s": 0.0}
@@ -144,7 +144,7 @@ def test_train_refiner_writes_the_weights_with_a_refiner(lite_checkpoint, tmp_pa
     from instr.camera import Camera
     from instr.checkpoint import save_checkpoint
     from instr.cli import main
-    from instr.photometric import RefineSettings
+    from instr.read.photometric import RefineSettings
     from instr.stios import write_camera, write_frame
     from instr.synth.generate import render_frame
     from instr.weights import load_model
@@ -177,7 +177,7 @@ def test_train_refiner_writes_the_weights_with_a_refiner(lite_checkpoint, tmp_pa
 def test_a_reads_cache_is_used_only_under_its_own_fingerprint(tmp_path, monkeypatch):
     """The cached reads are the predictor's outputs: a cache written by other weights, another
     read or an older read pipeline (an unversioned list, or another ``READS_VERSION``) is read again."""
-    import instr.train_refiner as tr
+    import instr.train.refiner as tr
 
     calls = []
 
@@ -204,7 +204,7 @@ def test_a_reads_cache_is_used_only_under_its_own_fingerprint(tmp_path, monkeypa
 def test_the_fingerprint_follows_the_weights_bytes_and_the_read(lite_checkpoint, tmp_path):
     from dataclasses import replace
 
-    from instr.train_refiner import reads_fingerprint
+    from instr.train.refiner import reads_fingerprint
 
     p = Predictor.load(lite_checkpoint)
     p.set_refine(True)

@@ -1,4 +1,4 @@
-"""The mirrored pass (instr/mirror.py): the geometry of the mirrored pair, the warp back to the left
+"""The mirrored pass (instr/read/mirror.py): the geometry of the mirrored pair, the warp back to the left
 view, and how a predictor reads it."""
 
 from __future__ import annotations
@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import torch
 
-from instr.layer_ensemble import ENSEMBLE, match_queries, matched_mean
-from instr.mirror import disagreement, mirrored_pair, second_estimate, to_left_view
 from instr.predictor import Predictor
+from instr.read.layer_ensemble import ENSEMBLE, match_queries, matched_mean
+from instr.read.mirror import disagreement, mirrored_pair, second_estimate, to_left_view
 from instr.stios import StiosDataset
 
 DEMO = Path(__file__).resolve().parent.parent / "assets" / "demo"

@@ -1,4 +1,4 @@
-"""The objects' planes (instr/object_planes.py): which pixels an instance's plane sets, which it
+"""The objects' planes (instr/read/object_planes.py): which pixels an instance's plane sets, which it
 leaves, and that a rendered pair's hidden object pixels come out closer to the truth."""
 
 from __future__ import annotations
@@ -9,9 +9,9 @@ import cv2
 import numpy as np
 
 from instr.camera import Camera
-from instr.object_planes import MIN_TRUSTED, PLANE_WEIGHT, complete_objects
-from instr.photometric import RefineSettings
 from instr.predictor import Predictor
+from instr.read.object_planes import MIN_TRUSTED, PLANE_WEIGHT, complete_objects
+from instr.read.photometric import RefineSettings
 from instr.synth.generate import render_frame
 
 WINDOW = 13

@@ -1,4 +1,4 @@
-"""The refinement's two completions (instr/pair_disparity.py): from the network's own masks, which
+"""The refinement's two completions (instr/read/pair_disparity.py): from the network's own masks, which
 the mask refiner reads, then from the final masks, through the Predictor on a rendered pair."""
 
 from __future__ import annotations

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 import torch
 
-from instr.fusion import fuse_for_inference
-from instr.preprocess import preprocess
-from instr.presets import build_model
+from instr.model.fusion import fuse_for_inference
+from instr.model.preprocess import preprocess
+from instr.model.presets import build_model
 
 from .conftest import REFERENCE, reference_module
 
@@ -57,7 +57,7 @@ def _corr(a: np.ndarray, b: np.ndarray) -> float:
 @pytest.mark.parametrize("folded", [False, True], ids=["exact", "folded"])
 def test_paper_matches_published_outputs(paper_model, path, folded):
     """exact: the default paper fp32 path. folded: BatchNorm folded and the other inference
-    rewrites (instr/fusion.py, what the app runs): the same function up to float rounding, which
+    rewrites (instr/model/fusion.py, what the app runs): the same function up to float rounding, which
     the chaotic weights amplify, so it is held to the rounding-noise criterion below everywhere."""
     model, make_weights = paper_model
     ref = np.load(path)

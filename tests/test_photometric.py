@@ -1,4 +1,4 @@
-"""Photometric disparity refinement (instr/photometric.py): it finds the true match near a wrong
+"""Photometric disparity refinement (instr/read/photometric.py): it finds the true match near a wrong
 prior on a rendered frame, keeps the prior where it cannot, and how predictors and the CLI use it."""
 
 from __future__ import annotations
@@ -8,11 +8,11 @@ import json
 import numpy as np
 import pytest
 
-from instr.background_planes import complete_background
 from instr.camera import Camera
 from instr.cli import main as cli_main
-from instr.photometric import RefineSettings, refine_disparity, search_disparity, to_gray
 from instr.predictor import Predictor
+from instr.read.background_planes import complete_background
+from instr.read.photometric import RefineSettings, refine_disparity, search_disparity, to_gray
 
 
 @pytest.fixture(scope="module")
@@ -91,7 +91,7 @@ def test_a_predictor_refines_when_its_weights_or_the_caller_say_so(lite_checkpoi
     gl, gr = to_gray(left), to_gray(right)
     found = search_disparity(gl, gr, net, 8)
     assert np.array_equal(found.refined, refine_disparity(gl, gr, net)[0])
-    # then the background planes complete the pixels no mask claims (instr/background_planes.py)
+    # then the background planes complete the pixels no mask claims (instr/read/background_planes.py)
     expected, planar = complete_background(gl, gr, net, found, refined.unclaimed_pixels())
     assert np.array_equal(d, expected) and not np.array_equal(d, net)
     assert np.array_equal(refined.planar_pixels(), planar)
@@ -149,7 +149,7 @@ def test_the_shipped_weights_refine_and_it_lowers_the_object_error_on_every_demo
     0.87-9.60 px; the frames were not used to choose the refinement)."""
     from pathlib import Path
 
-    from instr.metrics import disparity_errors
+    from instr.eval.metrics import disparity_errors
     from instr.stios import StiosDataset
 
     shipped = Predictor.load("lite")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from instr.postprocess import instances_from_probs, query_index_map, query_scores, query_scores_from_logits
+from instr.read.postprocess import instances_from_probs, query_index_map, query_scores, query_scores_from_logits
 
 
 def probs_with(objects: dict[int, tuple[slice, slice, float]], q: int = 5) -> torch.Tensor:

@@ -8,8 +8,8 @@ import pytest
 
 from instr.camera import Camera
 from instr.image_io import ImageError
+from instr.model.presets import get_config, inference_size
 from instr.predictor import Predictor
-from instr.presets import get_config, inference_size
 
 
 @pytest.fixture(scope="module")
@@ -106,7 +106,7 @@ def test_bad_and_unusual_inputs(predictor, stereo_pair):
 def test_bf16_stores_weights_in_bf16_and_gives_what_autocast_alone_gives_up_to_rounding(stereo_pair):
     import torch
 
-    from instr.precision import autocast, cpu_has_fast_bf16
+    from instr.model.precision import autocast, cpu_has_fast_bf16
 
     if not cpu_has_fast_bf16():
         pytest.skip("bf16 resolves to fp32 on this CPU")
@@ -134,7 +134,7 @@ def test_bf16_stores_weights_in_bf16_and_gives_what_autocast_alone_gives_up_to_r
 def test_mask_layer_from_the_weights_decodes_and_reads_that_layer(lite_checkpoint, stereo_pair, tmp_path):
     """export-weights --mask-layer stores the layer; predictors then decode and read it by default."""
     from instr.cli import main as cli_main
-    from instr.presets import mask_layer
+    from instr.read.settings import mask_layer
 
     left, right = stereo_pair
     plain = Predictor.load(lite_checkpoint)

@@ -13,11 +13,11 @@ import torch
 
 from instr.camera import Camera
 from instr.checkpoint import safe_torch_load
-from instr.criterion import SetCriterion, empty_dice_loss, positive_dice_loss
-from instr.matcher import dice_cost, hungarian_match
-from instr.presets import get_config
+from instr.model.presets import get_config
 from instr.synth.generate import render_dataset
-from instr.train import TrainOptions, train
+from instr.train.criterion import SetCriterion, empty_dice_loss, positive_dice_loss
+from instr.train.loop import TrainOptions, train
+from instr.train.matcher import dice_cost, hungarian_match
 
 TINY = {**get_config("lite"), "input_size": [64, 96]}
 
@@ -101,7 +101,7 @@ def test_training_at_another_input_size_runs_there_by_default(tiny_set, tmp_path
 def test_two_process_ddp(tiny_set, tmp_path):
     script = tmp_path / "ddp.py"
     script.write_text(
-        "import json, sys\nfrom pathlib import Path\nfrom instr.train import TrainOptions, train\n"
+        "import json, sys\nfrom pathlib import Path\nfrom instr.train.loop import TrainOptions, train\n"
         f"cfg = json.loads({__import__('json').dumps(__import__('json').dumps(TINY))})\n"
         f"train(TrainOptions(out=Path({str(tmp_path / 'ddp')!r}), data=Path({str(tiny_set)!r}), preset=cfg, steps=3,"
         " batch_size=1, workers=0, save_every=3, progress=False, threads=1))\n")
@@ -116,7 +116,7 @@ def test_two_process_ddp(tiny_set, tmp_path):
 
 def test_resumed_epoch_continues_where_the_checkpoint_left_it():
     """The data-stream position is the step: same order per (seed, epoch), the first k left out."""
-    from instr.train import ResumableSampler
+    from instr.train.loop import ResumableSampler
 
     data = list(range(20))
     full = ResumableSampler(data, 1, 0, shuffle=True, seed=3)
@@ -147,8 +147,8 @@ def test_object_pixels_can_weigh_more_in_the_disparity_loss():
 
 
 def test_disparity_targets_beyond_the_reach_count_nowhere():
-    from instr.presets import build_model
-    from instr.train import disparity_reach
+    from instr.model.presets import build_model
+    from instr.train.loop import disparity_reach
 
     assert disparity_reach(build_model(get_config("lite")), 320) == pytest.approx(24 * 4 * 2)
     assert disparity_reach(build_model(get_config("paper")), 640) is None
