@@ -13,7 +13,16 @@ from pathlib import Path
 import viser
 
 from instr.checkpoint import CheckpointError
-from instr.cli import EXTRA_SIZES_HELP, INPUT_SIZE_HELP, MIRROR_HELP, REFINE_HELP, size_arg, sizes_arg
+from instr.cli import (
+    EXTRA_SIZES_HELP,
+    INPUT_SIZE_HELP,
+    MIRROR_HELP,
+    PRECISION_HELP,
+    REFINE_HELP,
+    HelpFormatter,
+    size_arg,
+    sizes_arg,
+)
 from instr.predictor import Predictor
 from instr.stios import StiosDataset, StiosError
 
@@ -88,12 +97,12 @@ def build_server(ctx: AppContext, host: str = "127.0.0.1", port: int = 8080) -> 
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="instr-app", description=__doc__)
-    ap.add_argument("--host", default="127.0.0.1")
-    ap.add_argument("--port", type=int, default=8080)
+    ap = argparse.ArgumentParser(prog="instr-app", description=__doc__, formatter_class=HelpFormatter)
+    ap.add_argument("--host", default="127.0.0.1", help="the address to serve on (loopback: this machine only)")
+    ap.add_argument("--port", type=int, default=8080, help="the port to serve on (0: any free one)")
     ap.add_argument("--data", help="a STIOS-layout folder to browse beside the demo scenes")
     ap.add_argument("--weights", default="lite", help="lite (shipped) or a checkpoint path")
-    ap.add_argument("--precision", default="fp32", choices=["fp32", "bf16", "auto"])
+    ap.add_argument("--precision", default="fp32", choices=["fp32", "bf16", "auto"], help=PRECISION_HELP)
     ap.add_argument("--input-size", type=size_arg, metavar="HxW", help=INPUT_SIZE_HELP)
     ap.add_argument("--extra-sizes", type=sizes_arg, metavar="HxW,...", help=EXTRA_SIZES_HELP)
     ap.add_argument("--mirror", action=argparse.BooleanOptionalAction, default=None, help=MIRROR_HELP)

@@ -308,7 +308,9 @@ def machine() -> str:
     model = next((line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
                   if line.startswith("model name")), "unknown CPU") if Path("/proc/cpuinfo").is_file() else "unknown CPU"
     flags = Path("/proc/cpuinfo").read_text() if Path("/proc/cpuinfo").is_file() else ""
-    isa = "AVX-512" if "avx512f" in flags else ("AVX2 (no AVX-512)" if "avx2" in flags else "no AVX2")
+    isa = "AVX2 (no AVX-512)" if "avx2" in flags else "no AVX2"
+    if "avx512f" in flags:
+        isa = "AVX-512 with BF16" if ("avx512_bf16" in flags or "amx_bf16" in flags) else "AVX-512, no BF16"
     import os
 
     return f"{model}, {os.cpu_count()} cores, {isa}"
@@ -323,9 +325,10 @@ def markdown_table(rows: list[dict], base: float | None, sgbm: float | None, mm:
              "batch 1, 480x640, 2 threads.", "",
              "| configuration | median ms | min ms | peak RSS MB | vs published | x SGBM's time |",
              "|---|---:|---:|---:|---:|---:|"]
-    for r in rows:
-        vs = f"{base / r['median_ms']:.2f}x" if base else "-"
-        vsg = f"{r['median_ms'] / sgbm:.2f}" if sgbm else "-"
+    for r in rows:  # the paper rows against the published code, the lite rows against SGBM
+        paper = r["name"].startswith(("published", "paper"))
+        vs = f"{base / r['median_ms']:.2f}x" if base and paper else ""
+        vsg = f"{r['median_ms'] / sgbm:.2f}" if sgbm and not paper else ""
         lines.append(f"| {r['name']} | {r['median_ms']:.1f} | {r['min_ms']:.1f} | {r['peak_rss_mb']:.0f} | {vs} | {vsg} |")
     lines += ["", "matmul 2048^3 GFLOP/s before -> after the table: "
               + ", ".join(f"{t} {mm[t]:.0f} -> {mm_after[t]:.0f}" for t in mm),

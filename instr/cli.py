@@ -3,27 +3,16 @@
 from __future__ import annotations
 
 import argparse
-import json
-import multiprocessing
 import sys
-from pathlib import Path
 
-from instr.camera import CAMERA_PRESETS, Camera, CameraError
+from instr import commands
+from instr.camera import CameraError
 from instr.checkpoint import CheckpointError
 from instr.image_io import ImageError
 from instr.stios import StiosError
 
 USER_ERRORS = (ImageError, CameraError, CheckpointError, StiosError, FileNotFoundError, IsADirectoryError,
                NotADirectoryError, PermissionError, ValueError)
-
-
-def camera_arg(value: str | None, width: int, height: int) -> Camera:
-    """A preset name or a camera YAML path, scaled to the image size."""
-    if value is None:
-        return Camera.preset("rc_visard", width, height)
-    if value in CAMERA_PRESETS:
-        return Camera.preset(value, width, height)
-    return Camera.from_yaml(value).scaled(width, height)
 
 
 def sizes_arg(text: str) -> list[tuple[int, int]]:
@@ -71,262 +60,156 @@ INPUT_SIZE_HELP = ("network input HxW, multiples of 16 (default: the weights' ow
                    "192x256 is lite's fast choice; the paper preset only runs at 480x640)")
 
 
-def cmd_predict(args: argparse.Namespace) -> int:
-    from instr.export import write_prediction
-    from instr.image_io import read_image
-    from instr.predictor import Predictor
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Every option's default in its help, unless it has none (None, False) or the help names it."""
 
-    left, right = read_image(args.left), read_image(args.right)
-    if left.shape != right.shape:
-        raise ImageError(f"left is {left.shape[1]}x{left.shape[0]} but right is {right.shape[1]}x{right.shape[0]}")
-    camera = camera_arg(args.camera, left.shape[1], left.shape[0])
-    predictor = Predictor.load(args.weights, precision=args.precision, input_size=args.input_size,
-                               layer=args.layer, extra_sizes=args.extra_sizes, mirror=args.mirror,
-                               refine=args.refine, refine_masks=args.refine_masks)
-    if args.max_disagreement is not None and not predictor.mirror:
-        raise ValueError("--max-disagreement needs the mirrored pass: add --mirror (these weights do not read it)")
-    predictor.set_stereo_pair(left, right, camera)
-    pred = predictor.predict(score_threshold=args.score_threshold)
-    points, colors = predictor.point_cloud(max_disagreement=args.max_disagreement)
-    out = Path(args.out)
-    files = write_prediction(out, Path(args.left).stem, pred, points, colors, predictor.disparity_disagreement(),
-                             predictor.network_disparity() if predictor.refine is not None else None)
-    if args.rerun:
-        from instr.rerun_log import log_prediction_file
-
-        log_prediction_file(args.rerun, predictor, pred)
-    print(f"read: {predictor.read.describe()}")
-    print(f"{len(pred.scores)} instances in {pred.latency_ms:.0f} ms; wrote {', '.join(p.name for p in files)} to {out}")
-    return 0
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if action.default in (None, False, argparse.SUPPRESS) or "default" in text:
+            return text
+        return super()._get_help_string(action)
 
 
-def cmd_render(args: argparse.Namespace) -> int:
-    from instr.synth.generate import render_dataset, training_camera
-
-    if args.random_cameras:  # a training set: one folder per random camera, as RenderedStream draws them
-        fork = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
-        n = 0
-        for c in range(args.random_cameras):
-            camera = training_camera((args.seed, c), args.width, args.height, args.near_sensors)
-            n += render_dataset(Path(args.out), camera, f"cam_{c:02d}", args.surfaces, args.frames_per_surface,
-                                args.seed * 1000 + c, split=args.split, workers=args.workers, start_method=fork,
-                                resume=args.resume)
-        print(f"rendered {n} stereo pairs into {args.out} ({args.random_cameras} random cameras)")
-        return 0
-    if args.sensor in CAMERA_PRESETS:
-        camera = Camera.preset(args.sensor, args.width, args.height)
-        sensor = args.sensor
-    else:
-        camera = Camera.from_yaml(args.sensor).scaled(args.width, args.height)
-        sensor = Path(args.sensor).stem
-    # This process has not ray-cast anything, so its workers may be forked (no per-worker imports).
-    fork = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
-    n = render_dataset(Path(args.out), camera, sensor, args.surfaces, args.frames_per_surface, args.seed,
-                       split=args.split, workers=args.workers, start_method=fork, resume=args.resume)
-    print(f"rendered {n} stereo pairs into {args.out}/{sensor}")
-    return 0
+def positive_int(text: str) -> int:
+    """An integer >= 1 (argparse names the flag in its error)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
 
 
-def module_list(text: str) -> tuple[str, ...]:
-    """"layer1,layer2" -> ("layer1", "layer2"); "" -> ()."""
-    return tuple(n for n in text.split(",") if n)
+def count_arg(text: str) -> int:
+    """An integer >= 0."""
+    value = int(text) if text.lstrip("-").isdigit() else None
+    if value is None or value < 0:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {text!r}")
+    return value
 
 
-def cmd_train(args: argparse.Namespace) -> int:
-    from instr.train.loop import RECIPES, TrainOptions, train
-
-    recipe = RECIPES.get(args.preset, RECIPES["paper"])  # explicit options win over the preset's recipe
-    init = args.init or recipe["init"]
-    freeze = recipe["freeze"] if args.freeze is None else module_list(args.freeze)
-    opts = TrainOptions(out=Path(args.out), data=Path(args.data) if args.data else None, preset=args.preset,
-                        input_size=args.input_size,
-                        steps=args.steps, batch_size=args.batch_size, lr=args.lr,
-                        disp_weight=recipe["disp_weight"] if args.disp_weight is None else args.disp_weight,
-                        workers=args.workers,
-                        seed=args.seed, val_data=Path(args.val_data) if args.val_data else None,
-                        val_every=args.val_every, save_every=args.save_every, save_minutes=args.save_minutes,
-                        init=None if init == "none" else init,  # init_weights resolves a shipped name or a path
-                        freeze=freeze,
-                        freeze_bn=module_list(args.freeze_bn or ""),
-                        backbone_lr_scale=recipe["backbone_lr_scale"] if args.backbone_lr_scale is None
-                        else args.backbone_lr_scale,
-                        ema=recipe["ema"] if args.ema is None else args.ema,
-                        object_disp_weight=recipe["object_disp_weight"] if args.object_disp_weight is None
-                        else args.object_disp_weight,
-                        device=args.device, threads=args.threads)
-    path = train(opts)
-    print(f"checkpoint: {path}")
-    return 0
+def positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be above 0, got {value}")
+    return value
 
 
-def cmd_plot_log(args: argparse.Namespace) -> int:
-    from instr.train.log import plot_log
-
-    print(f"wrote {plot_log(args.csv, args.png, args.title)}")
-    return 0
+WEIGHTS_HELP = "the shipped weights by name (lite) or a weights file (ours or the released .pth)"
+PRECISION_HELP = "fp32, or bf16 where the CPU has bf16 hardware (auto picks it when fast); bf16 falls back to fp32"
 
 
-def cmd_eval(args: argparse.Namespace) -> int:
-    from instr.eval.evaluate import evaluate, format_table
-    from instr.predictor import Predictor
-
-    predictor = Predictor.load(args.weights, precision=args.precision, snap_edges=not args.no_snap,
-                               input_size=args.input_size, layer=args.layer, extra_sizes=args.extra_sizes,
-                               mirror=args.mirror, refine=args.refine, refine_masks=args.refine_masks)
-    from instr.eval.baseline import PlaneBaseline
-
-    res = evaluate(predictor, args.data, args.sensor, with_sgbm=not args.no_sgbm, limit=args.limit,
-                   baseline=None if args.no_baseline else PlaneBaseline())
-    print(format_table(res))
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(res, indent=1))
-    if args.rerun:
-        from instr.rerun_log import log_eval_file
-
-        log_eval_file(args.rerun, res)
-    return 0
-
-
-def cmd_export(args: argparse.Namespace) -> int:
-    """Strip a training checkpoint to weights + config (what assets/ ships): its moving average of
-    the weights when the run kept one (``--raw``: the last step's)."""
-    from instr.checkpoint import extract, safe_torch_load, save_checkpoint
-    from instr.weights import load_model
-
-    model, config, meta = load_model(args.checkpoint)
-    raw = safe_torch_load(args.checkpoint)
-    meta = {k: v for k, v in (extract(raw)[2] or {}).items() if k != "history"}
-    meta["steps"] = int(raw.get("step", meta.get("steps", 0))) if isinstance(raw, dict) else 0
-    ema = raw.get("ema") if isinstance(raw, dict) and not args.raw else None
-    if ema is not None:  # the run's moving average of the weights is what it validated
-        model.load_state_dict(ema["weights"])
-        meta["ema"] = {"decay": float(ema["decay"]), "updates": int(ema["updates"])}
-    if args.mask_layer is not None:
-        from instr.read.settings import mask_layer
-
-        config = {**config, "mask_layer": mask_layer(config, len(model.transformer.decoder.layers), args.mask_layer)}
-    if args.mask_ensemble is not None:
-        config = {**config, "mask_ensemble": args.mask_ensemble}
-    if args.extra_sizes is not None:
-        from instr.read.settings import resolve_extra_sizes
-
-        config = {**config, "extra_sizes": [list(sz) for sz in resolve_extra_sizes(config, args.extra_sizes)]}
-    if args.mirror is not None:
-        config = {**config, "mirror_read": args.mirror}
-    if args.refine is not None:
-        from instr.read.photometric import RefineSettings
-
-        config = {**config, "photometric_refine": RefineSettings().to_config() if args.refine else False}
-    save_checkpoint(args.out, model, config, meta)
-    from instr.read.settings import read_phrase
-
-    layer = read_phrase(bool(config.get("mask_ensemble")), config.get("mask_layer"))
-    if config.get("extra_sizes"):
-        layer += ", also at " + ", ".join(f"{h}x{w}" for h, w in config["extra_sizes"])
-    if config.get("mirror_read"):
-        layer += ", also mirrored"
-    if config.get("photometric_refine"):
-        layer += ", disparity refined photometrically"
-    print(f"wrote {args.out} ({meta['steps']} steps{', EMA weights' if ema is not None else ''}{layer})")
-    return 0
-
-
-def cmd_train_refiner(args: argparse.Namespace) -> int:
-    from instr.train.refiner import train_into_checkpoint
-
-    scores = train_into_checkpoint(args.weights, args.data.split(","), args.out, args.steps,
-                                   Path(args.cache) if args.cache else None, args.seed,
-                                   args.score.split(",") if args.score else None, args.log)
-    for name, s in scores.items():
-        print(f"{name}: mIoU / F1 {s['unrefined']['miou']:.1f} / {s['unrefined']['f1']:.1f} unrefined, "
-              f"{s['refined']['miou']:.1f} / {s['refined']['f1']:.1f} refined")
-    print(f"wrote {args.out}")
-    return 0
+def read_options(sub: argparse.ArgumentParser) -> None:
+    """The options that change the read (instr/read/settings.py), for predict and eval."""
+    sub.add_argument("--input-size", type=size_arg, metavar="HxW", help=INPUT_SIZE_HELP)
+    sub.add_argument("--extra-sizes", type=sizes_arg, metavar="HxW,...", help=EXTRA_SIZES_HELP)
+    sub.add_argument("--mirror", action=argparse.BooleanOptionalAction, default=None, help=MIRROR_HELP)
+    sub.add_argument("--refine", action=argparse.BooleanOptionalAction, default=None, help=REFINE_HELP)
+    sub.add_argument("--refine-masks", action=argparse.BooleanOptionalAction, default=None, help=REFINE_MASKS_HELP)
+    sub.add_argument("--layer", type=parse_layer, help=LAYER_HELP)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="instr", description="INSTR: unknown object segmentation from stereo images")
-    sub = p.add_subparsers(dest="command", required=True)
+    from instr.model.presets import PRESETS
 
-    pr = sub.add_parser("predict", help="segment one stereo pair")
-    pr.add_argument("left")
-    pr.add_argument("right")
-    pr.add_argument("--camera", help="rc_visard, zed, train or a camera.yaml (default rc_visard)")
-    pr.add_argument("--weights", default="lite", help="lite (shipped) or a checkpoint path")
-    pr.add_argument("--out", default="out")
-    pr.add_argument("--score-threshold", type=float, default=0.5)
-    pr.add_argument("--precision", default="fp32", choices=["fp32", "bf16", "auto"])
-    pr.add_argument("--input-size", type=size_arg, metavar="HxW", help=INPUT_SIZE_HELP)
-    pr.add_argument("--extra-sizes", type=sizes_arg, metavar="HxW,...", help=EXTRA_SIZES_HELP)
-    pr.add_argument("--mirror", action=argparse.BooleanOptionalAction, default=None, help=MIRROR_HELP)
-    pr.add_argument("--refine", action=argparse.BooleanOptionalAction, default=None, help=REFINE_HELP)
-    pr.add_argument("--refine-masks", action=argparse.BooleanOptionalAction, default=None, help=REFINE_MASKS_HELP)
-    pr.add_argument("--layer", type=parse_layer, help=LAYER_HELP)
-    pr.add_argument("--max-disagreement", type=float, metavar="PX",
+    p = argparse.ArgumentParser(prog="instr", description="INSTR: unknown object segmentation from stereo images",
+                                epilog="The browser app is its own command: instr-app (--help for its options; "
+                                       "--annotate ROOT opens the annotator).", formatter_class=HelpFormatter)
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def command(name: str, text: str) -> argparse.ArgumentParser:
+        return sub.add_parser(name, help=text, description=text, formatter_class=HelpFormatter)
+
+    pr = command("predict", "segment one stereo pair")
+    pr.add_argument("left", help="the rectified left image (PNG, JPEG, ...)")
+    pr.add_argument("right", help="the rectified right image, the same size")
+    pr.add_argument("--camera", help="rc_visard, zed, train or a camera.yaml (default: rc_visard, scaled to the image)")
+    pr.add_argument("--weights", default="lite", help=WEIGHTS_HELP)
+    pr.add_argument("--out", default="out", help="folder for the output files")
+    pr.add_argument("--name", help="what the output files are named after (default: the left image's name, with "
+                    "its sensor and surface folders in a STIOS layout)")
+    pr.add_argument("--score-threshold", type=float, default=0.5, help="instances scoring below it are dropped")
+    pr.add_argument("--precision", default="fp32", choices=["fp32", "bf16", "auto"], help=PRECISION_HELP)
+    read_options(pr)
+    pr.add_argument("--max-disagreement", type=positive_float, metavar="PX",
                     help="leave out of the point cloud the pixels whose main and mirrored passes' disparities "
                          "disagree by more than PX, and those only the left view sees (needs the mirrored pass)")
     pr.add_argument("--rerun", metavar="FILE.rrd", help="also log the prediction to a rerun recording")
-    pr.set_defaults(func=cmd_predict)
+    pr.set_defaults(func=commands.cmd_predict)
 
-    rd = sub.add_parser("render", help="render synthetic table-top stereo scenes in the STIOS layout")
-    rd.add_argument("--out", required=True)
+    rd = command("render", "render synthetic table-top stereo scenes in the STIOS layout")
+    rd.add_argument("--out", required=True, help="the STIOS-layout root to write")
     rd.add_argument("--sensor", default="rc_visard", help="rc_visard, zed or a camera.yaml")
-    rd.add_argument("--surfaces", type=int, default=2)
-    rd.add_argument("--frames-per-surface", type=int, default=12)
-    rd.add_argument("--seed", type=int, default=0)
-    rd.add_argument("--width", type=int, default=640)
-    rd.add_argument("--height", type=int, default=480)
+    rd.add_argument("--surfaces", type=positive_int, default=2, help="surface folders per sensor")
+    rd.add_argument("--frames-per-surface", type=positive_int, default=12, help="stereo pairs per surface")
+    rd.add_argument("--seed", type=int, default=0, help="the scenes' seed (the same seed renders the same frames)")
+    rd.add_argument("--width", type=positive_int, default=640, help="image width in pixels")
+    rd.add_argument("--height", type=positive_int, default=480, help="image height in pixels")
     rd.add_argument("--split", default="train", choices=["train", "val", "domain2", "train2"],
                     help="val draws held-out families; domain2 is the second held-out domain; train2 is "
-                    "train with more shape and texture variety (model card)")
-    rd.add_argument("--workers", type=int, default=2)
+                    "train with more shape and texture variety (docs/data.md)")
+    rd.add_argument("--workers", type=positive_int, default=2, help="rendering processes")
     rd.add_argument("--resume", action="store_true", help="keep the frames an interrupted render completed")
-    rd.add_argument("--random-cameras", type=int, default=0, metavar="N",
+    rd.add_argument("--random-cameras", type=count_arg, default=0, metavar="N",
                     help="training set: N folders cam_NN, each with its own random camera (instead of --sensor)")
     rd.add_argument("--near-sensors", action="store_true",
                     help="with --random-cameras: odd cam_NN drawn near rc_visard / ZED, even ones broad")
-    rd.set_defaults(func=cmd_render)
+    rd.set_defaults(func=commands.cmd_render)
 
-    tr = sub.add_parser("train", help="train a preset (DDP under torchrun)")
-    tr.add_argument("--out", required=True)
-    tr.add_argument("--data", help="STIOS-layout training set; omit to render on the fly")
-    tr.add_argument("--preset", default="lite")
+    tr = command("train", "train a preset (DDP under torchrun); Ctrl-C or SIGTERM checkpoints and stops")
+    tr.add_argument("--out", required=True, help="the run folder: last.pt (resumed from when present) and log.csv")
+    tr.add_argument("--data", help="STIOS-layout training set (default: render frames on the fly)")
+    tr.add_argument("--preset", default="lite", choices=sorted(PRESETS), help="the network to train")
     tr.add_argument("--input-size", type=size_arg, metavar="HxW",
-                    help="train at this network input (default the preset's); the weights then run at it")
-    tr.add_argument("--steps", type=int, default=10000)
-    tr.add_argument("--batch-size", type=int, default=8)
-    tr.add_argument("--lr", type=float, default=3e-4)
-    tr.add_argument("--disp-weight", type=float, help="weight of the disparity Huber loss (recipe: 0.1 lite, 1 paper)")
-    tr.add_argument("--workers", type=int, default=1)
-    tr.add_argument("--seed", type=int, default=0)
-    tr.add_argument("--val-data")
-    tr.add_argument("--val-every", type=int, default=1000)
-    tr.add_argument("--save-every", type=int, default=200, help="checkpoint every N steps")
-    tr.add_argument("--save-minutes", type=float, default=15.0, help="... and at least every M minutes")
-    tr.add_argument("--init", help="a checkpoint to fine-tune, 'imagenet' or 'none' (recipe: imagenet for lite)")
-    tr.add_argument("--freeze", help="comma-separated modules kept fixed ('' for none; recipe: layer1,layer2 for lite)")
+                    help="train at this network input (default: the preset's); the weights then run at it")
+    tr.add_argument("--steps", type=positive_int, default=10000, help="optimizer steps in all (a resumed run goes on to it)")
+    tr.add_argument("--batch-size", type=positive_int, default=8, help="stereo pairs per step (per process)")
+    tr.add_argument("--lr", type=positive_float, default=3e-4, help="peak learning rate (the log's lr column)")
+    tr.add_argument("--warmup", type=count_arg, metavar="STEPS",
+                    help="linear warm-up steps (default: a tenth of --steps, at most 200)")
+    tr.add_argument("--disp-weight", type=float, help="weight of the disparity Huber loss (default: the recipe's, "
+                    "0.1 lite, 1 paper)")
+    tr.add_argument("--workers", type=count_arg, default=1, help="data-loader processes (0: load in this one)")
+    tr.add_argument("--seed", type=int, default=0, help="seed of the data order, augmentation and initialisation")
+    tr.add_argument("--val-data", help="a STIOS-layout folder scored every --val-every steps (not trained on)")
+    tr.add_argument("--val-every", type=positive_int, default=1000, help="validation interval in steps")
+    tr.add_argument("--save-every", type=positive_int, default=200, help="checkpoint every N steps")
+    tr.add_argument("--save-minutes", type=positive_float, default=15.0, help="... and at least every M minutes")
+    tr.add_argument("--init", help="weights to start from: lite (shipped), a weights file, 'imagenet' or 'none' "
+                    "(default: the recipe's, imagenet for lite); the run keeps their read and mask refiner")
+    tr.add_argument("--freeze", help="comma-separated modules kept fixed ('' for none; default: the recipe's, "
+                    "layer1,layer2 for lite)")
     tr.add_argument("--freeze-bn", help="comma-separated modules whose BatchNorm statistics stay fixed while "
                     "their weights train (e.g. layer1,layer2 after --freeze '')")
-    tr.add_argument("--backbone-lr-scale", type=float, help="lr multiplier of layer1-4 (recipe: 0.3 for lite)")
+    tr.add_argument("--backbone-lr-scale", type=positive_float, help="lr multiplier of layer1-4 (default: the "
+                    "recipe's, 0.3 for lite; the log's lr_backbone column)")
     tr.add_argument("--object-disp-weight", type=float, metavar="W",
-                    help="weight of object pixels in the disparity loss, background 1 (recipe: 4 lite, 1 paper)")
+                    help="weight of object pixels in the disparity loss, background 1 (default: the recipe's, "
+                         "4 lite, 1 paper)")
     tr.add_argument("--ema", type=float, metavar="DECAY",
-                    help="moving average of the weights that validation scores and export ships (0: none; recipe: 0.999 lite)")
-    tr.add_argument("--device", default="cpu")
-    tr.add_argument("--threads", type=int, default=0)
-    tr.set_defaults(func=cmd_train)
+                    help="moving average of the weights that validation scores and export ships (0: none; "
+                         "default: the recipe's, 0.999 lite)")
+    tr.add_argument("--device", default="cpu", help="cpu, or cuda where there is a GPU")
+    tr.add_argument("--threads", type=count_arg, default=0, help="torch intra-op threads (0: torch's default)")
+    tr.set_defaults(func=commands.cmd_train)
 
-    pl = sub.add_parser("plot-log", help="plot a training log (CSV) to a PNG")
-    pl.add_argument("csv")
-    pl.add_argument("png")
-    pl.add_argument("--title", default="")
-    pl.set_defaults(func=cmd_plot_log)
+    pl = command("plot-log", "plot a training log (CSV) to a PNG")
+    pl.add_argument("csv", help="a run's log.csv")
+    pl.add_argument("png", help="the PNG to write")
+    pl.add_argument("--title", default="", help="the figure's title")
+    pl.set_defaults(func=commands.cmd_plot_log)
 
-    ex = sub.add_parser("export-weights", help="strip a training checkpoint to shippable weights")
-    ex.add_argument("checkpoint")
-    ex.add_argument("out")
+    ex = command("export-weights", "strip a training checkpoint to shippable weights, with its read")
+    ex.add_argument("checkpoint", help="a run's last.pt (or exported weights, written again with the read asked for)")
+    ex.add_argument("out", help="the weights file to write")
     ex.add_argument("--raw", action="store_true", help="the last step's weights, not the run's moving average")
+    ex.add_argument("--plain-read", action="store_true",
+                    help="store no read and no mask refiner: one input, the last layer, nothing refined (the "
+                         "published read); the flags below still apply")
     ex.add_argument("--mask-layer", type=int, metavar="K",
                     help="store K as the decoder layer predictors read masks from (benchmarks/tune.py layer)")
     ex.add_argument("--extra-sizes", type=sizes_arg, metavar="HxW,...",
@@ -340,39 +223,36 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--refine", action=argparse.BooleanOptionalAction, default=None,
                     help="store whether predictors refine the disparity photometrically, with the default settings "
                          "(instr/read/photometric.py; benchmarks/tune.py refine)")
-    ex.set_defaults(func=cmd_export)
+    ex.add_argument("--refine-masks", action=argparse.BooleanOptionalAction, default=None,
+                    help="keep (default) or drop the mask refiner the checkpoint carries")
+    ex.set_defaults(func=commands.cmd_export)
 
-    rf = sub.add_parser("train-refiner", help="train the mask refiner on rendered training-split frames and "
-                        "write the weights with it")
+    rf = command("train-refiner", "train the mask refiner on rendered training-split frames and write the "
+                 "weights with it")
     rf.add_argument("--data", required=True, help="comma-separated STIOS-layout training-split roots (never validation)")
     rf.add_argument("--weights", default="lite", help="our checkpoint whose reads it learns to refine")
     rf.add_argument("--out", required=True, help="where the weights with the refiner go")
-    rf.add_argument("--steps", type=int, default=16000)
-    rf.add_argument("--seed", type=int, default=0)
+    rf.add_argument("--steps", type=positive_int, default=16000, help="optimizer steps")
+    rf.add_argument("--seed", type=int, default=0, help="seed of the crops' order and the initialisation")
     rf.add_argument("--cache", help="folder for the predictor's reads of each root (reused when present) and the "
                     "run's resumable state (refiner_run.pt, written every 10 minutes)")
     rf.add_argument("--score", help="comma-separated training-split roots to score it on, beside the unrefined read")
     rf.add_argument("--log", help="append the training loss to this CSV (instr plot-log's columns)")
-    rf.set_defaults(func=cmd_train_refiner)
+    rf.set_defaults(func=commands.cmd_train_refiner)
 
-    ev = sub.add_parser("eval", help="STIOS protocol on a STIOS-layout folder")
-    ev.add_argument("--data", required=True)
-    ev.add_argument("--sensor", required=True)
-    ev.add_argument("--weights", default="lite")
-    ev.add_argument("--json")
-    ev.add_argument("--limit", type=int)
-    ev.add_argument("--no-sgbm", action="store_true")
+    ev = command("eval", "STIOS protocol on a STIOS-layout folder, beside the classical baseline and SGBM")
+    ev.add_argument("--data", required=True, help="a STIOS-layout root with gt (and depth for the disparity figures)")
+    ev.add_argument("--sensor", required=True, help="the sensor folder under --data to score")
+    ev.add_argument("--weights", default="lite", help=WEIGHTS_HELP)
+    ev.add_argument("--json", help="also write every figure, per frame too, to this JSON file")
+    ev.add_argument("--limit", type=positive_int, help="score only the first N labelled frames")
+    ev.add_argument("--no-sgbm", action="store_true", help="leave OpenCV SGBM's disparity out")
     ev.add_argument("--no-baseline", action="store_true", help="skip the classical baseline (SGBM + table plane)")
     ev.add_argument("--no-snap", action="store_true", help="masks as the network gives them, not snapped to image edges")
-    ev.add_argument("--precision", default="fp32", choices=["fp32", "bf16", "auto"])
-    ev.add_argument("--input-size", type=size_arg, metavar="HxW", help=INPUT_SIZE_HELP)
-    ev.add_argument("--extra-sizes", type=sizes_arg, metavar="HxW,...", help=EXTRA_SIZES_HELP)
-    ev.add_argument("--mirror", action=argparse.BooleanOptionalAction, default=None, help=MIRROR_HELP)
-    ev.add_argument("--refine", action=argparse.BooleanOptionalAction, default=None, help=REFINE_HELP)
-    ev.add_argument("--refine-masks", action=argparse.BooleanOptionalAction, default=None, help=REFINE_MASKS_HELP)
-    ev.add_argument("--layer", type=parse_layer, help=LAYER_HELP)
-    ev.add_argument("--rerun", metavar="FILE.rrd")
-    ev.set_defaults(func=cmd_eval)
+    ev.add_argument("--precision", default="fp32", choices=["fp32", "bf16", "auto"], help=PRECISION_HELP)
+    read_options(ev)
+    ev.add_argument("--rerun", metavar="FILE.rrd", help="also log the figures to a rerun recording")
+    ev.set_defaults(func=commands.cmd_eval)
     return p
 
 

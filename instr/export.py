@@ -23,13 +23,28 @@ def write_ply(path: Path, points: np.ndarray, colors: np.ndarray) -> None:
     tmp.replace(path)
 
 
+def written_from(out: Path, stem: str) -> str | None:
+    """The source path a previous ``write_prediction`` into ``out`` under ``stem`` recorded ('' when
+    it recorded none), or None when there is no such prediction."""
+    path = out / f"{stem}_masks.npz"
+    if not path.is_file():
+        return None
+    try:
+        with np.load(path) as z:
+            return str(z["source"]) if "source" in z else ""
+    except (OSError, ValueError):
+        return ""
+
+
 def write_prediction(out: Path, stem: str, pred: Prediction, points: np.ndarray, colors: np.ndarray,
                      disagreement: np.ndarray | None = None,
-                     network_disparity: np.ndarray | None = None) -> list[Path]:
+                     network_disparity: np.ndarray | None = None, source: str = "") -> list[Path]:
     """Files: <stem>_instances.png (uint8 ids, 0 = background), <stem>_masks.npz (masks, scores,
     query_ids), <stem>_disparity.npy / .png, <stem>_depth.npy, <stem>_points.ply, with the
     mirrored pass <stem>_disagreement.npy (px, NaN where one view alone sees the pixel), and with
-    the photometric refinement <stem>_network_disparity.npy (px, the network's before it)."""
+    the photometric refinement <stem>_network_disparity.npy (px, the network's before it). source:
+    the left image's path, kept in the masks file (a later prediction of another image with the
+    same name can tell the files are not its own)."""
     out.mkdir(parents=True, exist_ok=True)
     paths = {
         "instances": out / f"{stem}_instances.png",
@@ -40,7 +55,8 @@ def write_prediction(out: Path, stem: str, pred: Prediction, points: np.ndarray,
         "points": out / f"{stem}_points.ply",
     }
     atomic_write_bytes(paths["instances"], encode_png(pred.instances))
-    np.savez_compressed(paths["masks"], masks=pred.masks, scores=pred.scores, query_ids=pred.query_ids)
+    np.savez_compressed(paths["masks"], masks=pred.masks, scores=pred.scores, query_ids=pred.query_ids,
+                        source=np.array(source))
     np.save(paths["disparity"], pred.disparity)
     np.save(paths["depth"], pred.depth)
     atomic_write_bytes(paths["disparity_png"], encode_png(colorize(pred.disparity)))

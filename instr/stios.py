@@ -96,7 +96,8 @@ class StiosDataset:
         for s in sensors:
             sdir = self.root / s
             if not sdir.is_dir():
-                raise StiosError(f"no sensor folder {s!r} in {self.root}")
+                have = sorted(p.name for p in self.root.iterdir() if p.is_dir())
+                raise StiosError(f"no sensor folder {s!r} in {self.root} (it has: {', '.join(have) or 'none'})")
             for surface in sorted(p.name for p in sdir.iterdir() if p.is_dir()):
                 self.frames += self._scan(sdir / surface, s, surface)
         if not self.frames:

@@ -138,9 +138,9 @@ def test_export_stores_the_refinement_and_eval_reports_it(lite_checkpoint, tmp_p
         pdir = tmp_path / f"pred{flag}"
         assert cli_main(["predict", str(lpath), str(rpath), "--weights", str(out), "--out", str(pdir), flag,
                          "--input-size", "192x256", "--extra-sizes", "none", "--no-mirror"]) == 0
-        assert (pdir / f"{lpath.stem}_network_disparity.npy").exists() == written
-    net = np.load(tmp_path / "pred--refine" / f"{lpath.stem}_network_disparity.npy")
-    assert np.array_equal(net, np.load(tmp_path / "pred--no-refine" / f"{lpath.stem}_disparity.npy"))
+        assert (pdir / f"rc_visard_surface_00_{lpath.stem}_network_disparity.npy").exists() == written
+    net = np.load(tmp_path / "pred--refine" / f"rc_visard_surface_00_{lpath.stem}_network_disparity.npy")
+    assert np.array_equal(net, np.load(tmp_path / "pred--no-refine" / f"rc_visard_surface_00_{lpath.stem}_disparity.npy"))
 
 
 def test_the_shipped_weights_refine_and_it_lowers_the_object_error_on_every_demo_frame():

@@ -181,23 +181,27 @@ def format_table(res: dict) -> str:
     lines.append(f"UOIS overlap P/R/F {u['overlap_p']:.1f}/{u['overlap_r']:.1f}/{u['overlap_f']:.1f}  "
                  f"boundary P/R/F {u['boundary_p']:.1f}/{u['boundary_r']:.1f}/{u['boundary_f']:.1f}  "
                  f"objects F>=75% {u['obj_f75']:.1f}")
-    lines.append(f"disparity on objects: INSTR EPE {d['instr_epe']:.2f} px, >3px {d['instr_bad3']:.1f}%  |  "
-                 f"SGBM EPE {d['sgbm_epe']:.2f} px, >3px {d['sgbm_bad3']:.1f}% (coverage {d['sgbm_coverage']:.0f}%)")
+    nan = float("nan")
+    sgbm = np.isfinite(d.get("sgbm_epe", nan))  # instr eval --no-sgbm scores none
+    lines.append(f"disparity on objects: INSTR EPE {d['instr_epe']:.2f} px, >3px {d['instr_bad3']:.1f}%"
+                 + (f"  |  SGBM EPE {d['sgbm_epe']:.2f} px, >3px {d['sgbm_bad3']:.1f}% (coverage "
+                    f"{d['sgbm_coverage']:.0f}%)" if sgbm else ""))
     if np.isfinite(d.get("instr_network_epe", float("nan"))):
         lines.append(f"  the network's own disparity, before the photometric refinement: EPE {d['instr_network_epe']:.2f} px, "
                      f">3px {d['instr_network_bad3']:.1f}%")
     if np.isfinite(d.get("instr_agree_epe", float("nan"))):
         lines.append(f"  INSTR where its two views agree within {AGREE_PX:g} px: EPE {d['instr_agree_epe']:.2f} px, "
                      f">3px {d['instr_agree_bad3']:.1f}% (coverage {d['instr_agree_coverage']:.0f}%)")
-    nan = float("nan")
     if np.isfinite(d.get("instr_on_sgbm_epe", nan)):
         lines.append(f"  INSTR on the pixels SGBM answers: EPE {d['instr_on_sgbm_epe']:.2f} px, "
                      f">3px {d['instr_on_sgbm_bad3']:.1f}%; table plane RMS {d['instr_on_sgbm_table_rms_mm']:.1f} mm, "
                      f"0.5-0.7 m {d.get('instr_on_sgbm_table_rms_06_mm', nan):.1f} mm")
-    lines.append(f"table plane RMS: INSTR {d.get('instr_table_rms_mm', nan):.1f} mm, SGBM "
-                 f"{d.get('sgbm_table_rms_mm', nan):.1f} mm (tables {d.get('table_depth_m', nan):.2f} m away); "
-                 f"where it is 0.5-0.7 m away ({d.get('table_06_frames', 0)} frames): INSTR "
-                 f"{d.get('instr_table_rms_06_mm', nan):.1f} mm, SGBM {d.get('sgbm_table_rms_06_mm', nan):.1f} mm")
+    sg = (lambda key: f", SGBM {d.get(key, nan):.1f} mm") if sgbm else (lambda key: "")
+    near = (f"where it is 0.5-0.7 m away ({d['table_06_frames']} frames): INSTR "
+            f"{d.get('instr_table_rms_06_mm', nan):.1f} mm{sg('sgbm_table_rms_06_mm')}"
+            if d.get("table_06_frames", 0) else "no table 0.5-0.7 m away")
+    lines.append(f"table plane RMS: INSTR {d.get('instr_table_rms_mm', nan):.1f} mm{sg('sgbm_table_rms_mm')} "
+                 f"(tables {d.get('table_depth_m', nan):.2f} m away); {near}")
     lines.append(f"instances {res['num_pred']:.1f} for {res['num_gt']:.1f} objects, not an object "
                  f"{res.get('num_false', nan):.2f} per frame")
     if "input_size" in res:

@@ -26,6 +26,9 @@ from instr.model.presets import format_size, inference_size
 from instr.read.layer_ensemble import ENSEMBLE
 from instr.read.photometric import RefineSettings
 
+# The config keys that hold a read (the rest of a config builds the network).
+READ_KEYS = ("mask_layer", "mask_ensemble", "extra_sizes", "mirror_read", "photometric_refine")
+
 
 @dataclass(frozen=True)
 class ReadSettings:

@@ -12,7 +12,9 @@ import math
 import statistics
 from pathlib import Path
 
-COLUMNS = ["step", "loss", "mask", "disp", "lr", "pairs_per_s", "wall_s", "val_miou", "val_f1", "val_epe"]
+# lr: the base rate; lr_backbone: the backbone levels' (``--backbone-lr-scale`` times it), when it differs
+COLUMNS = ["step", "loss", "mask", "disp", "lr", "lr_backbone", "pairs_per_s", "wall_s", "val_miou", "val_f1",
+           "val_epe"]
 
 
 def read_log(path: str | Path) -> list[dict[str, float]]:
@@ -24,9 +26,9 @@ def read_log(path: str | Path) -> list[dict[str, float]]:
         return [{k: float(v) for k, v in row.items() if v not in ("", None)} for row in csv.DictReader(f)]
 
 
-def _write(path: Path, rows: list[dict[str, float]], mode: str) -> None:
+def _write(path: Path, rows: list[dict[str, float]], mode: str, columns: list[str] = COLUMNS) -> None:
     with path.open(mode, newline="") as f:
-        w = csv.DictWriter(f, COLUMNS, extrasaction="ignore")
+        w = csv.DictWriter(f, columns, extrasaction="ignore")
         if mode == "w":
             w.writeheader()
         w.writerows(rows)
@@ -44,7 +46,12 @@ def append_log(path: str | Path, rows: list[dict[str, float]]) -> None:
     """Append rows, writing the header first when the file is new."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    _write(path, rows, "a" if path.is_file() and path.stat().st_size else "w")
+    if path.is_file() and path.stat().st_size:  # the file's own columns (a log begun before a column existed)
+        with path.open(newline="") as f:
+            header = next(csv.reader(f), None) or COLUMNS
+        _write(path, rows, "a", header)
+    else:
+        _write(path, rows, "w")
 
 
 def _smooth(values: list[float], k: int) -> list[float]:
@@ -61,6 +68,8 @@ def plot_log(csv_path: str | Path, png_path: str | Path, title: str = "") -> Pat
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    if not Path(csv_path).is_file():
+        raise FileNotFoundError(f"no training log at {csv_path} (instr train writes RUN/log.csv)")
     rows = read_log(csv_path)
     if not rows:
         raise ValueError(f"{csv_path}: no rows to plot")

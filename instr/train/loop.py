@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import math
 import os
+import signal
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,6 +25,8 @@ from instr.eval.metrics import stios_scores
 from instr.model.efficientnet import load_imagenet_backbone, state_for_levels
 from instr.model.preprocess import MEAN, STD, preprocess
 from instr.model.presets import build_model, get_config, inference_size
+from instr.read.mask_refiner import REFINER_KEY
+from instr.read.settings import READ_KEYS
 from instr.stios import StiosDataset
 from instr.train.criterion import SetCriterion
 from instr.train.data import RenderedStream, StiosTrainSet, training_disparity
@@ -42,7 +46,7 @@ class TrainOptions:
     lr: float = 3e-4
     weight_decay: float = 0.01
     disp_weight: float = 1.0  # the paper's 1; the lite run uses 0.1 so disparity does not swamp masks
-    warmup: int = 200
+    warmup: int | None = None  # linear warm-up steps; None: a tenth of the run, at most 200 (``warmup_steps``)
     workers: int = 1
     seed: int = 0
     val_data: Path | None = None
@@ -84,12 +88,63 @@ def _dist_setup(device: str) -> tuple[int, int]:
     return dist.get_rank(), dist.get_world_size()
 
 
+def warmup_steps(opts: TrainOptions) -> int:
+    """``opts.warmup``, else a tenth of the run's steps, at least 1 and at most 200 (the shipped runs' 200
+    for runs of 2,000 steps and more; a 30-step run warms up for 3)."""
+    return int(opts.warmup) if opts.warmup is not None else min(200, max(1, opts.steps // 10))
+
+
 def lr_at(step: int, opts: TrainOptions) -> float:
-    """Linear warm-up, then cosine decay to 5% of the peak."""
-    if step < opts.warmup:
-        return opts.lr * (step + 1) / opts.warmup
-    t = (step - opts.warmup) / max(1, opts.steps - opts.warmup)
+    """Linear warm-up, then cosine decay to 5% of the peak: the base rate (the backbone levels run at
+    ``backbone_lr_scale`` times it)."""
+    warmup = warmup_steps(opts)
+    if step < warmup:
+        return opts.lr * (step + 1) / warmup
+    t = (step - warmup) / max(1, opts.steps - warmup)
     return opts.lr * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(t, 1.0))))
+
+
+class TrainingInterrupted(Exception):
+    """SIGINT or SIGTERM stopped a run after its checkpoint was written (``signum``, ``step``, ``path``)."""
+
+    def __init__(self, signum: int, step: int, path: Path):
+        super().__init__(f"{signal.Signals(signum).name} at step {step}: checkpoint and log written to {path.parent}; "
+                         "run the same command to resume")
+        self.signum, self.step, self.path = signum, step, path
+
+
+class StopOnSignal:
+    """While entered: SIGINT and SIGTERM ask the run to stop after the step in progress (``requested``)
+    instead of killing it mid-write; a second one stops at once. Only the main thread can install
+    handlers: elsewhere (a thread running a run) nothing changes."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self) -> None:
+        self.requested: int | None = None
+        self._old: dict[int, object] = {}
+
+    def _handle(self, signum: int, frame) -> None:
+        if self.requested is not None:  # asked twice: the user means now
+            raise KeyboardInterrupt
+        self.requested = signum
+
+    def __enter__(self) -> StopOnSignal:
+        if threading.current_thread() is threading.main_thread():
+            for sig in self.SIGNALS:
+                self._old[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+
+
+def ignore_stop_signals(_worker_id: int = 0) -> None:
+    """A data-loader worker leaves SIGINT and SIGTERM to the main process (a terminal's Ctrl-C reaches the
+    whole process group), which stops the run cleanly; workers exit when it does."""
+    for sig in StopOnSignal.SIGNALS:
+        signal.signal(sig, signal.SIG_IGN)
 
 
 @torch.no_grad()
@@ -137,6 +192,21 @@ class ResumableSampler(DistributedSampler):
 
     def __len__(self) -> int:
         return super().__len__() - self.skip
+
+
+def stop_requested(stop: StopOnSignal, world: int) -> int:
+    """The signal that asked this run to stop (0: none); under DDP any rank's, so all stop together."""
+    if world == 1:
+        return stop.requested or 0
+    flag = torch.tensor([stop.requested or 0])
+    dist.all_reduce(flag, op=dist.ReduceOp.MAX)
+    return int(flag.item())
+
+
+def carried_read(config: dict) -> dict:
+    """The read a run carries from the weights it started from (``instr/read/settings.py``): the
+    choices that do not change the network, so exported weights read as the start weights did."""
+    return {k: config[k] for k in READ_KEYS if k in config}
 
 
 def init_weights(model: torch.nn.Module, path: Path | str) -> list[str]:
@@ -230,22 +300,32 @@ def train(opts: TrainOptions) -> Path:
     optim = make_optimizer(model, opts)
     step, history, wall0 = 0, [], 0.0
     ckpt: dict = {}
+    carried: dict = {}  # the start weights' mask refiner, carried into every checkpoint (and the export)
     if last.is_file():  # resume after an interruption
         ckpt = safe_torch_load(last)
         load_strict(model, extract(ckpt)[0], str(last))
+        step, history = int(ckpt["step"]), list(ckpt.get("meta", {}).get("history", []))
+        if step >= opts.steps:
+            print(f"this run is finished: step {step} of {opts.steps} (checkpoint {last}); "
+                  "give a larger --steps to train on", flush=True)
+            return last
         try:
             optim.load_state_dict(ckpt["optimizer"])
             _check_optimizer(optim)
         except (ValueError, RuntimeError, KeyError) as exc:  # parameter order changed: fresh moments
             optim = make_optimizer(model, opts)
             tqdm.write(f"optimizer state not resumed ({exc}); starting fresh moments")
-        step, history = int(ckpt["step"]), list(ckpt.get("meta", {}).get("history", []))
         wall0 = float(ckpt.get("meta", {}).get("wall_s", 0.0))
+        config.update(carried_read(ckpt.get("config") or {}))
+        carried = {k: ckpt[k] for k in (REFINER_KEY,) if k in ckpt}
         truncate_log(out / "log.csv", step)
     elif opts.init == "imagenet":
         load_imagenet_backbone(model, MEAN, STD)
     elif opts.init:
         init_weights(model, opts.init)
+        start = safe_torch_load(resolve_weights_path(opts.init))
+        config.update(carried_read(extract(start)[1] or {}))  # the start weights' read (instr/read/settings.py)
+        carried = {k: start[k] for k in (REFINER_KEY,) if isinstance(start, dict) and k in start}
     ema = WeightAverage(model, opts.ema) if opts.ema else None
     if ema is not None and "ema" in ckpt:
         ema.load_state_dict(ckpt["ema"])  # else (a run that had none) the average starts here
@@ -260,12 +340,14 @@ def train(opts: TrainOptions) -> Path:
         ds = StiosTrainSet(opts.data, size, augment=True, seed=opts.seed)
         sampler = ResumableSampler(ds, world, rank, shuffle=True, seed=opts.seed, drop_last=True)
         # not persistent: workers are re-created each epoch with the dataset's new epoch (augmentation)
-        loader = DataLoader(ds, opts.batch_size, sampler=sampler, drop_last=True, num_workers=opts.workers)
+        loader = DataLoader(ds, opts.batch_size, sampler=sampler, drop_last=True, num_workers=opts.workers,
+                            worker_init_fn=ignore_stop_signals)
         per_epoch = max(1, len(loader))  # before the skip below shortens the loader
         sampler.skip = (step % per_epoch) * opts.batch_size
     else:  # rendered frames: the stream's seeds start from the step
         sampler, per_epoch = None, 1
-        loader = DataLoader(RenderedStream(size, opts.seed + step, rank), opts.batch_size, num_workers=opts.workers)
+        loader = DataLoader(RenderedStream(size, opts.seed + step, rank), opts.batch_size, num_workers=opts.workers,
+                            worker_init_fn=ignore_stop_signals)
 
     def batches():
         epoch = step // per_epoch if opts.data else 0
@@ -281,47 +363,60 @@ def train(opts: TrainOptions) -> Path:
     bar = tqdm(total=opts.steps, initial=step, desc="train", disable=not opts.progress or rank != 0, unit="step")
     t0, seen = time.time(), 0
     saved_at = t0
-    unlogged: list[dict] = []
-    set_train_mode(model, opts.freeze, opts.freeze_bn)
-    for batch in batches():
-        if step >= opts.steps:
-            break
-        for g in optim.param_groups:
-            g["lr"] = lr_at(step, opts) * g.get("lr_scale", 1.0)
-        dev = {k: v.to(opts.device) for k, v in batch.items()}
-        res = ddp(dev["left"], dev["right"], decode="all", ratio=dev["ratio"], full_res=False)
-        terms = criterion(res.logits, dev["segmap"], res.disparity, dev["disparity"], res.disparity_estimates)
-        optim.zero_grad(set_to_none=True)
-        terms.total.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
-        optim.step()
+    scale = max((g.get("lr_scale", 1.0) for g in optim.param_groups), key=lambda k: abs(k - 1.0))
+
+    def save(rec: dict) -> None:
+        meta = {"history": history[-2000:], "steps": step, "batch_size": opts.batch_size * world,
+                "world_size": world, "wall_s": rec["wall_s"]}
+        extra = {"optimizer": optim.state_dict(), "step": step, **carried}
         if ema is not None:
-            ema.update(model)
-        step += 1
-        seen += dev["left"].shape[0] * world
-        rec = {"step": step, "loss": terms.total.item(), "mask": terms.mask.item(), "disp": terms.disparity.item(),
-               "lr": optim.param_groups[0]["lr"], "pairs_per_s": seen / (time.time() - t0),
-               "wall_s": wall0 + time.time() - t0}
-        bar.set_postfix(loss=f"{rec['loss']:.3f}", mask=f"{rec['mask']:.3f}", disp=f"{rec['disp']:.3f}")
-        bar.update()
-        if rank == 0 and opts.val_data and (step % opts.val_every == 0 or step == opts.steps):
-            scored = model if ema is None else ema.averaged_copy(model)
-            rec.update({f"val_{k}": v for k, v in validate(scored, opts.val_data, size, opts.val_frames).items()})
-            tqdm.write(f"step {step}: val mIoU {rec['val_miou']:.1f} F1 {rec['val_f1']:.1f} "
-                       f"EPE {rec.get('val_epe', float('nan')):.2f}")
-        history.append(rec)
-        unlogged.append(rec)
-        due = step % opts.save_every == 0 or time.time() - saved_at > 60 * opts.save_minutes
-        if rank == 0 and (due or step == opts.steps):
-            saved_at = time.time()
-            meta = {"history": history[-2000:], "steps": step, "batch_size": opts.batch_size * world,
-                    "world_size": world, "wall_s": rec["wall_s"]}
-            extra = {"optimizer": optim.state_dict(), "step": step}
+            extra["ema"] = ema.state_dict()
+        save_checkpoint(last, model, config, meta, extra)
+
+    set_train_mode(model, opts.freeze, opts.freeze_bn)
+    with StopOnSignal() as stop:
+        for batch in batches():
+            if step >= opts.steps:
+                break
+            base_lr = lr_at(step, opts)
+            for g in optim.param_groups:
+                g["lr"] = base_lr * g.get("lr_scale", 1.0)
+            dev = {k: v.to(opts.device) for k, v in batch.items()}
+            res = ddp(dev["left"], dev["right"], decode="all", ratio=dev["ratio"], full_res=False)
+            terms = criterion(res.logits, dev["segmap"], res.disparity, dev["disparity"], res.disparity_estimates)
+            optim.zero_grad(set_to_none=True)
+            terms.total.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+            optim.step()
             if ema is not None:
-                extra["ema"] = ema.state_dict()
-            save_checkpoint(last, model, config, meta, extra)
-            append_log(out / "log.csv", unlogged)  # after the checkpoint: a resume truncates to it
-            unlogged = []
+                ema.update(model)
+            step += 1
+            seen += dev["left"].shape[0] * world
+            rec = {"step": step, "loss": terms.total.item(), "mask": terms.mask.item(),
+                   "disp": terms.disparity.item(), "lr": base_lr, "pairs_per_s": seen / (time.time() - t0),
+                   "wall_s": wall0 + time.time() - t0}
+            if scale != 1.0:
+                rec["lr_backbone"] = base_lr * scale
+            bar.set_postfix(loss=f"{rec['loss']:.3f}", mask=f"{rec['mask']:.3f}", disp=f"{rec['disp']:.3f}")
+            bar.update()
+            if rank == 0 and opts.val_data and (step % opts.val_every == 0 or step == opts.steps):
+                scored = model if ema is None else ema.averaged_copy(model)
+                rec.update({f"val_{k}": v for k, v in validate(scored, opts.val_data, size, opts.val_frames).items()})
+                tqdm.write(f"step {step}: val mIoU {rec['val_miou']:.1f} F1 {rec['val_f1']:.1f} "
+                           f"EPE {rec.get('val_epe', float('nan')):.2f}")
+            history.append(rec)
+            stopping = stop_requested(stop, world)
+            due = step % opts.save_every == 0 or time.time() - saved_at > 60 * opts.save_minutes
+            if rank == 0:
+                if due or step == opts.steps or stopping:
+                    saved_at = time.time()
+                    save(rec)
+                append_log(out / "log.csv", [rec])  # every step; a resume truncates it to its checkpoint
+            if stopping:
+                bar.close()
+                if world > 1:
+                    dist.destroy_process_group()
+                raise TrainingInterrupted(stopping, step, last)
     bar.close()
     if world > 1:
         dist.barrier()
