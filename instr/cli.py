@@ -197,6 +197,19 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--threads", type=count_arg, default=0, help="torch intra-op threads (0: torch's default)")
     tr.set_defaults(func=commands.cmd_train)
 
+    ft = command("finetune", "fine-tune weights on your labelled frames (gt/NN.png, as the annotator writes "
+                 "them), with rendered frames replayed so the rest is not forgotten; Ctrl-C checkpoints, the "
+                 "same command resumes")
+    ft.add_argument("--data", required=True, help="a STIOS-layout root: every frame with a gt PNG is trained on")
+    ft.add_argument("--out", required=True, help="the weights file to write (its run folder: OUT's name + .run)")
+    ft.add_argument("--weights", default="lite", help="the weights to start from: " + WEIGHTS_HELP)
+    ft.add_argument("--minutes", type=positive_float, default=15.0, help="the time budget; the run stops at it")
+    ft.add_argument("--run", help="the run folder (default: beside --out, OUT's name + .run)")
+    ft.add_argument("--seed", type=int, default=0, help="seed of the sample order, augmentation and replay")
+    ft.add_argument("--threads", type=count_arg, default=0, help="torch intra-op threads (0: torch's default)")
+    ft.add_argument("--workers", type=count_arg, default=1, help="data-loader processes (0: load in this one)")
+    ft.set_defaults(func=commands.cmd_finetune)
+
     pl = command("plot-log", "plot a training log (CSV) to a PNG")
     pl.add_argument("csv", help="a run's log.csv")
     pl.add_argument("png", help="the PNG to write")

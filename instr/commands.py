@@ -132,6 +132,22 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_finetune(args: argparse.Namespace) -> int:
+    from instr.train.finetune import finetune
+    from instr.train.loop import TrainingInterrupted
+
+    try:
+        res = finetune(args.data, args.out, args.weights, args.minutes, args.run, args.seed, args.threads,
+                       args.workers)
+    except TrainingInterrupted as stop:
+        print(f"instr finetune: stopped by {stop}", file=sys.stderr, flush=True)
+        return 128 + stop.signum
+    print(f"fine-tuned on {res.frames} labelled frames; wrote {res.weights} (run: {res.run_dir})")
+    print(f"read: {res.read}")
+    print(f"use it with --weights {res.weights} (instr predict, instr eval, instr-app)")
+    return 0
+
+
 def cmd_plot_log(args: argparse.Namespace) -> int:
     from instr.train.log import plot_log
 
@@ -162,61 +178,18 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    """Strip a training checkpoint to weights + config (what assets/ ships): its moving average of
-    the weights when the run kept one (``--raw``: the last step's), with the read and the mask refiner
-    it carries from the weights it started from (``--plain-read``: neither), changed by the flags."""
-    from instr.checkpoint import extract, safe_torch_load, save_checkpoint
-    from instr.read.mask_refiner import REFINER_KEY
-    from instr.read.settings import READ_KEYS, ReadSettings, read_phrase
-    from instr.weights import load_model
+    """Strip a training checkpoint to weights + config (what assets/ ships): ``weights.export_weights``."""
+    from instr.weights import export_weights
 
-    model, config, meta = load_model(args.checkpoint)
-    raw = safe_torch_load(args.checkpoint)
-    meta = {k: v for k, v in (extract(raw)[2] or {}).items() if k != "history"}
-    training = isinstance(raw, dict) and "optimizer" in raw
-    if not training:
-        print(f"{args.checkpoint} holds weights already exported (no training state): writing them again "
-              "with the read asked for", flush=True)
-    meta["steps"] = int(raw.get("step", meta.get("steps", 0))) if isinstance(raw, dict) else 0
-    ema = raw.get("ema") if isinstance(raw, dict) and not args.raw else None
-    if ema is not None:  # the run's moving average of the weights is what it validated
-        model.load_state_dict(ema["weights"])
-        meta["ema"] = {"decay": float(ema["decay"]), "updates": int(ema["updates"])}
-    extra = {REFINER_KEY: raw[REFINER_KEY]} if isinstance(raw, dict) and REFINER_KEY in raw else {}
-    if args.plain_read:  # the published read: one input, the last layer, nothing refined
-        config = {k: v for k, v in config.items() if k not in READ_KEYS}
-        extra = {}
-    if args.refine_masks is False:
-        extra = {}
-    n_layers = len(model.transformer.decoder.layers)
-    if args.mask_layer is not None:
-        from instr.read.settings import mask_layer
-
-        config = {**config, "mask_layer": mask_layer(config, n_layers, args.mask_layer)}
-    if args.mask_ensemble is not None:
-        config = {**config, "mask_ensemble": args.mask_ensemble}
-    if args.extra_sizes is not None:
-        from instr.read.settings import resolve_extra_sizes
-
-        config = {**config, "extra_sizes": [list(sz) for sz in resolve_extra_sizes(config, args.extra_sizes)]}
-    if args.mirror is not None:
-        config = {**config, "mirror_read": args.mirror}
-    if args.refine is not None:
-        from instr.read.photometric import RefineSettings
-
-        config = {**config, "photometric_refine": RefineSettings().to_config() if args.refine else False}
-    if args.refine_masks and not extra:
-        raise ValueError(f"{args.checkpoint} carries no mask refiner for --refine-masks (instr train-refiner adds one)")
-    save_checkpoint(args.out, model, config, meta, extra)
-    layer = read_phrase(bool(config.get("mask_ensemble")), config.get("mask_layer"))
-    if config.get("extra_sizes"):
-        layer += ", also at " + ", ".join(f"{h}x{w}" for h, w in config["extra_sizes"])
-    if config.get("mirror_read"):
-        layer += ", also mirrored"
-    if config.get("photometric_refine"):
-        layer += ", disparity refined photometrically"
-    print(f"wrote {args.out} ({meta['steps']} steps{', EMA weights' if ema is not None else ''}{layer})")
-    print(f"read: {ReadSettings.of_weights(config, n_layers, bool(extra)).describe()}")
+    changes = {"mask_layer": args.mask_layer, "mask_ensemble": args.mask_ensemble, "extra_sizes": args.extra_sizes,
+               "mirror": args.mirror, "refine": args.refine}
+    done = export_weights(args.checkpoint, args.out, raw=args.raw, plain_read=args.plain_read,
+                          refine_masks=args.refine_masks, **changes)
+    if not done["training"]:
+        print(f"{args.checkpoint} holds weights already exported (no training state): written again with the "
+              "read asked for", flush=True)
+    print(f"wrote {args.out} ({done['steps']} steps{', EMA weights' if done['ema'] else ''}{done['phrase']})")
+    print(f"read: {done['read'].describe()}")
     return 0
 
 

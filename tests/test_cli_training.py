@@ -87,7 +87,7 @@ def test_a_finished_run_says_so_and_the_log_names_its_rates(tiny_set, tmp_path):
     assert [float(r["lr_backbone"]) for r in rows] == pytest.approx([0.5 * float(r["lr"]) for r in rows])
     t0 = time.time()
     again = run(*train_args(tiny_set, out, 3))
-    assert again.returncode == 0 and "this run is finished: step 3 of 3" in again.stdout
+    assert again.returncode == 0 and "this run is finished: step 3, its 3 steps spent" in again.stdout
     assert time.time() - t0 < 60 and len(log_rows(out / "log.csv")) == 3
 
 

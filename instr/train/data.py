@@ -54,13 +54,26 @@ def make_sample(left: np.ndarray, right: np.ndarray, gt: np.ndarray, depth: np.n
     }
 
 
-class StiosTrainSet(Dataset):
-    """Frames of a STIOS-layout root with gt (frames without gt are skipped)."""
+def largest_objects(gt: np.ndarray, count: int | None) -> np.ndarray:
+    """The gt with only its ``count`` largest objects (None: all): the loss matches each object to one of
+    the network's queries, so a frame may hold no more objects than it has queries. The smaller ones
+    become background."""
+    ids, areas = np.unique(gt[gt > 0], return_counts=True)
+    if count is None or len(ids) <= count:
+        return gt
+    keep = ids[np.argsort(-areas, kind="stable")[:count]]
+    return np.where(np.isin(gt, keep), gt, 0).astype(gt.dtype)
 
-    def __init__(self, root: str | Path, size: tuple[int, int], augment: bool = True, seed: int = 0):
+
+class StiosTrainSet(Dataset):
+    """Frames of a STIOS-layout root with gt (frames without gt are skipped); at most ``max_objects``
+    objects a frame (its largest)."""
+
+    def __init__(self, root: str | Path, size: tuple[int, int], augment: bool = True, seed: int = 0,
+                 max_objects: int | None = None):
         self.ds = StiosDataset(root)
         self.refs = [f for f in self.ds.frames if f.gt is not None]
-        self.size, self.augment, self.seed = size, augment, seed
+        self.size, self.augment, self.seed, self.max_objects = size, augment, seed, max_objects
         self.epoch = 0
 
     def __len__(self) -> int:
@@ -70,7 +83,8 @@ class StiosTrainSet(Dataset):
         frame = self.ds.load(self.refs[i])
         rng = np.random.default_rng((self.seed, self.epoch, i)) if self.augment else None
         assert frame.gt is not None
-        return make_sample(frame.left, frame.right, frame.gt, frame.depth, frame.camera, self.size, rng)
+        gt = largest_objects(frame.gt, self.max_objects)
+        return make_sample(frame.left, frame.right, gt, frame.depth, frame.camera, self.size, rng)
 
 
 class RenderedStream(IterableDataset):
@@ -89,4 +103,39 @@ class RenderedStream(IterableDataset):
             cam = random_camera(rng, self.size[1], self.size[0])
             fr = render_frame(s, cam)
             yield make_sample(fr.left, fr.right, fr.gt, fr.depth, cam, self.size, rng if self.augment else None)
+            k += 1
+
+
+class MixedStream(IterableDataset):
+    """A user's labelled frames with rendered training frames replayed among them (``replay``: the
+    share of rendered samples), so fine-tuning on a few real scenes does not forget the rest. The
+    labelled frames come in a fresh shuffled order each pass, augmented; each (rank, worker) draws
+    its own seeds."""
+
+    def __init__(self, labelled: StiosTrainSet, replay: float, seed: int = 0, rank: int = 0):
+        self.labelled, self.replay, self.seed, self.rank = labelled, float(replay), seed, rank
+
+    def __iter__(self):
+        info = get_worker_info()
+        worker = info.id if info else 0
+        base = ((self.seed * 97 + self.rank) * 31 + worker) * 10_000_019
+        rng = np.random.default_rng(base)
+        order: list[int] = []
+        k = 0
+        while True:
+            if self.replay > 0 and rng.random() < self.replay:
+                s = base + 5_000_003 + k
+                r = np.random.default_rng(s)
+                cam = random_camera(r, self.labelled.size[1], self.labelled.size[0])
+                fr = render_frame(s, cam)
+                yield make_sample(fr.left, fr.right, fr.gt, fr.depth, cam, self.labelled.size, r)
+            else:
+                if not order:
+                    order = list(rng.permutation(len(self.labelled)))
+                i = int(order.pop())
+                frame = self.labelled.ds.load(self.labelled.refs[i])
+                assert frame.gt is not None
+                gt = largest_objects(frame.gt, self.labelled.max_objects)
+                yield make_sample(frame.left, frame.right, gt, frame.depth, frame.camera, self.labelled.size,
+                                  np.random.default_rng((base, k)))
             k += 1

@@ -29,7 +29,7 @@ from instr.read.mask_refiner import REFINER_KEY
 from instr.read.settings import READ_KEYS
 from instr.stios import StiosDataset
 from instr.train.criterion import SetCriterion
-from instr.train.data import RenderedStream, StiosTrainSet, training_disparity
+from instr.train.data import MixedStream, RenderedStream, StiosTrainSet, training_disparity
 from instr.train.ema import WeightAverage
 from instr.train.log import append_log, truncate_log
 from instr.weights import resolve_weights_path
@@ -63,6 +63,8 @@ class TrainOptions:
     device: str = "cpu"
     threads: int = 0
     progress: bool = True
+    replay: float = 0.0  # with ``data``: this share of the samples are rendered training frames (fine-tuning)
+    minutes: float | None = None  # a time budget: the schedule runs over it and the run stops at it (``steps`` caps)
 
 
 # How each preset's shipped weights were trained; `instr train` fills in what the command line leaves
@@ -94,14 +96,21 @@ def warmup_steps(opts: TrainOptions) -> int:
     return int(opts.warmup) if opts.warmup is not None else min(200, max(1, opts.steps // 10))
 
 
-def lr_at(step: int, opts: TrainOptions) -> float:
+def lr_at(step: int, opts: TrainOptions, wall_s: float = 0.0) -> float:
     """Linear warm-up, then cosine decay to 5% of the peak: the base rate (the backbone levels run at
-    ``backbone_lr_scale`` times it)."""
+    ``backbone_lr_scale`` times it). With a time budget (``minutes``) the cosine runs over the time
+    spent (``wall_s``) instead of the steps."""
     warmup = warmup_steps(opts)
     if step < warmup:
         return opts.lr * (step + 1) / warmup
     t = (step - warmup) / max(1, opts.steps - warmup)
+    if opts.minutes:
+        t = max(t, wall_s / (60 * opts.minutes))
     return opts.lr * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(t, 1.0))))
+
+
+def out_of_time(opts: TrainOptions, wall_s: float) -> bool:
+    return bool(opts.minutes) and wall_s >= 60 * opts.minutes
 
 
 class TrainingInterrupted(Exception):
@@ -305,9 +314,10 @@ def train(opts: TrainOptions) -> Path:
         ckpt = safe_torch_load(last)
         load_strict(model, extract(ckpt)[0], str(last))
         step, history = int(ckpt["step"]), list(ckpt.get("meta", {}).get("history", []))
-        if step >= opts.steps:
-            print(f"this run is finished: step {step} of {opts.steps} (checkpoint {last}); "
-                  "give a larger --steps to train on", flush=True)
+        if step >= opts.steps or out_of_time(opts, float(ckpt.get("meta", {}).get("wall_s", 0.0))):
+            budget = f"{opts.minutes:g} minutes" if opts.minutes else f"{opts.steps} steps"
+            print(f"this run is finished: step {step}, its {budget} spent (checkpoint {last}); "
+                  f"give a larger {'--minutes' if opts.minutes else '--steps'} to train on", flush=True)
             return last
         try:
             optim.load_state_dict(ckpt["optimizer"])
@@ -334,7 +344,12 @@ def train(opts: TrainOptions) -> Path:
     criterion = SetCriterion(disp_weight=opts.disp_weight, object_disp_weight=opts.object_disp_weight,
                              max_disparity=disparity_reach(model, size[1]))
 
-    if opts.data:
+    if opts.data and opts.replay > 0:  # labelled frames with rendered ones replayed: the seeds start from the step
+        sampler, per_epoch = None, 1
+        labelled = StiosTrainSet(opts.data, size, augment=True, seed=opts.seed, max_objects=model.num_queries)
+        mixed = MixedStream(labelled, opts.replay, opts.seed + step, rank)
+        loader = DataLoader(mixed, opts.batch_size, num_workers=opts.workers, worker_init_fn=ignore_stop_signals)
+    elif opts.data:
         # The data-stream position is the step: epoch = step // steps per epoch, the order within an
         # epoch is seeded by (seed, epoch), and a resumed run skips what the epoch already gave.
         ds = StiosTrainSet(opts.data, size, augment=True, seed=opts.seed)
@@ -360,7 +375,12 @@ def train(opts: TrainOptions) -> Path:
                 sampler.skip = 0
             epoch += 1
 
-    bar = tqdm(total=opts.steps, initial=step, desc="train", disable=not opts.progress or rank != 0, unit="step")
+    if opts.minutes:  # the bar counts the budget's seconds, so its ETA is the time left
+        bar = tqdm(total=round(60 * opts.minutes), initial=min(round(wall0), round(60 * opts.minutes)), desc="train",
+                   disable=not opts.progress or rank != 0, unit="s", bar_format="{l_bar}{bar}| {n:.0f}/{total} s "
+                   "[{elapsed}<{remaining}{postfix}]")
+    else:
+        bar = tqdm(total=opts.steps, initial=step, desc="train", disable=not opts.progress or rank != 0, unit="step")
     t0, seen = time.time(), 0
     saved_at = t0
     scale = max((g.get("lr_scale", 1.0) for g in optim.param_groups), key=lambda k: abs(k - 1.0))
@@ -376,9 +396,9 @@ def train(opts: TrainOptions) -> Path:
     set_train_mode(model, opts.freeze, opts.freeze_bn)
     with StopOnSignal() as stop:
         for batch in batches():
-            if step >= opts.steps:
+            if step >= opts.steps or out_of_time(opts, wall0 + time.time() - t0):
                 break
-            base_lr = lr_at(step, opts)
+            base_lr = lr_at(step, opts, wall0 + time.time() - t0)
             for g in optim.param_groups:
                 g["lr"] = base_lr * g.get("lr_scale", 1.0)
             dev = {k: v.to(opts.device) for k, v in batch.items()}
@@ -397,9 +417,10 @@ def train(opts: TrainOptions) -> Path:
                    "wall_s": wall0 + time.time() - t0}
             if scale != 1.0:
                 rec["lr_backbone"] = base_lr * scale
-            bar.set_postfix(loss=f"{rec['loss']:.3f}", mask=f"{rec['mask']:.3f}", disp=f"{rec['disp']:.3f}")
-            bar.update()
-            if rank == 0 and opts.val_data and (step % opts.val_every == 0 or step == opts.steps):
+            bar.set_postfix(step=step, loss=f"{rec['loss']:.3f}", mask=f"{rec['mask']:.3f}", disp=f"{rec['disp']:.3f}")
+            bar.update(min(rec["wall_s"], 60 * opts.minutes) - bar.n if opts.minutes else 1)
+            if rank == 0 and opts.val_data and (step % opts.val_every == 0 or step == opts.steps
+                                                or out_of_time(opts, rec["wall_s"])):
                 scored = model if ema is None else ema.averaged_copy(model)
                 rec.update({f"val_{k}": v for k, v in validate(scored, opts.val_data, size, opts.val_frames).items()})
                 tqdm.write(f"step {step}: val mIoU {rec['val_miou']:.1f} F1 {rec['val_f1']:.1f} "
@@ -407,8 +428,9 @@ def train(opts: TrainOptions) -> Path:
             history.append(rec)
             stopping = stop_requested(stop, world)
             due = step % opts.save_every == 0 or time.time() - saved_at > 60 * opts.save_minutes
+            final = step == opts.steps or out_of_time(opts, rec["wall_s"])
             if rank == 0:
-                if due or step == opts.steps or stopping:
+                if due or final or stopping:
                     saved_at = time.time()
                     save(rec)
                 append_log(out / "log.csv", [rec])  # every step; a resume truncates it to its checkpoint
