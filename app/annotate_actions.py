@@ -117,7 +117,37 @@ def accept_prelabels(ui, every: bool) -> None:
     ui.status.content = result.summary() + (f" · saved · revision {ui.doc.revision}" if result.added else "")
 
 
+def accept_object(ui) -> None:
+    """The clicked object as a new instance (only unlabelled pixels unless 'Paint over' is on)."""
+    region = ui.s.preview if ui.s.clicker is not None else None
+    if region is None or not region.any():
+        raise AnnotationError("click on an object with the 'click object' tool first")
+    label, iid, note = new_instance_id(ui)
+    region = ui.region_for(iid, region)
+    if not region.any():
+        raise AnnotationError("the clicked object is labelled already (turn on 'Paint over other instances')")
+    inst = ui.doc.add_instance(label, iid, mask=region)
+    ui.s.preview = None
+    ui.s.clicker.reset()  # the next click starts the next object
+    ui.commit(ui.doc.undo_stack[-1], "click object")
+    ui.fill_instances(select=inst.id)
+    ui.status.content = f"saved · click object: '{label}' as {note}, {int(region.sum())} px · revision {ui.doc.revision}"
+
+
 def _wire_tools(ui, b: dict) -> None:
+    @b["click_object"].on_click
+    def _(event) -> None:
+        def go():
+            if event.target.value == "Accept object":
+                accept_object(ui)
+            else:
+                if ui.s.clicker is not None:
+                    ui.s.clicker.reset()
+                ui.s.preview = None
+                ui.status.content = "click object: reset; click on the next object"
+                ui.redraw()
+        ui.guarded(go)()
+
     @b["close_poly"].on_click
     def _(_) -> None:
         def go():

@@ -7,6 +7,8 @@ the entry points for server-side tests.
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from annotator import tools
@@ -56,8 +58,27 @@ def click_at(ui, px: tuple[float, float]) -> None:
         ui.paint(tools.superpixel_at(s.superpixels, u, v), "superpixel")
     elif tool == "stereo fill":
         preview_fill(ui, (u, v))
+    elif tool == "click object":
+        click_object(ui, (u, v))
     elif tool in ("brush", "eraser"):
         stroke(ui, [(u, v)])
+
+
+def click_object(ui, px: tuple[float, float]) -> None:
+    """One click of the click-to-segment tool (``annotator.clicks``): the object's mask is previewed;
+    'Accept object' adds it as a new instance."""
+    s = ui.s
+    if s.clicker is None:
+        s.clicker = ui.service.click_segmenter(s.left, s.right, s.camera)
+    positive = ui.click_sign.value == "object"
+    t0 = time.perf_counter()
+    mask = s.clicker.click(px[1], px[0], positive)
+    ms = 1000 * (time.perf_counter() - t0)
+    s.preview = mask if mask.any() else None
+    n = len(s.clicker.clicks)
+    ui.status.content = (f"click object: {n} click{'s' * (n != 1)}, {int(mask.sum())} px ({ms:.0f} ms); "
+                         "'Accept object' adds it, 'Reset' starts over")
+    ui.redraw()
 
 
 def preview_fill(ui, seed: tuple[float, float]) -> None:

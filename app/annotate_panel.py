@@ -11,6 +11,7 @@ from __future__ import annotations
 import threading
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import viser
@@ -20,12 +21,14 @@ from annotator.formats import ycb_labels
 from annotator.session import FrameLockedError, FrameSession, read_saved
 from instr.palette import PALETTE
 
-from . import annotate_actions, annotate_input
+from . import annotate_actions, annotate_finetune, annotate_input
 from .image_plane import ImagePlane, aim_camera, fit_camera
 from .notify import notify_error
 from .state import AppContext
 
 TOOL_HINTS = {
+    "click object": "click on an object: INSTR segments it (cyan preview); click where it spills over with "
+                    "'Clicks mark' on background, on what it misses with object; 'Accept object' adds it",
     "brush": "drag over the image to paint the selected instance (width: Brush size)",
     "eraser": "drag over the image to erase the selected instance's pixels",
     "polygon": "click to place vertices, drag a vertex to move it, then press 'Commit polygon'",
@@ -43,6 +46,11 @@ READ_ONLY = ("**Read-only:** {why}. Nothing can be edited here; this tab becomes
              "that tab closes or opens another frame.")
 
 
+def saved_at(ref) -> tuple[Path, str]:
+    """(surface folder, frame name): where a frame's labels are saved (``annotator.session``)."""
+    return ref.left.parent.parent, ref.name
+
+
 @dataclass
 class AnnotateState:
     key: tuple[str, str, str] | None = None  # (sensor, surface, frame) of the open frame
@@ -50,6 +58,7 @@ class AnnotateState:
     session: FrameSession | None = None
     left: np.ndarray | None = None
     right: np.ndarray | None = None
+    camera: object | None = None  # instr.camera.Camera of the frame
     plane: ImagePlane | None = None
     disparity: np.ndarray | None = None  # SGBM, for the stereo fill (computed on first use)
     prelabels: list[np.ndarray] = field(default_factory=list)
@@ -58,7 +67,8 @@ class AnnotateState:
     stroke: list[tuple[float, float]] = field(default_factory=list)
     drag_vertex: int | None = None
     clicks: list[tuple[float, float]] = field(default_factory=list)  # GrabCut foreground clicks
-    preview: np.ndarray | None = None  # a stereo fill waiting for Accept / Discard
+    preview: np.ndarray | None = None  # a stereo fill or a clicked object waiting for Accept / Discard
+    clicker: object | None = None  # annotator.clicks.ClickSegmenter of the frame (made on the first click)
     read_only: str = ""  # why the frame cannot be edited here ("" when it can)
     readonly_doc: object | None = None
     readonly_mtime: float = 0.0  # of the gt PNG shown read-only
@@ -67,6 +77,7 @@ class AnnotateState:
 class AnnotateUI:
     def __init__(self, client: viser.ClientHandle, ctx: AppContext):
         self.client, self.ctx, self.s = client, ctx, AnnotateState()
+        self.service = ctx.service  # what the pre-labels come from (the fine-tuned weights when chosen)
         self.ds = next(iter(ctx.datasets.values()))
         # every callback that edits or draws holds it: viser runs them on its own threads (a browser
         # event) and on the thread that sets a handle's value; re-entrant for callbacks a callback sets off
@@ -100,6 +111,9 @@ class AnnotateUI:
             buttons["close_poly"] = gui.add_button("Commit polygon")
             buttons["poly_edit"] = gui.add_button_group("Vertices", ["Delete last", "Clear"])
         with gui.add_folder("Click-to-segment"):
+            self.click_sign = gui.add_dropdown("Clicks mark", ["object", "background"], initial_value="object",
+                                               hint="the 'click object' tool: what the next click marks")
+            buttons["click_object"] = gui.add_button_group("Object", ["Accept object", "Reset"])
             buttons["grabcut"] = gui.add_button("GrabCut from clicks")
             buttons["snap"] = gui.add_button("Snap selected to superpixels")
         with gui.add_folder("Stereo fill"):
@@ -111,6 +125,7 @@ class AnnotateUI:
         with gui.add_folder("INSTR pre-label"):
             self.pre_sel = gui.add_dropdown("Predicted instance", ["-"])
             buttons["prelabel"] = gui.add_button_group("Accept", ["Selected", "All"])
+        self.finetune = annotate_finetune.add_controls(self)
         buttons["history"] = gui.add_button_group("History", ["Undo", "Redo"])
         buttons["coco"] = gui.add_button("Export COCO JSON")
         self.status = gui.add_markdown("")
@@ -123,12 +138,14 @@ class AnnotateUI:
     def dropdown_key(self) -> tuple[str, str, str]:
         return self.sensor.value, self.surface.value, self.frame.value
 
+    def frame_names(self, sensor: str, surface: str) -> list[str]:
+        return [f.name for f in self.ds.frames if f.sensor == sensor and f.surface == surface]
+
     def fill_frames(self) -> None:
         if self._restoring:
             return
         # a frame name the surface lacks moves to its first, whose callback opens it
-        self.frame.options = [f.name for f in self.ds.frames
-                              if f.sensor == self.sensor.value and f.surface == self.surface.value]
+        self.frame.options = self.frame_names(self.sensor.value, self.surface.value)
         self.open_frame()  # nothing to do when that callback opened it already
 
     def surfaces_changed(self) -> None:
@@ -147,13 +164,13 @@ class AnnotateUI:
             ref = self.ds.find("/".join(key))
             fr = self.ds.load(ref)
             shape = fr.left.shape[:2]
-            state = AnnotateState(key=key, ref=ref, left=fr.left, right=fr.right,
+            state = AnnotateState(key=key, ref=ref, left=fr.left, right=fr.right, camera=fr.camera,
                                   plane=ImagePlane((0.0, 0.0), 1.0, shape))
             try:
                 state.session = self._session(ref, shape)
             except FrameLockedError as exc:
                 state.read_only = str(exc)
-                state.readonly_doc, state.readonly_mtime = read_saved(ref.left.parent.parent, ref.name)
+                state.readonly_doc, state.readonly_mtime = read_saved(*saved_at(ref))
         except (ValueError, OSError) as exc:
             self._back_to_open_frame()
             notify_error(self.client, f"Cannot open frame {'/'.join(key)}", exc)
@@ -172,7 +189,7 @@ class AnnotateUI:
             threading.Thread(target=self._watch, args=(state,), daemon=True, name="annotate-watch").start()
 
     def _session(self, ref, shape: tuple[int, int]) -> FrameSession:
-        return FrameSession(ref.left.parent.parent, ref.name, shape, who=f"tab {self.client.client_id}",
+        return FrameSession(*saved_at(ref), shape, who=f"tab {self.client.client_id}",
                             scheme="custom" if self.label_scheme.value == "custom" else "ycb")
 
     def _back_to_open_frame(self) -> None:
@@ -185,7 +202,7 @@ class AnnotateUI:
             self.sensor.value = sensor
             self.surface.options = self.ds.surfaces(sensor)
             self.surface.value = surface
-            self.frame.options = [f.name for f in self.ds.frames if f.sensor == sensor and f.surface == surface]
+            self.frame.options = self.frame_names(sensor, surface)
             self.frame.value = frame
         finally:
             self._restoring = False
@@ -206,7 +223,7 @@ class AnnotateUI:
                 try:
                     state.session = self._session(state.ref, state.left.shape[:2])
                 except FrameLockedError:
-                    doc, mtime = read_saved(state.ref.left.parent.parent, state.ref.name)
+                    doc, mtime = read_saved(*saved_at(state.ref))
                     if mtime != state.readonly_mtime:
                         state.readonly_doc, state.readonly_mtime = doc, mtime
                         self.redraw()
@@ -235,9 +252,19 @@ class AnnotateUI:
             self._gone = True
             self._release()
 
+    @property
+    def gone(self) -> bool:
+        return self._gone
+
+    def repredict(self) -> None:
+        """The open frame's pre-labels again (after the weights were changed)."""
+        if self.s.left is not None:
+            self._predict(self.s)
+
     def _predict(self, fr) -> None:
+        """Pre-labels for a frame (anything with left, right and camera)."""
         try:
-            b = self.ctx.service.predict(fr.left, fr.right, fr.camera)
+            b = self.service.predict(fr.left, fr.right, fr.camera)
         except Exception as exc:
             notify_error(self.client, "INSTR pre-label unavailable", exc)
             return

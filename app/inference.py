@@ -237,6 +237,15 @@ class ModelService:
                 refined=refined,
             )
 
+    def click_segmenter(self, left: np.ndarray, right: np.ndarray, camera: Camera):
+        """An ``annotator.clicks.ClickSegmenter`` for a pair, with the default read."""
+        from annotator.clicks import ClickSegmenter
+
+        with self._lock:
+            self.use_input(None)
+            self.predictor.set_stereo_pair(left, right, camera)
+            return ClickSegmenter(self.predictor)
+
     def use_input(self, network: NetworkInput | None) -> None:
         """Set the predictor's main and extra network inputs (None: ``default_input``); hold ``_lock``."""
         network = self.default_input if network is None else network

@@ -166,6 +166,8 @@ def shutdown(server: viser.ViserServer, tabs: dict, ctx: AppContext) -> None:
     for ui in list(tabs.values()):
         if hasattr(ui, "close"):
             ui.close()
+    for job in list(ctx.jobs.values()):
+        job.close()  # a fine-tuning run checkpoints and stops with the server
     if ctx.recorder is not None:
         ctx.recorder.close()
     ctx.service.shutdown()

@@ -55,3 +55,5 @@ class AppContext:
     recorder: object | None = None  # app.recording.Recorder
     lock: threading.Lock = field(default_factory=threading.Lock)
     annotate_root: Path | None = None
+    jobs: dict = field(default_factory=dict)  # dataset root -> its fine-tuning job (app.finetune_job)
+    services: dict = field(default_factory=dict)  # fine-tuned weights file@mtime -> its ModelService
