@@ -15,7 +15,11 @@ query's, scored or not: an object the instances missed often has a query below t
 - a positive click the mask still misses adds the query strongest there (an object split over two
   queries), or, where no query fires, the smooth-disparity, similar-colour surface around it
   (``tools.stereo_fill`` on the refined disparity);
-- a negative click the mask still holds removes the superpixel of the left image under it.
+- a negative click the mask still holds takes out another query's object, or the surface under it,
+  or its superpixel;
+- then GrabCut, in a crop around the mask, settles its boundary on the left image: the mask as
+  probable foreground, the clicks as sure foreground and background (the boundary of a
+  stride-4 mask is often a few pixels off the object's; chosen on rendered training-split frames).
 
 GUI-free: the annotator's tool, the benchmarks and the tests drive it the same way.
 """
@@ -31,6 +35,7 @@ from . import tools
 
 FIRES = 0.15  # a query whose probability at a click is below this does not claim it
 EPS = 1e-3
+FIRST_GRABCUT = 0  # GrabCut settles the boundary from this many clicks on (0: the first too)
 MERGED = 6.0  # a query's piece this many times the surface under the first click holds more than one object
 
 
@@ -46,6 +51,7 @@ class ClickSegmenter:
     """One object at a time over a predictor's current pair (see the module docstring)."""
 
     predictor: object  # instr.predictor.Predictor with a pair set
+    grabcut: bool = True  # after FIRST_GRABCUT clicks, GrabCut in a crop around the mask settles its boundary
     probs: np.ndarray = field(init=False)  # (Q, H, W) float32 mask probabilities at the input resolution
     clicks: list[Click] = field(default_factory=list)
 
@@ -86,7 +92,7 @@ class ClickSegmenter:
         for k in pos:  # what the chosen query misses: another query, else the surface around the click
             if not mask[k.row, k.col]:
                 mask |= self._cover(k, neg, mask)
-        if len(pos) > 1 and any(not mask[k.row, k.col] for k in pos):
+        if (self.grabcut and len(self.clicks) > FIRST_GRABCUT) or (len(pos) > 1 and any(not mask[k.row, k.col] for k in pos)):
             mask = self._grabcut(mask, pos, neg)
         keep = np.zeros(self.shape, bool)
         for k in pos:

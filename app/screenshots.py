@@ -1,5 +1,5 @@
-"""Regenerate the README screenshots: the app's 2-D and 3-D views (front and side) and the annotator on the bundled demo,
-in headless Chromium (needs the test extras: playwright and Debian's chromium).
+"""Regenerate the README screenshots: the app's 2-D and 3-D views (front and side), the annotator and its
+click tool on the bundled demo, in headless Chromium (needs the test extras: playwright and Debian's chromium).
 
     python -m app.screenshots assets/screenshots
 """
@@ -16,8 +16,9 @@ from pathlib import Path
 import numpy as np
 
 from instr.predictor import Predictor
-from instr.stios import StiosDataset
+from instr.stios import StiosDataset, read_gt
 
+from .image_plane import screen_from_world
 from .inference import ModelService
 from .main import DEMO, build_server
 from .state import AppContext
@@ -96,8 +97,32 @@ def main(argv: list[str] | None = None) -> int:
         for ui in tabs.values():
             ui.close()
         server.stop()
+        page.close()
+        # the click tool on an unlabelled copy: one click on the cone, its mask previewed
+        root = Path(tmp) / "unlabelled"
+        shutil.copytree(DEMO / "rc_visard", root / "rc_visard")
+        gt = read_gt(root / "rc_visard" / "demo" / "gt" / "00.png")
+        for path in (root / "rc_visard" / "demo" / "gt").glob("*.png"):
+            path.unlink()
+        ctx = AppContext(service, {"demo": StiosDataset(root)}, annotate_root=root)
+        server, tabs = build_server(ctx, "127.0.0.1", 0)
+        page = browser.new_page(viewport={"width": w, "height": h})
+        page.goto(f"http://127.0.0.1:{server.get_port()}")
+        _wait(lambda: tabs and next(iter(tabs.values())).s.session is not None)
+        ui = next(iter(tabs.values()))
+        ui.tool.value = "click object"
+        _settle(page)
+        rows, cols = np.nonzero(gt == 3)
+        x, y = screen_from_world(ui.client, ui.s.plane.world_from_pixel(float(np.median(cols)), float(np.median(rows))))
+        box = page.locator("canvas").first.bounding_box()
+        page.mouse.click(box["x"] + x, box["y"] + y)
+        _wait(lambda: ui.s.preview is not None, timeout=60.0)
+        _settle(page)
+        page.screenshot(path=str(args.out / "annotator_click.png"))
+        ui.close()
+        server.stop()
         browser.close()
-    print(f"wrote {args.out}/app_2d.png, app_3d.png, app_3d_side.png, annotator.png")
+    print(f"wrote {args.out}/app_2d.png, app_3d.png, app_3d_side.png, annotator.png, annotator_click.png")
     return 0
 
 

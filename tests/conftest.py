@@ -61,3 +61,13 @@ def browser():
         b = p.chromium.launch(executable_path=str(CHROMIUM), args=ARGS)
         yield b
         b.close()
+
+
+@pytest.fixture(scope="session")
+def service():
+    """The app's model service on the shipped weights (random ones need not predict an instance to
+    pre-label or segment), loaded once."""
+    from app.inference import ModelService
+    from instr.predictor import Predictor
+
+    return ModelService(Predictor.load("lite", fuse=True))

@@ -6,8 +6,8 @@ from __future__ import annotations
 import shutil
 import time
 
-from app.main import DEMO
 from app.inference import ModelService
+from app.main import DEMO
 from instr.predictor import Predictor
 
 from .test_annotate_safety_browser import choose, open_page, server

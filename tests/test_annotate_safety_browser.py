@@ -10,24 +10,15 @@ from contextlib import contextmanager
 
 import cv2
 import numpy as np
-import pytest
 
-from app.inference import ModelService
 from app.main import DEMO, build_server
 from app.state import AppContext
-from instr.predictor import Predictor
 from instr.stios import StiosDataset
 
 from .test_annotate_browser import image_center
 from .test_app import free_port, wait_for
 
 VIEWPORT = {"width": 1400, "height": 860}
-
-
-@pytest.fixture(scope="module")
-def service():
-    """The shipped weights (random ones need not predict an instance to pre-label), loaded once."""
-    return ModelService(Predictor.load("lite", fuse=True))
 
 
 def copy_demo(tmp_path, keep_gt: bool):

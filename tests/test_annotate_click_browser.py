@@ -1,0 +1,45 @@
+"""The 'click object' tool through the browser: a click on an object previews its mask, 'Accept object'
+saves it under that object's pixels as a new instance."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from app.image_plane import screen_from_world
+from instr.stios import read_gt
+
+from .pixels import dismiss_notifications
+from .test_annotate_safety_browser import copy_demo, open_page, server
+from .test_app import wait_for
+
+
+def test_a_click_on_an_object_saves_its_mask(tmp_path, browser, service):
+    root, surface = copy_demo(tmp_path, keep_gt=True)
+    truth = read_gt(surface / "gt" / "00.png")
+    for path in (surface / "gt").glob("*.png"):
+        path.unlink()  # unlabelled
+    with server(root, service) as (url, tabs):
+        page, ui = open_page(browser, url, tabs)
+        ui.tool.value = "click object"
+        dismiss_notifications(page)
+        target = truth == 3
+        rows, cols = np.nonzero(target)
+        r, c = float(np.median(rows)), float(np.median(cols))
+        for _ in range(5):  # the first click can land before the scene is interactive
+            x, y = screen_from_world(ui.client, ui.s.plane.world_from_pixel(c, r))
+            box = page.locator("canvas").first.bounding_box()
+            page.mouse.click(box["x"] + x, box["y"] + y)
+            try:
+                wait_for(lambda: ui.s.preview is not None, timeout=10, what="the clicked object previewed")
+                break
+            except AssertionError:
+                continue
+        preview = ui.s.preview
+        assert preview is not None and preview[int(r), int(c)]
+        page.get_by_role("button", name="Accept object").click()
+        gt_path = surface / "gt" / "00.png"
+        wait_for(lambda: gt_path.is_file(), timeout=30, what="the object saved")
+        saved = cv2.imread(str(gt_path), cv2.IMREAD_UNCHANGED) > 0
+        inter = (saved & target).sum() / (saved | target).sum()
+        assert inter >= 0.85, f"the saved mask is not the clicked object (IoU {inter:.2f})"
