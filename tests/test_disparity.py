@@ -125,8 +125,11 @@ def test_training_log_appends_truncates_on_resume_and_plots(tmp_path):
 
 
 def test_plotting_an_empty_log_is_an_error(tmp_path):
-    with pytest.raises(ValueError, match="no rows"):
+    with pytest.raises(FileNotFoundError, match="no training log"):
         plot_log(tmp_path / "none.csv", tmp_path / "x.png")
+    (tmp_path / "empty.csv").write_text("step,loss\n")
+    with pytest.raises(ValueError, match="no rows"):
+        plot_log(tmp_path / "empty.csv", tmp_path / "x.png")
 
 
 def test_deeper_decoder_starts_as_the_model_it_grows_from(tmp_path):
