@@ -49,7 +49,8 @@ def open_page(browser, url, tabs):
     page = browser.new_page(viewport=VIEWPORT)
     page.goto(url)
     ui = wait_for(lambda: next((tabs[k] for k in tabs if k not in before), None), what="a new tab")
-    wait_for(lambda: ui.s.key is not None and ui.pre_sel.options[0] == "-" and ui.s.left is not None,
+    # opened and predicted (the status line says so once the pre-labels exist)
+    wait_for(lambda: ui.s.key is not None and ui.status.content.startswith("opened"), timeout=120,
              what="frame opened")
     page.get_by_label("Frame", exact=True).wait_for(timeout=30000)
     return page, ui
