@@ -30,9 +30,8 @@ from instr.read.mask_reads import SIZES, MaskReads
 from instr.read.mask_refiner import MaskRefiner
 from instr.read.mirror import mirrored_pair, read_back
 from instr.read.pair_disparity import PairDisparity
-from instr.read.photometric import RefineSettings
 from instr.read.postprocess import Instances
-from instr.read.settings import ReadSettings, resolve_extra_sizes
+from instr.read.settings import ReadSettings, resolve_extra_sizes, resolve_mirror, resolve_refine
 from instr.weights import load_model_and_refiner
 
 __all__ = ["ENSEMBLE", "SIZES", "Prediction", "Predictor", "ReadSettings"]
@@ -164,17 +163,14 @@ class Predictor(MaskReads):
         both views' estimates, and the mirrored masks, warped back to the left view with it, are
         averaged into the default read like an extra size's. Explicit layers and attention stay the
         main input's. None: the weights' own (the config's ``mirror_read``)."""
-        self.read = self.read.changed(mirror=bool(self.config.get("mirror_read", False)) if mirror is None
-                                      else bool(mirror))
+        self.read = self.read.changed(mirror=resolve_mirror(self.config, mirror))
 
     def set_refine(self, refine: bool | None) -> None:
         """Whether ``disparity`` (and depth, point clouds) moves each pixel's network estimate to the
         best-matching right-view patch within a few pixels (``instr/read/photometric.py``), from the next
         ``set_stereo_pair`` on. None: the weights' own (the config's ``photometric_refine``, with its
         settings); True without stored settings: ``RefineSettings()``."""
-        stored = RefineSettings.from_config(self.config.get("photometric_refine"))
-        self.read = self.read.changed(refine=stored if refine is None else ((stored or RefineSettings()) if refine
-                                                                           else None))
+        self.read = self.read.changed(refine=resolve_refine(self.config, refine))
 
     @classmethod
     def load(cls, weights: str | Path = "lite", read: ReadSettings | None = None, *, device: str = "cpu",

@@ -59,13 +59,12 @@ class ReadSettings:
         (ValueError otherwise)."""
         if refine_masks and not has_refiner:
             raise ValueError("these weights carry no mask refiner: drop --refine-masks (instr train-refiner adds one)")
-        stored = RefineSettings.from_config(config.get("photometric_refine"))
         return cls(input_size=inference_size(config, input_size),
                    extra_sizes=tuple(resolve_extra_sizes(config, extra_sizes)),
-                   mirror=bool(config.get("mirror_read", False)) if mirror is None else bool(mirror),
+                   mirror=resolve_mirror(config, mirror),
                    mask_layer=mask_layer(config, n_layers, layer),
                    ensemble=mask_read(config, n_layers, layer) == ENSEMBLE,
-                   refine=stored if refine is None else ((stored or RefineSettings()) if refine else None),
+                   refine=resolve_refine(config, refine),
                    refine_masks=has_refiner if refine_masks is None else bool(refine_masks),
                    snap_edges=bool(snap_edges))
 
@@ -128,6 +127,18 @@ class ReadSettings:
                 "mirror": self.mirror, "mask_layer": self.mask_layer, "mask_read": self.mask_read,
                 "refine": self.refine.to_config() if self.refine else None, "refine_masks": self.masks_refined,
                 "snap_edges": self.snap_edges}
+
+
+def resolve_mirror(config: dict[str, Any], requested: bool | None = None) -> bool:
+    """Whether the mirrored pair is read: ``requested``, else the config's ``mirror_read``."""
+    return bool(config.get("mirror_read", False)) if requested is None else bool(requested)
+
+
+def resolve_refine(config: dict[str, Any], requested: bool | None = None) -> RefineSettings | None:
+    """The disparity refinement: None (requested) the config's ``photometric_refine``, False none, True
+    the stored settings or ``RefineSettings()`` where none are stored."""
+    stored = RefineSettings.from_config(config.get("photometric_refine"))
+    return stored if requested is None else ((stored or RefineSettings()) if requested else None)
 
 
 def resolve_extra_sizes(config: dict[str, Any], requested: list[tuple[int, int]] | None = None
