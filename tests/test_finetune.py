@@ -70,3 +70,13 @@ def test_finetune_bad_input_is_one_line_and_exit_2(labelled, tmp_path):
     res = run("finetune", "--data", small, "--out", tmp_path / "x.pt", "--minutes", "0.1")
     assert res.returncode == 2 and len(res.stderr.strip().splitlines()) == 1, res.stderr
     assert not (tmp_path / "x.pt").exists()
+
+
+def test_a_budget_spent_before_the_next_step_still_saves_and_exports(labelled, lite_checkpoint, tmp_path):
+    """The time budget runs out while the first batch loads: the run ends at step 0 and still leaves a
+    checkpoint and the weights file (once, the budget ran out between two steps and nothing was saved)."""
+    out = tmp_path / "quick.pt"
+    res = run("finetune", "--data", labelled, "--out", out, "--weights", lite_checkpoint, "--minutes", "0.00001",
+              "--threads", "2", "--workers", "0")
+    assert res.returncode == 0, res.stderr
+    assert out.is_file() and (tmp_path / "quick.run" / "last.pt").is_file()

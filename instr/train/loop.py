@@ -382,7 +382,7 @@ def train(opts: TrainOptions) -> Path:
     else:
         bar = tqdm(total=opts.steps, initial=step, desc="train", disable=not opts.progress or rank != 0, unit="step")
     t0, seen = time.time(), 0
-    saved_at = t0
+    saved_at, saved_step = t0, step if last.is_file() else -1
     scale = max((g.get("lr_scale", 1.0) for g in optim.param_groups), key=lambda k: abs(k - 1.0))
 
     def save(rec: dict) -> None:
@@ -431,7 +431,7 @@ def train(opts: TrainOptions) -> Path:
             final = step == opts.steps or out_of_time(opts, rec["wall_s"])
             if rank == 0:
                 if due or final or stopping:
-                    saved_at = time.time()
+                    saved_at, saved_step = time.time(), step
                     save(rec)
                 append_log(out / "log.csv", [rec])  # every step; a resume truncates it to its checkpoint
             if stopping:
@@ -440,6 +440,10 @@ def train(opts: TrainOptions) -> Path:
                     dist.destroy_process_group()
                 raise TrainingInterrupted(stopping, step, last)
     bar.close()
+    # The budget can run out between a step and the next batch (loading, validation): the step that
+    # ended the run was then not marked final, so it is saved here.
+    if rank == 0 and saved_step != step:
+        save({"wall_s": wall0 + time.time() - t0})
     if world > 1:
         dist.barrier()
         dist.destroy_process_group()
