@@ -54,6 +54,10 @@ def evaluate(predictor: Predictor, root: str | Path, sensor: str, with_sgbm: boo
         rec["num_gt"] = int(len(np.unique(fr.gt)) - (fr.gt == 0).any())
         if baseline is not None:
             rec.update(score_baseline(classical_instances(fr.left, fr.right, fr.camera, baseline), fr.gt))
+        if rec["num_gt"] == 0:  # a labelled frame with no object: IoU and F1 are undefined there (not 0,
+            # nor the baseline's 1 for predicting nothing); its false detections still count
+            rec.update({k: float("nan") for k, v in list(rec.items()) if k in SEGMENTATION_KEYS
+                        or (k.startswith("baseline_") and k[9:] in SEGMENTATION_KEYS)})
         if fr.depth is not None:
             gt_disp = fr.camera.depth_to_disparity(fr.depth)
             objects = fr.gt > 0
@@ -104,6 +108,10 @@ def score_baseline(instances: np.ndarray, gt: np.ndarray) -> dict[str, float]:
     return {f"baseline_{k}": v for k, v in rec.items()}
 
 
+SEGMENTATION_KEYS = ("iou", "f1", "precision", "recall", "overlap_p", "overlap_r", "overlap_f", "boundary_p",
+                     "boundary_r", "boundary_f", "obj_f75")
+
+
 def _mean(rows: list[dict], key: str) -> float:
     vals = [r[key] for r in rows if key in r and np.isfinite(r[key])]
     return float(np.mean(vals)) if vals else float("nan")
@@ -115,6 +123,7 @@ def summarize(per_frame: list[dict], sensor: str) -> dict:
         by_surface[r["surface"]].append(r)
     per_surface = {s: {"miou": 100 * _mean(rows, "iou"), "f1": 100 * _mean(rows, "f1"), "frames": len(rows)}
                    for s, rows in sorted(by_surface.items())}
+    empty = [r for r in per_frame if r.get("num_gt") == 0]
     keys = ["overlap_p", "overlap_r", "overlap_f", "boundary_p", "boundary_r", "boundary_f", "obj_f75"]
     base = None
     if any("baseline_iou" in r for r in per_frame):
@@ -125,7 +134,8 @@ def summarize(per_frame: list[dict], sensor: str) -> dict:
                 "per_surface": {s: {"miou": 100 * _mean(rows, "baseline_iou"), "f1": 100 * _mean(rows, "baseline_f1"),
                                     "frames": len(rows)} for s, rows in sorted(by_surface.items())},
                 "uois": {k: 100 * _mean(per_frame, f"baseline_{k}") for k in keys},
-                "num_pred": _mean(per_frame, "baseline_num_pred")}
+                "num_pred": _mean(per_frame, "baseline_num_pred"),
+                "false_on_empty": _mean(empty, "baseline_num_pred")}
     return {
         "sensor": sensor,
         "miou": 100 * _mean(per_frame, "iou"),  # mean over all images, not over surface means
@@ -156,32 +166,18 @@ def summarize(per_frame: list[dict], sensor: str) -> dict:
         "num_pred": _mean(per_frame, "num_pred"),
         "num_gt": _mean(per_frame, "num_gt"),
         "num_false": _mean(per_frame, "num_false"),
+        "empty_frames": len(empty),  # labelled frames with no object: scored by their false detections only
+        "false_on_empty": _mean(empty, "num_false"),
         "baseline": base,
         "latency_ms": _mean(per_frame, "latency_ms"),
         "per_frame": per_frame,
     }
 
 
-def format_table(res: dict) -> str:
-    base = res.get("baseline")
-    head = f"{'surface':<24}{'frames':>7}{'mIoU':>8}{'F1':>8}" + (f"{'base mIoU':>11}{'base F1':>9}" if base else "")
-    lines = [head]
-    for s, v in res["per_surface"].items():
-        row = f"{s:<24}{v['frames']:>7}{v['miou']:>8.1f}{v['f1']:>8.1f}"
-        if base:
-            b = base["per_surface"][s]
-            row += f"{b['miou']:>11.1f}{b['f1']:>9.1f}"
-        lines.append(row)
-    row = f"{'mean (' + res['sensor'] + ')':<24}{res['frames']:>7}{res['miou']:>8.1f}{res['f1']:>8.1f}"
-    lines.append(row + (f"{base['miou']:>11.1f}{base['f1']:>9.1f}" if base else ""))
-    if base:
-        lines.append(f"classical baseline ({base['method']}): UOIS overlap F {base['uois']['overlap_f']:.1f}, "
-                     f"boundary F {base['uois']['boundary_f']:.1f}")
-    u, d = res["uois"], res["disparity"]
-    lines.append(f"UOIS overlap P/R/F {u['overlap_p']:.1f}/{u['overlap_r']:.1f}/{u['overlap_f']:.1f}  "
-                 f"boundary P/R/F {u['boundary_p']:.1f}/{u['boundary_r']:.1f}/{u['boundary_f']:.1f}  "
-                 f"objects F>=75% {u['obj_f75']:.1f}")
+def _disparity_lines(d: dict) -> list[str]:
+    """The disparity and table-plane lines of the table (frames with gt depth)."""
     nan = float("nan")
+    lines: list[str] = []
     sgbm = np.isfinite(d.get("sgbm_epe", nan))  # instr eval --no-sgbm scores none
     lines.append(f"disparity on objects: INSTR EPE {d['instr_epe']:.2f} px, >3px {d['instr_bad3']:.1f}%"
                  + (f"  |  SGBM EPE {d['sgbm_epe']:.2f} px, >3px {d['sgbm_bad3']:.1f}% (coverage "
@@ -202,8 +198,44 @@ def format_table(res: dict) -> str:
             if d.get("table_06_frames", 0) else "no table 0.5-0.7 m away")
     lines.append(f"table plane RMS: INSTR {d.get('instr_table_rms_mm', nan):.1f} mm{sg('sgbm_table_rms_mm')} "
                  f"(tables {d.get('table_depth_m', nan):.2f} m away); {near}")
+    return lines
+
+
+def _cell(value: float, width: int) -> str:
+    """A table figure; '-' where it is undefined (a surface whose frames hold no object)."""
+    return f"{value:>{width}.1f}" if np.isfinite(value) else f"{'-':>{width}}"
+
+
+def format_table(res: dict) -> str:
+    base = res.get("baseline")
+    head = f"{'surface':<24}{'frames':>7}{'mIoU':>8}{'F1':>8}" + (f"{'base mIoU':>11}{'base F1':>9}" if base else "")
+    lines = [head]
+    for s, v in res["per_surface"].items():
+        row = f"{s:<24}{v['frames']:>7}{_cell(v['miou'], 8)}{_cell(v['f1'], 8)}"
+        if base:
+            b = base["per_surface"][s]
+            row += f"{_cell(b['miou'], 11)}{_cell(b['f1'], 9)}"
+        lines.append(row)
+    row = f"{'mean (' + res['sensor'] + ')':<24}{res['frames']:>7}{res['miou']:>8.1f}{res['f1']:>8.1f}"
+    lines.append(row + (f"{base['miou']:>11.1f}{base['f1']:>9.1f}" if base else ""))
+    if base:
+        lines.append(f"classical baseline ({base['method']}): UOIS overlap F {base['uois']['overlap_f']:.1f}, "
+                     f"boundary F {base['uois']['boundary_f']:.1f}")
+    u, d = res["uois"], res["disparity"]
+    lines.append(f"UOIS overlap P/R/F {u['overlap_p']:.1f}/{u['overlap_r']:.1f}/{u['overlap_f']:.1f}  "
+                 f"boundary P/R/F {u['boundary_p']:.1f}/{u['boundary_r']:.1f}/{u['boundary_f']:.1f}  "
+                 f"objects F>=75% {u['obj_f75']:.1f}")
+    nan = float("nan")
+    if np.isfinite(d.get("instr_epe", nan)):
+        lines += _disparity_lines(d)
+    else:
+        lines.append("disparity: no frame has gt depth (a labelled set without it, like the annotator's)")
     lines.append(f"instances {res['num_pred']:.1f} for {res['num_gt']:.1f} objects, not an object "
                  f"{res.get('num_false', nan):.2f} per frame")
+    if res.get("empty_frames"):
+        lines.append(f"frames with no object: {res['empty_frames']} (left out of mIoU and F1); instances on them: "
+                     f"INSTR {res['false_on_empty']:.1f} per frame"
+                     + (f", baseline {base['false_on_empty']:.1f}" if base else ""))
     if "input_size" in res:
         layer = read_phrase(res.get("mask_read") == ENSEMBLE, res.get("mask_layer"))
         extra = "".join(f" + {format_size(sz)}" for sz in res.get("extra_sizes", []))
