@@ -3,14 +3,34 @@ first, jump to one."""
 
 from __future__ import annotations
 
+import math
 from typing import Protocol
 
 import viser
 
+from instr.eval.fates import describe_counts, total_counts
 from instr.stios import StiosDataset
 
 from .inference import NetworkInput
 from .state import AppContext, eval_key
+
+
+def _mean(rows: list[dict], key: str) -> float:
+    """Percent mean of a per-frame figure over the frames where it is defined."""
+    vals = [r[key] for r in rows if key in r and math.isfinite(r[key])]
+    return 100 * sum(vals) / len(vals) if vals else float("nan")
+
+
+def frame_label(row: dict) -> str:
+    """'rc_visard/surface_00/03  IoU 41.2 · missed 1, split 1, false 2': the frame, its IoU, its errors."""
+    iou = f"IoU {100 * row['iou']:.1f}" if math.isfinite(row["iou"]) else "no object"
+    fates = row.get("fates")
+    if not fates:
+        return f"{row['frame']}  {iou}"
+    errors = {**{k: v for k, v in fates["counts"]["objects"].items() if k != "found"},
+              "false": fates["counts"]["predictions"]["false"]}
+    named = ", ".join(f"{k} {v}" for k, v in errors.items() if v)
+    return f"{row['frame']}  {iou} · {named or 'all found'}"
 
 
 class EvalHost(Protocol):
@@ -84,15 +104,16 @@ class EvalPanel:
             return
         n = len(rows)
         lines = [f"{key}, {n} frames:",
-                 f"INSTR mIoU **{100 * sum(r['iou'] for r in rows) / n:.1f}**, F1 **{100 * sum(r['f1'] for r in rows) / n:.1f}**"]
-        base = [r for r in rows if "baseline_iou" in r]
-        if base:
-            bi = 100 * sum(r["baseline_iou"] for r in base) / len(base)
-            bf = 100 * sum(r["baseline_f1"] for r in base) / len(base)
-            lines.append(f"classical baseline (SGBM + table plane) mIoU **{bi:.1f}**, F1 **{bf:.1f}**")
+                 f"INSTR mIoU **{_mean(rows, 'iou'):.1f}**, F1 **{_mean(rows, 'f1'):.1f}**"]
+        if any("baseline_iou" in r for r in rows):
+            lines.append(f"classical baseline (SGBM + table plane) mIoU **{_mean(rows, 'baseline_iou'):.1f}**, "
+                         f"F1 **{_mean(rows, 'baseline_f1'):.1f}**")
+        if any("fates" in r for r in rows):
+            lines.append(describe_counts(total_counts(rows)))
         self.info.content = "  \n".join(lines)
-        rows = sorted(rows, key=lambda r: r["iou"])
-        self.worst.options = ["-"] + [f"{r['frame']}  IoU {100 * r['iou']:.1f}" for r in rows]
+        # worst first; a frame with no object (IoU undefined) after the others
+        rows = sorted(rows, key=lambda r: r["iou"] if math.isfinite(r["iou"]) else 2.0)
+        self.worst.options = ["-"] + [frame_label(r) for r in rows]
 
     def jump_to_worst(self) -> None:
         if self.worst.value == "-":

@@ -151,3 +151,18 @@ def test_false_instances_counts_what_is_not_an_object():
     pred[15:, :] = 2  # background
     pred[5:15, 5:15] = 3  # a quarter on each object, half background: not an object
     assert false_instances(pred, gt) == 2
+
+
+def test_eval_writes_the_fates_of_every_frame(small_set, lite_checkpoint):
+    from instr.eval.evaluate import evaluate, format_table
+    from instr.eval.fates import total_counts
+    from instr.predictor import Predictor
+
+    res = evaluate(Predictor.load(lite_checkpoint), small_set, "rc_visard", progress=False, baseline=None,
+                   with_sgbm=False)
+    for r in res["per_frame"]:
+        f = r["fates"]
+        assert len(f["objects"]) == r["num_gt"] == sum(f["counts"]["objects"].values())
+        assert len(f["predictions"]) == r["num_pred"] == sum(f["counts"]["predictions"].values())
+    assert res["fates"] == total_counts(res["per_frame"])
+    assert "objects: " in format_table(res) and "predictions: " in format_table(res)

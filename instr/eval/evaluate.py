@@ -13,6 +13,7 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from instr.eval.baseline import PlaneBaseline, classical_instances
+from instr.eval.fates import describe_counts, object_fates, total_counts
 from instr.eval.metrics import disparity_errors, false_instances, gt_masks, stios_scores, table_flatness, xie_scores
 from instr.eval.sgbm import sgbm_disparity
 from instr.model.presets import format_size
@@ -47,8 +48,10 @@ def evaluate(predictor: Predictor, root: str | Path, sensor: str, with_sgbm: boo
             gt = cv2.resize(gt, PROTOCOL_SIZE[::-1], interpolation=cv2.INTER_NEAREST)
         rec = {"frame": ref.key, "surface": ref.surface, "latency_ms": latency}
         rec.update(stios_scores((probs >= 0.5).numpy(), gt))
-        inst = predictor.instances(0.5).instances
+        found = predictor.instances(0.5)
+        inst = found.instances
         rec.update(xie_scores(inst, fr.gt))
+        rec["fates"] = object_fates(inst, fr.gt, found.scores)
         rec["num_pred"] = int(inst.max())
         rec["num_false"] = false_instances(inst, fr.gt)
         rec["num_gt"] = int(len(np.unique(fr.gt)) - (fr.gt == 0).any())
@@ -166,6 +169,7 @@ def summarize(per_frame: list[dict], sensor: str) -> dict:
         "num_pred": _mean(per_frame, "num_pred"),
         "num_gt": _mean(per_frame, "num_gt"),
         "num_false": _mean(per_frame, "num_false"),
+        "fates": total_counts(per_frame),  # every object's and prediction's fate, summed (instr/eval/fates.py)
         "empty_frames": len(empty),  # labelled frames with no object: scored by their false detections only
         "false_on_empty": _mean(empty, "num_false"),
         "baseline": base,
@@ -232,6 +236,8 @@ def format_table(res: dict) -> str:
         lines.append("disparity: no frame has gt depth (a labelled set without it, like the annotator's)")
     lines.append(f"instances {res['num_pred']:.1f} for {res['num_gt']:.1f} objects, not an object "
                  f"{res.get('num_false', nan):.2f} per frame")
+    if "fates" in res:
+        lines.append(describe_counts(res["fates"]))
     if res.get("empty_frames"):
         lines.append(f"frames with no object: {res['empty_frames']} (left out of mIoU and F1); instances on them: "
                      f"INSTR {res['false_on_empty']:.1f} per frame"
