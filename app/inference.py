@@ -117,8 +117,9 @@ class PredictionBundle:
 
         key = (round(float(score_threshold), 4), self._layer(layer), with_masks)
         if key not in self._cache:
-            if len(self._cache) > 16:
-                self._cache = {k: v for k, v in self._cache.items() if k == ENSEMBLE}
+            if len(self._cache) > 16:  # bounded; emptied in place (the bundle is frozen), the ensemble kept
+                for k in [k for k in self._cache if k != ENSEMBLE]:
+                    del self._cache[k]
             size = self.left.shape[:2]
             guide = None if self.guide is None else torch.from_numpy(self.guide)
             snapped = self._refined(key[1])

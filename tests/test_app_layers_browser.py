@@ -1,0 +1,74 @@
+"""The 2-D view follows every change after a jump from the Eval tab's worst-first list and a run of
+decoder-layer and threshold switches: the screen shows the chosen frame as the controls say (once,
+the bundle's memo overflowed after 17 entries, every redraw raised, and the view stayed on an earlier
+picture while the controls named another)."""
+
+from __future__ import annotations
+
+import time
+
+import cv2
+import numpy as np
+import pytest
+
+from app.main import DEMO, build_server
+from app.scene_view import MEAN_OF_LAYERS
+from app.state import AppContext
+from instr.image_io import read_image
+from instr.stios import StiosDataset
+
+from .pixels import dismiss_notifications, steady_screenshot
+from .test_app import free_port, open_tab, prediction_drawn, wait_for
+
+
+@pytest.fixture(scope="module")
+def shipped_app(service):
+    """The app on the demo with the shipped weights (they draw masks to switch between)."""
+    port = free_port()
+    server, tabs = build_server(AppContext(service, {"demo": StiosDataset(DEMO)}), "127.0.0.1", port)
+    yield tabs, f"http://127.0.0.1:{port}"
+    server.stop()
+
+
+def left_file(key: str) -> np.ndarray:
+    sensor, surface, name = key.split("/")
+    return read_image(DEMO / sensor / surface / "left_rgb" / f"{name}.png")
+
+
+def best_match(shot: np.ndarray, image: np.ndarray) -> float:
+    """The best normalised correlation of ``image``, at the panel sizes a 1400x860 window shows, in the screenshot."""
+    h, w = image.shape[:2]
+    return max(cv2.minMaxLoc(cv2.matchTemplate(shot, cv2.resize(image, (int(w * f), int(h * f)),
+                                                                 interpolation=cv2.INTER_AREA), cv2.TM_CCOEFF_NORMED))[1]
+               for f in np.arange(0.40, 0.56, 0.01))
+
+
+def test_the_view_follows_layer_and_threshold_switches_after_a_jump(shipped_app, browser):
+    tabs, url = shipped_app
+    page, ui = open_tab(browser, tabs, url, viewport={"width": 1400, "height": 860})
+    try:
+        first = ui.state.frame.key
+        ui.eval.run()
+        wait_for(lambda: len(ui.eval.worst.options) > 1, timeout=180, what="the evaluation")
+        target = next(o for o in ui.eval.worst.options[1:] if not o.startswith(first))
+        key = target.split()[0]
+        ui.eval.worst.value = target
+        wait_for(lambda: ui.state.frame.key == key and prediction_drawn(ui), what="the frame jumped to")
+        overlay = ui.state.shown["left"].copy()  # the masks drawn over it
+        for layer in ("0", "1", MEAN_OF_LAYERS):
+            ui.layer.value = layer
+            for t in (0.3, 0.6, 0.9, 0.5):
+                ui.threshold.value = t
+        ui.threshold.value = 1.0  # no mask passes: the left panel is the file itself
+        raw = left_file(key)
+        wait_for(lambda: np.array_equal(ui.state.shown.get("left"), raw), what="the server's left panel")
+        time.sleep(2.0)
+        dismiss_notifications(page)
+        shot = steady_screenshot(page)
+        on_raw, on_overlay = best_match(shot, raw), best_match(shot, overlay)
+        opened = left_file(first)
+        assert on_raw > on_overlay + 0.03, f"the screen keeps the masks: {on_raw:.3f} raw vs {on_overlay:.3f} overlay"
+        assert on_raw > best_match(shot, opened) + 0.3, "the screen shows the frame the tab opened on"
+        assert ui.frame.value == key.split("/")[2] and ui.layer.value == MEAN_OF_LAYERS
+    finally:
+        page.close()
