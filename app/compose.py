@@ -30,33 +30,8 @@ def instance_overlay(left: np.ndarray, inst: Instances, opacity: float, hidden: 
     return out.clip(0, 255).astype(np.uint8)
 
 
-ERROR_COLORS = {"false positive": (255, 60, 60), "false negative": (60, 120, 255), "true positive": (60, 200, 60)}
-
-
-def error_overlay(left: np.ndarray, pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
-    """False-positive pixels (predicted object on background) red, false negatives blue, true
-    positives tinted green over the darkened image (colours: ``ERROR_COLORS``)."""
-    out = (left.astype(np.float32) * 0.5).astype(np.uint8)
-    out[(pred > 0) & (gt == 0)] = ERROR_COLORS["false positive"]
-    out[(gt > 0) & (pred == 0)] = ERROR_COLORS["false negative"]
-    tp = (gt > 0) & (pred > 0)
-    out[tp] = (out[tp] * 0.6 + np.array(ERROR_COLORS["true positive"]) * 0.4).astype(np.uint8)
-    return out
-
-
 def _text(img: np.ndarray, text: str, org: tuple[int, int], scale: float = 0.9) -> None:
     cv2.putText(img, text, org, cv2.FONT_HERSHEY_SIMPLEX, scale, (20, 20, 20), 2, cv2.LINE_AA)
-
-
-def error_legend(width: int = 600, height: int = 40) -> np.ndarray:
-    """Swatches and names of the error overlay's colours, on white."""
-    out = np.full((height, width, 3), 255, np.uint8)
-    x = 4
-    for name, color in ERROR_COLORS.items():
-        cv2.rectangle(out, (x, 8), (x + 28, height - 8), color, -1)
-        _text(out, name, (x + 36, height - 13), 0.7)
-        x += width // 3
-    return out
 
 
 def colorbar(vmin: float, vmax: float, unit: str, width: int = 560, height: int = 72, ticks: int = 5) -> np.ndarray:

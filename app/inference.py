@@ -157,6 +157,17 @@ class PredictionBundle:
             self._cache[key] = stios_scores(gt_masks(ids), gt)
         return self._cache[key]
 
+    def fates(self, gt: np.ndarray, score_threshold: float, layer: int | str | None = None) -> dict:
+        """Every gt object's and shown instance's fate (``instr.eval.fates``), memoised like ``shown_scores``."""
+        from instr.eval.fates import object_fates
+
+        inst = self.instances(score_threshold, layer)
+        key = ("fates", round(float(score_threshold), 4), self._layer(layer),
+               hashlib.blake2b(np.ascontiguousarray(gt)).hexdigest())
+        if key not in self._cache:
+            self._cache[key] = object_fates(inst.instances, gt, inst.scores)
+        return self._cache[key]
+
     def gallery(self, layer: int | str | None, head: int | None, active: frozenset[int]) -> np.ndarray:
         """Every query's attention over the left image (``compose.attention_gallery``) fitted to the
         frame's aspect, memoised: redraws for opacity, maps or the query slider reuse it (~20 ms)."""

@@ -7,13 +7,13 @@ import threading
 import viser
 
 from instr.camera import CAMERA_PRESETS, Camera, CameraError
-from instr.eval.sgbm import sgbm_disparity
+from instr.eval.baseline import padded_sgbm
 from instr.image_io import ImageError, decode_image
 from instr.model.correlation import max_disparity_for
 from instr.model.presets import format_sizes
 from instr.read.photometric import RefineSettings
 
-from . import compose
+from . import compose, fate_view
 from .download import archive_name, prediction_zip
 from .eval_panel import EvalPanel
 from .inference import NetworkInput
@@ -85,10 +85,16 @@ class TabUI:
         with tabs.add_tab("Display", viser.Icon.EYE):
             self.opacity = gui.add_slider("Mask opacity", 0.0, 1.0, 0.05, 0.5)
             self.threshold = gui.add_slider("Score threshold", 0.0, 1.0, 0.05, 0.5)
-            self.errors = gui.add_checkbox("Show FP/FN vs gt", False)
+            self.errors = gui.add_checkbox("Show each object's fate vs gt", False,
+                                           hint="Colours each gt object by what became of it (found, merged, "
+                                                "split, partial, missed) and predictions on no object blue, "
+                                                "outlines every prediction, and shows the gt objects with their "
+                                                "ids in place of the right view.")
             self.map_kind = gui.add_dropdown("Map", ["disparity", "depth"], initial_value="disparity")
             self.map_range = gui.add_vector2("Map range (0 0 = auto)", (0.0, 0.0), step=0.1)
             self.metrics = gui.add_markdown("")
+            self.fate_legend = gui.add_html("", visible=False)
+            self.fate_list = gui.add_markdown("")  # what became of each gt object, the errors first
             download = gui.add_button("Download prediction (.zip)", icon=viser.Icon.DOWNLOAD,
                                       hint="The instances shown (this threshold and layer, without the ones "
                                            "switched off), masks, disparity, depth, point cloud (without the "
@@ -313,7 +319,8 @@ class TabUI:
     def _ensure_sgbm(self, redraw: bool = True) -> None:
         fr = self.state.frame
         if fr is not None and self.state.sgbm is None and self._needs_sgbm():
-            sgbm = sgbm_disparity(fr.left, fr.right, max_disparity=min(256, fr.left.shape[1] // 2))
+            # padded on the left by the search range, so the left columns get a disparity too
+            sgbm = padded_sgbm(fr.left, fr.right, max_disparity=min(256, fr.left.shape[1] // 2))
             if self.state.frame is fr:  # not a frame the user has left meanwhile
                 self.state.sgbm = sgbm
         if redraw:
@@ -340,15 +347,25 @@ class TabUI:
                          f"F1 **{100 * sc['f1']:.1f}**")
             lines.append(f"shown (score >= {s.score_threshold:.2f}, {len(inst.scores)} masks): mIoU "
                          f"**{100 * on['iou']:.1f}** · F1 **{100 * on['f1']:.1f}**")
+            fates = b.fates(fr.gt, s.score_threshold, s.layer)
+            self.fate_list.content = "  \n".join(fate_view.fate_lines(fates))
         else:
+            fates = None
+            self.fate_list.content = ""
             lines.append("no ground truth for this frame: no mIoU / F1")
         self.metrics.content = "  \n".join(lines)
+        self.fate_legend.content = fate_view.legend_html(fates["counts"]) if fates else ""
+        self.fate_legend.visible = fates is not None
+        fate_of = {p["id"]: p for p in fates["predictions"]} if fates else {}
         for t in self.toggles:
             t.remove()
         self.toggles = []
         with self.instance_folder:
             for k, (qid, score) in enumerate(zip(inst.query_ids, inst.scores)):
                 label = f"#{k + 1} q{int(qid)} score {score:.2f}" + (f" IoU {ious[int(qid)]:.2f}" if ious else "")
+                p = fate_of.get(k + 1)
+                if p is not None:  # which gt object it answers, and how
+                    label += f" · {p['fate']}" + (f" gt {p['object']}" if p["object"] is not None else "")
                 cb = self.client.gui.add_checkbox(label, int(qid) not in self.state.hidden)
 
                 def toggle(event, qid=int(qid)) -> None:

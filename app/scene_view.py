@@ -1,14 +1,13 @@
 """Pushing a tab's state into its viser scene. Scene tree:
 
-    /images/left          left image with instance overlay (or errors vs gt)
-    /images/right         right image
+    /images/left          left image with instance overlay (or each gt object's fate)
+    /images/right         right image (or the gt objects with their ids and fates)
     /images/attention     the selected query's attention over the left image
     /images/disparity     predicted disparity (or depth), colour-mapped
     /images/reference     gt depth or SGBM disparity, when available
     /images/gallery       every query's attention, framed where it found an object
     /images/titles/*      panel titles
     /images/colorbars/*   colour bars with units under the map panels
-    /images/legend        FP/FN/TP legend while the error overlay is on
     /cloud/points         back-projected predicted disparity
     /cloud/reference      SGBM or gt cloud
     /cloud/camera         the left camera frustum
@@ -26,7 +25,7 @@ import viser
 from instr.palette import instance_colors
 from instr.read.layer_ensemble import ENSEMBLE
 
-from . import compose
+from . import compose, fate_view
 from .image_plane import ImagePlane, aim_camera, fit_camera
 from .state import ClientState
 
@@ -94,12 +93,16 @@ def layout_bounds(shape: tuple[int, int]) -> tuple[float, float, float, float]:
     return left, right, bottom, 0.0
 
 
-def panel_titles(s: DisplaySettings, ref_label: str | None, mask_layer: int | None = None) -> dict[str, str]:
-    """mask_layer: the layer the ensemble is matched to, whose attention it shows."""
+def panel_titles(s: DisplaySettings, ref_label: str | None, mask_layer: int | None = None,
+                 has_gt: bool = True) -> dict[str, str]:
+    """mask_layer: the layer the ensemble is matched to, whose attention it shows; has_gt: whether the
+    frame has gt objects to show fates against."""
     unit = "m" if s.map_kind == "depth" else "px"
-    left = "left: FP / FN vs gt" if s.show_errors else "left + instance masks"
+    fates = s.show_errors and has_gt
+    left = "left: each object's fate" if fates else "left + instance masks"
     ref_layer = "the reference" if mask_layer is None else f"layer {mask_layer}"
-    return {"left": left, "right": "right", "attention": f"attention: query {s.query} "
+    right = "gt objects: id and fate" if fates else "right"
+    return {"left": left, "right": right, "attention": f"attention: query {s.query} "
             + ("(mask layer)" if s.layer is None else f"({ref_layer} of the mean)" if s.layer == ENSEMBLE
                else f"(layer {s.layer})"),
             "disparity": f"INSTR {s.map_kind} ({unit})", "reference": f"{ref_label} {s.map_kind} ({unit})"
@@ -152,8 +155,12 @@ def show_images(client: viser.ClientHandle, state: ClientState, s: DisplaySettin
     ref, ref_label = reference_map(state, s)  # titled while predicting too: the frame has it or not
     if b is not None:
         inst = b.instances(s.score_threshold, s.layer)
-        left = (compose.error_overlay(fr.left, inst.instances, fr.gt) if s.show_errors and fr.gt is not None
-                else compose.instance_overlay(fr.left, inst, s.opacity, state.hidden))
+        if s.show_errors and fr.gt is not None:  # what became of each object, and the gt beside it
+            fates = b.fates(fr.gt, s.score_threshold, s.layer)
+            left = fate_view.fate_overlay(fr.left, inst.instances, fr.gt, fates)
+            shown["right"] = fate_view.gt_panel(fr.left, fr.gt, fates)
+        else:
+            left = compose.instance_overlay(fr.left, inst, s.opacity, state.hidden)
         values = b.depth if s.map_kind == "depth" else b.disparity
         lo, hi = _map_range(values, s)
         shown["disparity"] = compose.depth_image(values, lo, hi)
@@ -176,15 +183,9 @@ def show_images(client: viser.ClientHandle, state: ClientState, s: DisplaySettin
             plane.show(client.scene, f"/images/{name}", shown[name], jpeg_quality=JPEG_Q)
         else:
             client.scene.add_frame(f"/images/{name}", show_axes=False, visible=False)
-    for name, text in panel_titles(s, ref_label, None if b is None else b.mask_layer).items():
+    for name, text in panel_titles(s, ref_label, None if b is None else b.mask_layer,
+                                   fr.gt is not None and b is not None).items():
         _title(client, name, planes[name], text)
-    if s.show_errors and fr.gt is not None and b is not None:
-        legend, pl = compose.error_legend(), planes["left"]
-        width = pl.width * 0.55  # right-aligned in the left panel's title band
-        top = pl.bounds[3] + 0.012 + width * legend.shape[0] / legend.shape[1]
-        _strip(client, "/images/legend", legend, pl.bounds[1] - width, top, width)
-    else:
-        client.scene.add_frame("/images/legend", show_axes=False, visible=False)
     return shown
 
 

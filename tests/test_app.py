@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-from app import compose
+from app import compose, fate_view
 from app.image_plane import PLANE_WXYZ, ImagePlane
 from app.inference import ModelService, PredictionBundle
 from app.main import DEMO, build_server
@@ -204,8 +204,15 @@ def test_gallery_and_overlays_shapes(stereo_pair):
         return int(np.argmax(rows >= rows.max() / 2))
 
     assert onset(token_coverage((240, 320), (8, 10))) - onset((1.0, 1.0)) == pytest.approx(28, abs=3)
-    err = compose.error_overlay(left, np.ones((480, 640), np.uint8), np.zeros((480, 640), np.uint8))
-    assert (err == (255, 60, 60)).all()
+    from app.fate_view import FATE_COLORS, fate_overlay
+    from instr.eval.fates import object_fates
+
+    pred, gt = np.zeros((480, 640), np.uint8), np.zeros((480, 640), np.uint8)
+    pred[100:200, 100:200] = 1  # on no object: a false detection, filled blue inside its white outline
+    err = fate_overlay(left, pred, gt, object_fates(pred, gt))
+    inside = err[120:180, 120:180].reshape(-1, 3).astype(float)
+    assert np.abs(inside - (0.4 * 0.45 * left[120:180, 120:180].reshape(-1, 3) + 0.6 * np.array(FATE_COLORS["false"]))).max() <= 1
+    assert (err[100, 150] == 255).all() and (err[300, 300] <= left[300, 300]).all()
 
 
 def test_end_to_end_flow_in_browser(app_server, browser, tmp_path):
@@ -317,13 +324,16 @@ def test_panels_titles_legend_metrics_and_eval_follow_the_settings(app_server, b
     ui.map_kind.value = "depth"
     wait_for(lambda: title("disparity") == "INSTR depth (m)", what="units follow the map kind")
     assert "colorbars/disparity" in " ".join(ui.client.scene._handle_from_node_name)
-    # the FP/FN/TP overlay comes with its legend
+    # the fates overlay, the gt objects beside it, the legend with counts in the Display tab
     ui.errors.value = True
-    wait_for(lambda: ui.client.scene._handle_from_node_name["/images/legend"].visible, what="legend shown")
-    assert title("left").startswith("left: FP / FN")
+    wait_for(lambda: title("left") == "left: each object's fate", what="the fates shown")
+    assert title("left") == "left: each object's fate" and title("right") == "gt objects: id and fate"
     fr, b = ui.state.frame, ui.state.bundle
     inst = b.instances(ui.threshold.value)
-    assert np.array_equal(ui.state.shown["left"], compose.error_overlay(fr.left, inst.instances, fr.gt))
+    fates = b.fates(fr.gt, ui.threshold.value)
+    assert np.array_equal(ui.state.shown["left"], fate_view.fate_overlay(fr.left, inst.instances, fr.gt, fates))
+    assert np.array_equal(ui.state.shown["right"], fate_view.gt_panel(fr.left, fr.gt, fates))
+    assert ui.fate_legend.content == fate_view.legend_html(fates["counts"]) and ui.fate_legend.visible
     # frame figures: the protocol's stays, the figure for what is shown follows the threshold
     ui.threshold.value = 0.0
     wait_for(lambda: "score >= 0.00" in ui.metrics.content, what="metrics at threshold 0")

@@ -1,7 +1,7 @@
-"""The 2-D view follows every change after a jump from the Eval tab's worst-first list and a run of
-decoder-layer and threshold switches: the screen shows the chosen frame as the controls say (once,
-the bundle's memo overflowed after 17 entries, every redraw raised, and the view stayed on an earlier
-picture while the controls named another)."""
+"""Debugging a failure in the browser: each object's fate on screen beside the gt objects, and a view
+that follows every change after a jump from the Eval tab's worst-first list and a run of
+decoder-layer and threshold switches (once, the bundle's memo overflowed after 17 entries, every
+redraw raised, and the view stayed on an earlier picture while the controls named another)."""
 
 from __future__ import annotations
 
@@ -70,5 +70,33 @@ def test_the_view_follows_layer_and_threshold_switches_after_a_jump(shipped_app,
         assert on_raw > on_overlay + 0.03, f"the screen keeps the masks: {on_raw:.3f} raw vs {on_overlay:.3f} overlay"
         assert on_raw > best_match(shot, opened) + 0.3, "the screen shows the frame the tab opened on"
         assert ui.frame.value == key.split("/")[2] and ui.layer.value == MEAN_OF_LAYERS
+    finally:
+        page.close()
+
+
+def test_each_objects_fate_is_on_screen_beside_the_gt_objects(shipped_app, browser):
+    from app.fate_view import fate_overlay, gt_panel
+
+    tabs, url = shipped_app
+    page, ui = open_tab(browser, tabs, url, viewport={"width": 1400, "height": 860})
+    try:
+        ui.errors.value = True
+        fr, b = ui.state.frame, ui.state.bundle
+        fates = b.fates(fr.gt, ui.threshold.value)
+        wait_for(lambda: "right" in ui.state.shown and np.array_equal(ui.state.shown["right"],
+                                                                      gt_panel(fr.left, fr.gt, fates)), what="gt panel")
+        time.sleep(2.0)
+        dismiss_notifications(page)
+        shot = steady_screenshot(page)
+        overlay = fate_overlay(fr.left, b.instances(ui.threshold.value).instances, fr.gt, fates)
+        on_gt, on_right = best_match(shot, gt_panel(fr.left, fr.gt, fates)), best_match(shot, fr.right)
+        assert best_match(shot, overlay) > 0.85 and on_gt > 0.85, "the fates are not on screen"
+        assert on_gt > on_right + 0.05, f"the right view is shown, not the gt objects ({on_gt:.3f} vs {on_right:.3f})"
+        counts = fates["counts"]
+        assert sum(counts["objects"].values()) == int(fr.gt.max()) and ui.fate_legend.visible
+        assert f"found <b>{counts['objects']['found']}</b>" in ui.fate_legend.content
+        page.get_by_text("Display", exact=True).first.click()
+        wait_for(lambda: page.get_by_text(f"found {counts['objects']['found']}", exact=False).count() >= 1,
+                 what="the legend in the Display tab")
     finally:
         page.close()
