@@ -83,6 +83,22 @@ def main(argv: list[str] | None = None) -> int:
         _settle(page)
         page.screenshot(path=str(args.out / "app_3d_side.png"))
         page.close()
+        # each object's fate on the ZED demo frame with a merge, the gt objects beside it
+        before = set(tabs)
+        page = browser.new_page(viewport={"width": w, "height": h})
+        page.goto(f"http://127.0.0.1:{server.get_port()}")
+        _wait(lambda: set(tabs) - before)
+        ui = tabs[next(iter(set(tabs) - before))]
+        _wait(lambda: ui.state.drawn is not None and ui.state.drawn is ui.state.bundle)
+        ui.sensor.value = "zed"
+        ui.frame.value = "02"
+        _wait(lambda: ui.state.frame.key == "zed/demo/02" and ui.state.drawn is ui.state.bundle
+              and ui.state.bundle is not None)
+        ui.errors.value = True
+        page.get_by_text("Display", exact=True).first.click()
+        _settle(page)
+        page.screenshot(path=str(args.out / "app_fates.png"))
+        page.close()
         server.stop()
         # the annotator on a copy of the demo scenes (labels of frame 00 shown)
         root = Path(tmp) / "demo"
@@ -122,7 +138,8 @@ def main(argv: list[str] | None = None) -> int:
         ui.close()
         server.stop()
         browser.close()
-    print(f"wrote {args.out}/app_2d.png, app_3d.png, app_3d_side.png, annotator.png, annotator_click.png")
+    print(f"wrote {args.out}/app_2d.png, app_3d.png, app_3d_side.png, app_fates.png, annotator.png, "
+          "annotator_click.png")
     return 0
 
 
