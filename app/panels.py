@@ -237,7 +237,9 @@ class TabUI:
                 self.client.add_notification("Nothing to download", "no prediction yet", color="yellow")
                 return
             try:
-                data = prediction_zip(b, s.score_threshold, s.layer, set(self.state.hidden), s.max_disagreement)
+                data = prediction_zip(b, s.score_threshold, s.layer, set(self.state.hidden), s.max_disagreement,
+                                      gt=fr.gt, opacity=s.opacity,
+                                      settings={"frame": fr.key or fr.label, "weights": self.ctx.service.predictor.name})
             except Exception as exc:  # a disk or encoder failure is reported, the server keeps running
                 notify_error(self.client, "Download failed", exc)
                 return

@@ -62,3 +62,53 @@ def test_the_download_button_saves_what_the_tab_shows(shipped_app, browser, tmp_
     assert hidden not in masks["query_ids"].tolist() and len(masks["scores"]) == len(inst.query_ids) - 1
     assert np.array_equal(disparity, b.disparity) and "left_disagreement.npy" in names  # it reads the mirrored pair
     assert camera == b.camera
+
+
+def _download(page, tmp_path, n: int) -> zipfile.ZipFile:
+    with page.expect_download(timeout=60000) as dl:
+        page.get_by_role("button", name="Download prediction (.zip)").click()
+    path = tmp_path / f"{n}_{dl.value.suggested_filename}"
+    dl.value.save_as(path)
+    return zipfile.ZipFile(path)
+
+
+def test_the_download_shares_the_failure_and_works_every_time(shipped_app, browser, tmp_path):  # noqa: F811
+    """gt, every object's fate, the overlays and the settings are in the zip, after each of three
+    rounds of layer, threshold and toggle changes in one session."""
+    import json
+
+    from app.scene_view import MEAN_OF_LAYERS
+
+    tabs, url = shipped_app
+    page, ui = open_tab(browser, tabs, url)
+    page.get_by_text("Display", exact=True).first.click()
+    fr = ui.state.frame
+    rounds = [("0", 0.3, set()), ("1", 0.6, None), (MEAN_OF_LAYERS, 0.5, set())]
+    for n, (layer, threshold, hidden) in enumerate(rounds):
+        ui.layer.value, ui.threshold.value = layer, threshold
+        b = ui.state.bundle
+        inst = b.instances(threshold, ui.settings().layer)
+        if hidden is None:  # switch the first instance off, as a user would
+            hidden = {int(inst.query_ids[0])}
+            page.get_by_text(f"#1 q{int(inst.query_ids[0])} score").click()
+        else:
+            ui.state.hidden = set(hidden)
+        wait_for(lambda h=hidden: ui.state.hidden == h, timeout=10, what="the toggles")
+        with _download(page, tmp_path, n) as zf:
+            names = set(zf.namelist())
+            assert {"gt.png", "fates.json", "objects.csv", "fates.png", "gt_objects.png", "overlay.png",
+                    "settings.json", "left_instances.png"} <= names, names
+            settings = json.loads(zf.read("settings.json"))
+            fates = json.loads(zf.read("fates.json"))
+            rows = zf.read("objects.csv").decode().strip().splitlines()
+            gt = cv2.imdecode(np.frombuffer(zf.read("gt.png"), np.uint8), cv2.IMREAD_UNCHANGED)
+            png = cv2.imdecode(np.frombuffer(zf.read("left_instances.png"), np.uint8), cv2.IMREAD_UNCHANGED)
+        assert settings["score_threshold"] == threshold and settings["hidden_queries"] == sorted(hidden)
+        assert settings["layer"] == ui.settings().layer and settings["frame"] == fr.key
+        assert np.array_equal(gt, fr.gt)
+        shown = shown_instances(b.instances(threshold, ui.settings().layer, with_masks=True), hidden)
+        assert np.array_equal(png, shown.instances)
+        assert sum(fates["counts"]["objects"].values()) == len(np.unique(fr.gt)) - 1
+        assert sum(fates["counts"]["predictions"].values()) == len(np.unique(png)) - 1
+        assert len(rows) == 1 + len(fates["objects"]) + len(fates["predictions"])
+    page.close()
