@@ -298,12 +298,14 @@ def test_network_input_choice_reruns_the_frame_and_keys_its_evaluation(app_serve
     assert ui.state.bundle.logits.shape[-2:] == (240, 320)
     ctx.eval_results[eval_key("demo", "rc_visard", "240x320")] = [{"frame": "rc_visard/demo/00", "iou": 0.5, "f1": 0.6}]
     ui.eval.fill()
-    assert "at 240x320, 1 frames" in ui.eval.info.content
+    assert "at 240x320, 1 frame" in ui.eval.info.content
     ui.net_size.value = "192x256"
     wait_for(lambda: prediction_drawn(ui) and ui.state.bundle.logits.shape[-2:] == (192, 256), what="the re-run")
     page.get_by_text("Display", exact=True).first.click()
     page.get_by_text("ms at 192x256").wait_for(timeout=10000)  # what the user reads
-    assert ui.eval.info.content == "not evaluated yet: demo/rc_visard at 192x256"
+    # the result stays, marked as computed with the other input
+    assert ui.eval.info.content.startswith("demo/rc_visard at 240x320, 1 frame (computed with another network "
+                                           "input than 192x256)")
     other, ui2 = open_tab(browser, tabs, url)  # another tab keeps the default
     assert ui2.state.bundle.logits.shape[-2:] == (240, 320)
     for pg in (page, other):

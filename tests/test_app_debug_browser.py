@@ -100,3 +100,32 @@ def test_each_objects_fate_is_on_screen_beside_the_gt_objects(shipped_app, brows
                  what="the legend in the Display tab")
     finally:
         page.close()
+
+
+def test_eval_shows_progress_cancels_and_exports(shipped_app, browser, tmp_path):
+    tabs, url = shipped_app
+    page, ui = open_tab(browser, tabs, url, viewport={"width": 1400, "height": 860})
+    try:
+        page.get_by_text("Eval", exact=True).first.click()
+        page.get_by_role("button", name="Evaluate this sensor (STIOS protocol)").click()
+        page.get_by_role("button", name="Cancel").click()  # while the first frame is scored
+        wait_for(lambda: "cancelled after" in ui.eval.progress_text.content, timeout=120, what="the cancel")
+        kept = ui.ctx.eval_results[ui.eval.key()]
+        assert 1 <= len(kept) < 3 and f"cancelled after {len(kept)} of 3 frames" in ui.eval.progress_text.content
+        page.get_by_role("button", name="Evaluate this sensor (STIOS protocol)").click()
+        seen = []
+        wait_for(lambda: seen.append(ui.eval.progress_text.content) or "evaluated 3 frames" in seen[-1], timeout=180,
+                 what="the whole evaluation")
+        assert any("/ 3 frames, about" in s for s in seen), seen  # the progress with its ETA
+        assert len(ui.eval.worst.options) == 4 and "objects: found" in ui.eval.info.content
+        ui.eval.sort.value = "F1"
+        with page.expect_download(timeout=60000) as dl:
+            page.get_by_role("button", name="Export the list (.csv)").click()
+        path = tmp_path / dl.value.suggested_filename
+        dl.value.save_as(path)
+        lines = path.read_text().splitlines()
+        assert lines[0].startswith("frame,surface,miou,f1") and len(lines) == 4
+        f1 = [float(ln.split(",")[3]) for ln in lines[1:]]
+        assert f1 == sorted(f1)  # worst F1 first, as listed
+    finally:
+        page.close()

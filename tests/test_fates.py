@@ -71,3 +71,23 @@ def test_the_eval_tab_names_each_frames_errors():
     row = {"frame": "oakd/desk/00", "iou": 0.412, "fates": object_fates(pred, gt)}
     assert frame_label(row) == "oakd/desk/00  IoU 41.2 · merged 2, split 1, partial 1, missed 1, false 1"
     assert frame_label({"frame": "oakd/stairs/00", "iou": float("nan")}) == "oakd/stairs/00  no object"
+
+
+def test_the_eval_list_sorts_filters_and_exports():
+    from app.eval_panel import ANY, rows_csv, sorted_rows, surface_lines
+
+    pred, gt = scene()
+    bad = object_fates(pred, gt)
+    good = object_fates(gt.copy(), gt)
+    rows = [{"frame": "s/a/00", "surface": "a", "iou": 0.3, "f1": 0.5, "fates": bad, "disp_epe": 1.0},
+            {"frame": "s/a/01", "surface": "a", "iou": 0.9, "f1": 0.95, "fates": good, "disp_epe": 4.0},
+            {"frame": "s/b/00", "surface": "b", "iou": 0.6, "f1": 0.7, "fates": good},
+            {"frame": "s/b/01", "surface": "b", "iou": float("nan"), "f1": float("nan"), "fates": good}]
+    assert [r["frame"] for r in sorted_rows(rows, "mIoU")] == ["s/a/00", "s/b/00", "s/a/01", "s/b/01"]
+    assert [r["frame"] for r in sorted_rows(rows, "disparity EPE")][:2] == ["s/a/01", "s/a/00"]
+    assert [r["frame"] for r in sorted_rows(rows, "missed", error="missed")] == ["s/a/00"]
+    assert [r["frame"] for r in sorted_rows(rows, "F1", surface="b")] == ["s/b/00", "s/b/01"]
+    assert sorted_rows(rows, "mIoU", ANY, "split")[0]["frame"] == "s/a/00"
+    lines = rows_csv(sorted_rows(rows, "mIoU")).decode().splitlines()
+    assert lines[0].startswith("frame,surface,miou,f1") and lines[1].startswith("s/a/00,a,30.0000,50.0000")
+    assert len(lines) == 5 and surface_lines(rows)[0] == "a: mIoU 60.0 · F1 72.5 (2 frames)"
