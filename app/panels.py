@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import threading
 
+import numpy as np
 import viser
 
 from instr.camera import CAMERA_PRESETS, Camera, CameraError
 from instr.eval.baseline import padded_sgbm
+from instr.eval.metrics import disparity_errors
 from instr.image_io import ImageError, decode_image
 from instr.model.correlation import max_disparity_for
 from instr.model.presets import format_sizes
@@ -18,7 +20,7 @@ from .download import archive_name, prediction_zip
 from .eval_panel import EvalPanel
 from .inference import NetworkInput
 from .notify import notify_error
-from .scene_view import MEAN_OF_LAYERS, DisplaySettings, layer_label, layer_value, refresh, show_mode
+from .scene_view import ERROR_MAP, MEAN_OF_LAYERS, DisplaySettings, layer_label, layer_value, refresh, show_mode
 from .state import AppContext, ClientState, FrameInput
 
 
@@ -37,6 +39,24 @@ def refine_note(refine: RefineSettings | None, masks_too: bool = False) -> str:
     return (f"; +refined moves each pixel's disparity to the best-matching right-view patch within "
             f"{refine.radius} px of the network's{completed} (instr/read/photometric.py, about 0.15 s){masks}")
 
+
+
+def disparity_lines(disparity: np.ndarray, fr: FrameInput, sgbm: np.ndarray | None) -> list[str]:
+    """The frame's disparity figures: EPE and > 3 px against gt (on its objects and over the frame),
+    else against SGBM where it answers (a reference, not the truth)."""
+    if fr.depth is not None:
+        gt = fr.camera.depth_to_disparity(fr.depth)
+        whole = disparity_errors(disparity, gt, np.ones(gt.shape, bool))
+        text = f"disparity vs gt: EPE **{whole['epe']:.2f}** px, > 3 px {100 * whole['bad3']:.1f}%"
+        if fr.gt is not None and (fr.gt > 0).any():
+            obj = disparity_errors(disparity, gt, fr.gt > 0)
+            text += f"; on objects EPE **{obj['epe']:.2f}** px, > 3 px {100 * obj['bad3']:.1f}%"
+        return [text]
+    if sgbm is not None:
+        d = disparity_errors(disparity, sgbm, np.ones(sgbm.shape, bool))
+        return [f"disparity vs SGBM (no gt depth), where it answers: mean difference {d['epe']:.2f} px, "
+                f"> 3 px {100 * d['bad3']:.1f}%"]
+    return []
 
 class TabUI:
     """Builds one tab's panels; holds only GUI handles. Tab state lives in ``ClientState``."""
@@ -90,7 +110,9 @@ class TabUI:
                                                 "split, partial, missed) and predictions on no object blue, "
                                                 "outlines every prediction, and shows the gt objects with their "
                                                 "ids in place of the right view.")
-            self.map_kind = gui.add_dropdown("Map", ["disparity", "depth"], initial_value="disparity")
+            self.map_kind = gui.add_dropdown("Map", ["disparity", "depth", ERROR_MAP], initial_value="disparity",
+                                             hint="disparity error: |INSTR - gt| in px where the frame has gt "
+                                                  "depth, else |INSTR - SGBM| where SGBM answers")
             self.map_range = gui.add_vector2("Map range (0 0 = auto)", (0.0, 0.0), step=0.1)
             self.metrics = gui.add_markdown("")
             self.fate_legend = gui.add_html("", visible=False)
@@ -342,6 +364,7 @@ class TabUI:
         ious = compose.matched_ious(inst, fr.gt) if fr.gt is not None else {}
         net = b.network.label if b.network else format_sizes((tuple(b.logits.shape[-2:]),))  # what the network ran on
         lines = [f"**{fr.label}** · {len(inst.scores)} instances · {b.latency_ms:.0f} ms at {net}"]
+        lines += disparity_lines(b.disparity, fr, self.state.sgbm)
         if fr.gt is not None:
             sc = b.frame_scores(fr.gt, s.layer)
             on = b.shown_scores(fr.gt, s.score_threshold, s.layer)

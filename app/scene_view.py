@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 import viser
 
-from instr.palette import instance_colors
+from instr.palette import colorize, instance_colors
 from instr.read.layer_ensemble import ENSEMBLE
 
 from . import compose, fate_view
@@ -98,6 +98,7 @@ def panel_titles(s: DisplaySettings, ref_label: str | None, mask_layer: int | No
     """mask_layer: the layer the ensemble is matched to, whose attention it shows; has_gt: whether the
     frame has gt objects to show fates against."""
     unit = "m" if s.map_kind == "depth" else "px"
+    kind = "disparity" if s.map_kind == ERROR_MAP else s.map_kind
     fates = s.show_errors and has_gt
     left = "left: each object's fate" if fates else "left + instance masks"
     ref_layer = "the reference" if mask_layer is None else f"layer {mask_layer}"
@@ -105,7 +106,8 @@ def panel_titles(s: DisplaySettings, ref_label: str | None, mask_layer: int | No
     return {"left": left, "right": right, "attention": f"attention: query {s.query} "
             + ("(mask layer)" if s.layer is None else f"({ref_layer} of the mean)" if s.layer == ENSEMBLE
                else f"(layer {s.layer})"),
-            "disparity": f"INSTR {s.map_kind} ({unit})", "reference": f"{ref_label} {s.map_kind} ({unit})"
+            "disparity": (f"INSTR disparity error vs {ref_label} (px)" if s.map_kind == ERROR_MAP and ref_label
+                          else f"INSTR {s.map_kind} ({unit})"), "reference": f"{ref_label} {kind} ({unit})"
             if ref_label else "reference: none for this frame", "gallery": "all queries (framed = found an object)"}
 
 
@@ -119,12 +121,28 @@ def _map_range(values: np.ndarray, s: DisplaySettings) -> tuple[float, float]:
     return float(np.percentile(valid, 2)), float(np.percentile(valid, 98))
 
 
+ERROR_MAP = "disparity error"  # the Map choice that shows |INSTR - reference| in px
+
+
+def disparity_error(disparity: np.ndarray, ref: np.ndarray | None) -> np.ndarray:
+    """(H, W) |disparity - ref| in px where the reference has a disparity (> 0), NaN elsewhere."""
+    if ref is None:
+        return np.full(disparity.shape, np.nan, np.float32)
+    return np.where(ref > 0, np.abs(disparity - ref), np.nan).astype(np.float32)
+
+
+def _error_scale(err: np.ndarray) -> float:
+    """The error map's top: its 98th percentile, at least 3 px (the bad-3 threshold stays visible)."""
+    valid = err[np.isfinite(err)]
+    return max(3.0, float(np.percentile(valid, 98))) if valid.size else 3.0
+
+
 def reference_map(state: ClientState, s: DisplaySettings) -> tuple[np.ndarray | None, str | None]:
     """gt depth/disparity when the frame has it, else SGBM disparity, in the chosen kind; and its name."""
     fr = state.frame
     if fr is None:
         return None, None
-    if fr.depth is not None:
+    if fr.depth is not None:  # the error map compares disparities
         return (fr.depth if s.map_kind == "depth" else fr.camera.depth_to_disparity(fr.depth)), "gt"
     if state.sgbm is not None:
         return (fr.camera.disparity_to_depth(state.sgbm) if s.map_kind == "depth" else state.sgbm), "SGBM"
@@ -161,20 +179,31 @@ def show_images(client: viser.ClientHandle, state: ClientState, s: DisplaySettin
             shown["right"] = fate_view.gt_panel(fr.left, fr.gt, fates)
         else:
             left = compose.instance_overlay(fr.left, inst, s.opacity, state.hidden)
-        values = b.depth if s.map_kind == "depth" else b.disparity
-        lo, hi = _map_range(values, s)
-        shown["disparity"] = compose.depth_image(values, lo, hi)
+        bars = {}
+        if s.map_kind == ERROR_MAP:  # |INSTR - reference| where the reference has a disparity; the reference beside it
+            err = disparity_error(b.disparity, ref)
+            lo, hi = _map_range(err, s) if s.map_max > s.map_min else (0.0, _error_scale(err))
+            shown["disparity"] = colorize(err, lo, hi)
+            bars["disparity"] = compose.colorbar(lo, hi, "px")
+            if ref is not None:
+                rlo, rhi = _map_range(ref, DisplaySettings())
+                shown["reference"] = compose.depth_image(ref, rlo, rhi)
+                bars["reference"] = compose.colorbar(rlo, rhi, "px")
+        else:
+            values = b.depth if s.map_kind == "depth" else b.disparity
+            lo, hi = _map_range(values, s)
+            shown["disparity"] = compose.depth_image(values, lo, hi)
+            if ref is not None:
+                shown["reference"] = compose.depth_image(ref, lo, hi)
+            bars["disparity"] = bars["reference"] = compose.colorbar(lo, hi, "m" if s.map_kind == "depth" else "px")
         maps = b.attention_maps(s.layer, s.head)
         shown["attention"] = compose.attention_overlay(fr.left, maps[min(s.query, len(maps) - 1)],
                                                        coverage=b.attention_coverage)
-        if ref is not None:
-            shown["reference"] = compose.depth_image(ref, lo, hi)
         shown["gallery"] = b.gallery(s.layer, s.head, frozenset(int(x) for x in inst.query_ids))
-        bar = compose.colorbar(lo, hi, "m" if s.map_kind == "depth" else "px")
     for name in ("disparity", "reference"):  # a colour bar under each map shown (none while predicting)
         pl = planes[name]
         if name in shown:
-            _strip(client, f"/images/colorbars/{name}", bar, pl.bounds[0], pl.bounds[2] - 0.012, pl.width)
+            _strip(client, f"/images/colorbars/{name}", bars[name], pl.bounds[0], pl.bounds[2] - 0.012, pl.width)
         else:
             client.scene.add_frame(f"/images/colorbars/{name}", show_axes=False, visible=False)
     shown["left"] = left

@@ -129,3 +129,27 @@ def test_eval_shows_progress_cancels_and_exports(shipped_app, browser, tmp_path)
         assert f1 == sorted(f1)  # worst F1 first, as listed
     finally:
         page.close()
+
+
+def test_the_disparity_error_map_and_the_frames_disparity_figures(shipped_app, browser):
+    from app.scene_view import ERROR_MAP, _error_scale, disparity_error
+    from instr.palette import colorize
+
+    tabs, url = shipped_app
+    page, ui = open_tab(browser, tabs, url, viewport={"width": 1400, "height": 860})
+    try:
+        fr, b = ui.state.frame, ui.state.bundle
+        gt = fr.camera.depth_to_disparity(fr.depth)
+        assert "disparity vs gt: EPE" in ui.metrics.content and "on objects EPE" in ui.metrics.content
+        ui.map_kind.value = ERROR_MAP
+        err = disparity_error(b.disparity, gt)
+        want = colorize(err, 0.0, _error_scale(err))
+        wait_for(lambda: np.array_equal(ui.state.shown.get("disparity"), want), what="the error map")
+        title = ui.client.scene._handle_from_node_name["/images/titles/disparity"].text
+        assert title == "INSTR disparity error vs gt (px)"
+        assert np.isnan(err[gt <= 0]).all() and np.nanmax(err) > 3  # the table's edge, for one
+        time.sleep(2.0)
+        dismiss_notifications(page)
+        assert best_match(steady_screenshot(page), want) > 0.85, "the error map is not on screen"
+    finally:
+        page.close()
