@@ -364,7 +364,6 @@ class TabUI:
         ious = compose.matched_ious(inst, fr.gt) if fr.gt is not None else {}
         net = b.network.label if b.network else format_sizes((tuple(b.logits.shape[-2:]),))  # what the network ran on
         lines = [f"**{fr.label}** · {len(inst.scores)} instances · {b.latency_ms:.0f} ms at {net}"]
-        lines += disparity_lines(b.disparity, fr, self.state.sgbm)
         if fr.gt is not None:
             sc = b.frame_scores(fr.gt, s.layer)
             on = b.shown_scores(fr.gt, s.score_threshold, s.layer)
@@ -378,6 +377,7 @@ class TabUI:
             fates = None
             self.fate_list.content = ""
             lines.append("no ground truth for this frame: no mIoU / F1")
+        lines += disparity_lines(b.disparity, fr, self.state.sgbm)  # after the masks' figures: they lead
         self.metrics.content = "  \n".join(lines)
         self.fate_legend.content = fate_view.legend_html(fates["counts"]) if fates else ""
         self.fate_legend.visible = fates is not None
