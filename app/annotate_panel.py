@@ -19,6 +19,7 @@ import viser
 from annotator.document import AnnotationError
 from annotator.formats import ycb_labels
 from annotator.session import FrameLockedError, FrameSession, read_saved
+from instr import palette
 from instr.palette import PALETTE
 
 from . import annotate_actions, annotate_finetune, annotate_input
@@ -40,7 +41,7 @@ TOOL_HINTS = {
     "select": "click a labelled object to select its instance",
 }
 TOOLS = list(TOOL_HINTS)
-PREVIEW_COLOR = np.array([0, 255, 255], np.float32)
+PREVIEW_COLOR = np.array(palette.PREVIEW_COLOR, np.float32)  # a colour no instance takes
 WATCH_S = 1.0  # how often a read-only tab tries to take its frame over (and shows the other tab's edits)
 READ_ONLY = ("**Read-only:** {why}. Nothing can be edited here; this tab becomes editable by itself when "
              "that tab closes or opens another frame.")

@@ -5,14 +5,34 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+# Instance colours, chosen once (greedily, farthest-first in CIEDE2000) from an RGB grid of step 15
+# restricted to saturated mid-light colours (L* 40-88, chroma > 35), away from the colours reserved
+# below: every two of the first 15 (one per query of the shipped weights) are >= 19.8 apart, the
+# first 48 >= 11.8 (tests/test_palette.py measures it). Ids past 48 repeat the table.
+INSTANCE_TABLE = (
+    (210, 75, 0), (75, 135, 0), (30, 120, 195), (225, 180, 0), (0, 255, 75), (180, 30, 90), (255, 150, 165),
+    (180, 180, 255), (120, 90, 0), (0, 150, 135), (105, 45, 255), (60, 195, 255), (255, 165, 105),
+    (135, 105, 165), (210, 225, 150), (255, 30, 75), (105, 210, 165), (165, 135, 75), (255, 165, 255),
+    (240, 75, 150), (150, 180, 0), (180, 0, 165), (120, 120, 255), (150, 75, 60), (15, 120, 75), (0, 180, 60),
+    (210, 120, 0), (0, 180, 195), (225, 225, 0), (75, 90, 165), (255, 120, 90), (255, 210, 150),
+    (105, 165, 255), (0, 150, 195), (180, 135, 225), (150, 75, 0), (135, 135, 0), (90, 105, 45),
+    (135, 75, 120), (210, 0, 30), (210, 135, 180), (195, 105, 105), (90, 165, 120), (255, 165, 15),
+    (165, 90, 225), (165, 240, 0), (135, 210, 105), (195, 180, 105),
+)
+# Colours no instance takes: the background (black), the viewer's background and outlines (white),
+# the 3-D reference cloud (magenta) and the annotator's preview of a fill or click (cyan).
+REFERENCE_COLOR = (255, 0, 255)
+PREVIEW_COLOR = (0, 255, 255)
+RESERVED = ((0, 0, 0), (255, 255, 255), REFERENCE_COLOR, PREVIEW_COLOR)
+
 
 def palette(n: int = 256) -> np.ndarray:
-    """(n, 3) uint8 distinct colours; index 0 (background) is black. Golden-ratio hues stay stable
-    per id, so instance k keeps its colour whatever else is shown."""
-    hues = (np.arange(n) * 0.618033988749895) % 1.0
-    hsv = np.stack([hues * 179, np.full(n, 200), np.full(n, 255)], axis=1).astype(np.uint8)
-    rgb = cv2.cvtColor(hsv[None], cv2.COLOR_HSV2RGB)[0]
-    rgb[0] = 0
+    """(n, 3) uint8 colours; index 0 (background) is black, id k >= 1 takes ``INSTANCE_TABLE[(k - 1) %
+    48]``, so instance k keeps its colour whatever else is shown."""
+    table = np.asarray(INSTANCE_TABLE, np.uint8)
+    rgb = np.zeros((n, 3), np.uint8)
+    if n > 1:
+        rgb[1:] = table[np.arange(n - 1) % len(table)]
     return rgb
 
 
