@@ -18,8 +18,14 @@ from instr.read.layer_ensemble import ENSEMBLE, ensemble_logits
 from instr.read.postprocess import Instances, default_min_area, instances_from_logits, token_coverage
 
 from . import compose
+from .prediction_cache import PredictionCache, pair_key
 
 MAX_SIDE = 4096  # larger uploads are refused with a notification
+
+
+def _check_size(image: np.ndarray) -> None:
+    if max(image.shape[:2]) > MAX_SIDE:
+        raise ValueError(f"image is {image.shape[1]}x{image.shape[0]}; the largest side may be {MAX_SIDE} px")
 
 
 @dataclass(frozen=True)
@@ -79,6 +85,8 @@ class PredictionBundle:
     disagreement: np.ndarray | None = None
     refined: np.ndarray | None = None
     _cache: dict = field(default_factory=dict, compare=False, repr=False)
+    # tabs share bundles (``PredictionCache``): one memo computation at a time per bundle
+    _memo_lock: threading.RLock = field(default_factory=threading.RLock, compare=False, repr=False)
 
     def agreeing(self, max_disagreement: float) -> np.ndarray | None:
         """(H, W) bool: the pixels whose two views' disparities agree within ``max_disagreement`` px
@@ -113,70 +121,77 @@ class PredictionBundle:
 
     def instances(self, score_threshold: float, layer: int | str | None = None, with_masks: bool = False) -> Instances:
         """Memoised per (threshold, layer): the redraw and the panels share one computation."""
-        import torch
+        with self._memo_lock:
+            import torch
 
-        key = (round(float(score_threshold), 4), self._layer(layer), with_masks)
-        if key not in self._cache:
-            if len(self._cache) > 16:  # bounded; emptied in place (the bundle is frozen), the ensemble kept
-                for k in [k for k in self._cache if k != ENSEMBLE]:
-                    del self._cache[k]
-            size = self.left.shape[:2]
-            guide = None if self.guide is None else torch.from_numpy(self.guide)
-            snapped = self._refined(key[1])
-            self._cache[key] = instances_from_logits(torch.from_numpy(self._logits(key[1])), size, score_threshold,
-                                                     default_min_area(size), with_masks=with_masks, guide=guide,
-                                                     snapped=None if snapped is None else torch.from_numpy(snapped))
-        return self._cache[key]
+            key = (round(float(score_threshold), 4), self._layer(layer), with_masks)
+            if key not in self._cache:
+                if len(self._cache) > 16:  # bounded; emptied in place (the bundle is frozen), the ensemble kept
+                    for k in [k for k in self._cache if k != ENSEMBLE]:
+                        del self._cache[k]
+                size = self.left.shape[:2]
+                guide = None if self.guide is None else torch.from_numpy(self.guide)
+                snapped = self._refined(key[1])
+                self._cache[key] = instances_from_logits(torch.from_numpy(self._logits(key[1])), size, score_threshold,
+                                                         default_min_area(size), with_masks=with_masks, guide=guide,
+                                                         snapped=None if snapped is None else torch.from_numpy(snapped))
+            return self._cache[key]
 
     def frame_scores(self, gt: np.ndarray, layer: int | str | None = None) -> dict[str, float]:
         """The STIOS protocol (sigmoid >= 0.5 per query at gt resolution) for one decoder layer or the ensemble,
         memoised per (layer, gt content): threshold and display changes do not recompute it."""
-        import cv2
+        with self._memo_lock:
+            import cv2
 
-        key = ("stios", self._layer(layer), hashlib.blake2b(np.ascontiguousarray(gt)).hexdigest())
-        if key not in self._cache:
-            h, w = gt.shape
-            refined = self._refined(key[1])
-            probs = 1 / (1 + np.exp(-self._logits(key[1]))) if refined is None else refined
-            up = np.stack([cv2.resize(p, (w, h)) for p in probs]) >= 0.5
-            self._cache[key] = stios_scores(up, gt)
-        return self._cache[key]
+            key = ("stios", self._layer(layer), hashlib.blake2b(np.ascontiguousarray(gt)).hexdigest())
+            if key not in self._cache:
+                h, w = gt.shape
+                refined = self._refined(key[1])
+                probs = 1 / (1 + np.exp(-self._logits(key[1]))) if refined is None else refined
+                up = np.stack([cv2.resize(p, (w, h)) for p in probs]) >= 0.5
+                self._cache[key] = stios_scores(up, gt)
+            return self._cache[key]
 
     def shown_scores(self, gt: np.ndarray, score_threshold: float, layer: int | str | None = None) -> dict[str, float]:
         """The protocol's figures for what is on screen: the instances kept by the score threshold
         (exclusive masks at the input size; gt resized nearest if it differs), memoised."""
-        import cv2
+        with self._memo_lock:
+            import cv2
 
-        inst = self.instances(score_threshold, layer)
-        key = ("shown", round(float(score_threshold), 4), self._layer(layer),
-               hashlib.blake2b(np.ascontiguousarray(gt)).hexdigest())
-        if key not in self._cache:
-            ids = inst.instances
-            if ids.shape != gt.shape:
-                ids = cv2.resize(ids, (gt.shape[1], gt.shape[0]), interpolation=cv2.INTER_NEAREST)
-            self._cache[key] = stios_scores(gt_masks(ids), gt)
-        return self._cache[key]
+            inst = self.instances(score_threshold, layer)
+            key = ("shown", round(float(score_threshold), 4), self._layer(layer),
+                   hashlib.blake2b(np.ascontiguousarray(gt)).hexdigest())
+            if key not in self._cache:
+                ids = inst.instances
+                if ids.shape != gt.shape:
+                    ids = cv2.resize(ids, (gt.shape[1], gt.shape[0]), interpolation=cv2.INTER_NEAREST)
+                self._cache[key] = stios_scores(gt_masks(ids), gt)
+            return self._cache[key]
 
     def fates(self, gt: np.ndarray, score_threshold: float, layer: int | str | None = None) -> dict:
         """Every gt object's and shown instance's fate (``instr.eval.fates``), memoised like ``shown_scores``."""
-        from instr.eval.fates import object_fates
+        with self._memo_lock:
+            from instr.eval.fates import object_fates
 
-        inst = self.instances(score_threshold, layer)
-        key = ("fates", round(float(score_threshold), 4), self._layer(layer),
-               hashlib.blake2b(np.ascontiguousarray(gt)).hexdigest())
-        if key not in self._cache:
-            self._cache[key] = object_fates(inst.instances, gt, inst.scores)
-        return self._cache[key]
+            inst = self.instances(score_threshold, layer)
+            key = ("fates", round(float(score_threshold), 4), self._layer(layer),
+                   hashlib.blake2b(np.ascontiguousarray(gt)).hexdigest())
+            if key not in self._cache:
+                self._cache[key] = object_fates(inst.instances, gt, inst.scores)
+            return self._cache[key]
 
-    def gallery(self, layer: int | str | None, head: int | None, active: frozenset[int]) -> np.ndarray:
+    def gallery(self, layer: int | str | None, head: int | None, active: frozenset[int],
+                large: bool = False) -> np.ndarray:
         """Every query's attention over the left image (``compose.attention_gallery``) fitted to the
-        frame's aspect, memoised: redraws for opacity, maps or the query slider reuse it (~20 ms)."""
-        key = ("gallery", self._layer(layer), head, active)
-        if key not in self._cache:
-            g = compose.attention_gallery(self.left, self.attention_maps(layer, head), set(active),
-                                          coverage=self.attention_coverage)
-            self._cache[key] = compose.fit_into(g, self.left.shape[:2])
-        return self._cache[key]
+        frame's aspect (large: 320-px tiles as they are, for the whole view), memoised: redraws for
+        opacity, maps or the query slider reuse it (~20 ms)."""
+        with self._memo_lock:
+            key = ("gallery", self._layer(layer), head, active, large)
+            if key not in self._cache:
+                g = compose.attention_gallery(self.left, self.attention_maps(layer, head), set(active),
+                                              tile_w=320 if large else 192, coverage=self.attention_coverage)
+                self._cache[key] = g if large else compose.fit_into(g, self.left.shape[:2])
+            return self._cache[key]
 
     @property
     def attention_coverage(self) -> tuple[float, float]:
@@ -192,14 +207,32 @@ class PredictionBundle:
 
 
 class ModelService:
-    """Owns the Predictor; ``submit`` returns a Future resolved on a worker thread."""
+    """Owns the Predictor; ``submit`` returns a Future resolved on a worker thread. Every prediction
+    is kept in ``cache`` (bounded), shared by all tabs: a pair is predicted once per network input."""
 
-    def __init__(self, predictor: Predictor):
+    def __init__(self, predictor: Predictor, cache: PredictionCache | None = None):
         self.predictor = predictor
         # what the predictor was set up with (the weights' or the command line's): the first choice
         self.default_input = NetworkInput.of(predictor)
+        self.cache = cache or PredictionCache()
         self._lock = threading.Lock()
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="instr-infer")
+
+    def quick_input(self, network: NetworkInput | None = None) -> NetworkInput | None:
+        """The single-pass read of ``network`` (its main input alone: no extra sizes, no mirrored pair,
+        no refinements), the app's first answer; None when ``network`` is already that."""
+        network = self.default_input if network is None else network
+        quick = NetworkInput(network.sizes[:1])
+        return None if quick == network else quick
+
+    def key(self, left: np.ndarray, right: np.ndarray, camera: Camera, network: NetworkInput | None = None) -> str:
+        """The cache key of a prediction (``prediction_cache.pair_key``)."""
+        return pair_key(left, right, camera, (self.default_input if network is None else network).label)
+
+    def cached(self, left: np.ndarray, right: np.ndarray, camera: Camera,
+               network: NetworkInput | None = None) -> PredictionBundle | None:
+        """The finished prediction of this pair with this input, if any tab asked for it before."""
+        return self.cache.get(self.key(left, right, camera, network))
 
     @property
     def num_layers(self) -> int:
@@ -226,9 +259,18 @@ class ModelService:
 
     def predict(self, left: np.ndarray, right: np.ndarray, camera: Camera,
                 network: NetworkInput | None = None) -> PredictionBundle:
-        """network: what this call runs the network on (None: ``default_input``); each tab picks its own."""
-        if max(left.shape[:2]) > MAX_SIDE:
-            raise ValueError(f"image is {left.shape[1]}x{left.shape[0]}; the largest side may be {MAX_SIDE} px")
+        """network: what this call runs the network on (None: ``default_input``); each tab picks its own.
+        A pair predicted before with the same input comes from the cache."""
+        _check_size(left)
+        key = self.key(left, right, camera, network)
+        hit = self.cache.get(key)
+        if hit is None:
+            hit = self._predict(left, right, camera, network)
+            self.cache.put(key, hit)
+        return hit
+
+    def _predict(self, left: np.ndarray, right: np.ndarray, camera: Camera,
+                 network: NetworkInput | None) -> PredictionBundle:
         with self._lock:
             p = self.predictor
             self.use_input(network)
@@ -272,4 +314,13 @@ class ModelService:
 
     def submit(self, left: np.ndarray, right: np.ndarray, camera: Camera,
                network: NetworkInput | None = None) -> Future:
-        return self._pool.submit(self.predict, left, right, camera, network)
+        """A Future of ``predict``: resolved at once for a cached pair, the running one for a pair
+        another tab is waiting on; a failure (bad input) is not cached."""
+        try:
+            _check_size(left)  # refused before it is hashed or queued
+        except ValueError as exc:
+            fut: Future = Future()
+            fut.set_exception(exc)
+            return fut
+        key = self.key(left, right, camera, network)
+        return self.cache.fetch(key, lambda: self._pool.submit(self._predict, left, right, camera, network))
