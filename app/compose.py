@@ -87,7 +87,13 @@ def attention_gallery(left: np.ndarray, maps: np.ndarray, active: set[int], cols
         tile = attention_overlay(small, maps[i], 0.7, coverage)
         if i in active:
             cv2.rectangle(tile, (0, 0), (tile_w - 1, tile_h - 1), tuple(int(c) for c in PALETTE[i + 1]), 3)
-        cv2.putText(tile, str(i), (6, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.7, (255, 255, 255), 2, cv2.LINE_AA)
+        # the index on a dark patch, a fifth of the tile high: readable on a bright map and at panel size
+        scale = tile_h / 150
+        (tw, th), _ = cv2.getTextSize(str(i), cv2.FONT_HERSHEY_SIMPLEX, scale, 2)
+        pad = max(2, int(4 * scale))
+        cv2.rectangle(tile, (3, 3), (3 + tw + 2 * pad, 3 + th + 2 * pad), (0, 0, 0), -1)
+        cv2.putText(tile, str(i), (3 + pad, 3 + pad + th), cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 255),
+                    max(1, round(2 * scale)), cv2.LINE_AA)
         r, c = divmod(i, cols)
         canvas[r * (tile_h + 4) + 2: r * (tile_h + 4) + 2 + tile_h, c * (tile_w + 4) + 2: c * (tile_w + 4) + 2 + tile_w] = tile
     return canvas

@@ -138,17 +138,17 @@ def _shows(cam, target: tuple[np.ndarray, np.ndarray]) -> bool:
 
 
 def aim_camera(client: viser.ClientHandle, view: Callable[[], tuple[tuple, tuple]], fov_deg: float | None = None,
-               ) -> None:
-    """Point the viewer's camera at ``view()`` (position, look_at) with +y up, and keep re-applying it
+               up: tuple[float, float, float] = (0.0, 1.0, 0.0)) -> None:
+    """Point the viewer's camera at ``view()`` (position, look_at) with ``up`` up, and keep re-applying it
     on the browser's camera reports until one shows it (at most ``AIM_RETRIES``): a freshly
     connected client can overwrite an earlier setting with its own initial view even after it has
     reported a camera (seen: the annotated frame left at the top of the canvas, 1 open in 3, and
     drags meant for it orbiting the camera), and its canvas size is known only from a report."""
 
     def apply() -> None:  # callers hold _AIM_LOCK
-        view_fn, fov = client._instr_view
+        view_fn, fov, up_dir = client._instr_view
         with client.atomic():
-            client.camera.up_direction = (0.0, 1.0, 0.0)
+            client.camera.up_direction = up_dir
             if fov is not None:
                 client.camera.fov = float(np.deg2rad(fov))
             position, look_at = view_fn()
@@ -167,7 +167,7 @@ def aim_camera(client: viser.ClientHandle, view: Callable[[], tuple[tuple, tuple
                 apply()
 
     with _AIM_LOCK:
-        client._instr_view = (view, fov_deg)
+        client._instr_view = (view, fov_deg, tuple(float(x) for x in up))
         apply()
         client._instr_pending = AIM_RETRIES
     for delay in AIM_LATE_S:  # the browser's own initial view can land after the aim without a report
@@ -182,10 +182,10 @@ def aim_camera(client: viser.ClientHandle, view: Callable[[], tuple[tuple, tuple
         def _(cam) -> None:
             # Until a report with the canvas size shows the aimed view, each report re-aims (the view
             # is recomputed, so the first report with the size also corrects a fit made without it).
-            # Afterwards only a report whose up direction is not +y does (the client turned its camera
-            # with a change of up direction; orbiting never changes it).
+            # Afterwards only a report whose up direction is not the aimed one does (the client turned
+            # its camera with a change of up direction; orbiting never changes it).
             with _AIM_LOCK:
-                tilted = not np.allclose(cam.up_direction, (0.0, 1.0, 0.0), atol=1e-3)
+                tilted = not np.allclose(cam.up_direction, client._instr_view[2], atol=1e-3)
                 pending = getattr(client, "_instr_pending", 0)
                 if pending > 0 and _reported(client):
                     if _shows(cam, client._instr_target) and not tilted:

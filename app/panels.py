@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+from dataclasses import replace
 
 import numpy as np
 import viser
@@ -18,10 +19,26 @@ from instr.read.photometric import RefineSettings
 from . import compose, fate_view
 from .download import archive_name, prediction_zip
 from .eval_panel import EvalPanel
+from .image_plane import aim_camera
 from .inference import NetworkInput
 from .notify import notify_error
-from .scene_view import ERROR_MAP, MEAN_OF_LAYERS, DisplaySettings, layer_label, layer_value, refresh, show_mode
+from .scene_view import (
+    ERROR_MAP,
+    FOV_3D,
+    MEAN_OF_LAYERS,
+    VIEWS_3D,
+    DisplaySettings,
+    cloud_frame,
+    frustum_depth,
+    layer_label,
+    layer_value,
+    refresh,
+    show_mode,
+    view_3d,
+)
 from .state import AppContext, ClientState, FrameInput
+
+UPLOADED = "(uploaded pair)"  # the Frame dropdown's entry while an uploaded pair is shown
 
 
 def refine_note(refine: RefineSettings | None, masks_too: bool = False) -> str:
@@ -45,7 +62,7 @@ def disparity_lines(disparity: np.ndarray, fr: FrameInput, sgbm: np.ndarray | No
     """The frame's disparity figures: EPE and > 3 px against gt (on its objects and over the frame),
     else against SGBM where it answers (a reference, not the truth)."""
     if fr.depth is not None:
-        gt = fr.camera.depth_to_disparity(fr.depth)
+        gt = fr.gt_disparity()
         whole = disparity_errors(disparity, gt, np.ones(gt.shape, bool))
         text = f"disparity vs gt: EPE **{whole['epe']:.2f}** px, > 3 px {100 * whole['bad3']:.1f}%"
         if fr.gt is not None and (fr.gt > 0).any():
@@ -57,6 +74,15 @@ def disparity_lines(disparity: np.ndarray, fr: FrameInput, sgbm: np.ndarray | No
         return [f"disparity vs SGBM (no gt depth), where it answers: mean difference {d['epe']:.2f} px, "
                 f"> 3 px {100 * d['bad3']:.1f}%"]
     return []
+
+def instance_label(k: int, qid: int, score: float, iou: float | None, fate: dict | None) -> str:
+    """'#1 q10 score 98% IoU 97% · matched gt 4': percentages, no decimal points (viser's labels may
+    break a line after any '.') and a no-break space inside each pair, so no number is split."""
+    label = f"#{k} q{qid} score\u00a0{100 * score:.0f}%" + ("" if iou is None else f" IoU\u00a0{100 * iou:.0f}%")
+    if fate is not None:  # which gt object it answers, and how
+        label += f" · {fate['fate']}" + (f" gt\u00a0{fate['object']}" if fate["object"] is not None else "")
+    return label
+
 
 class TabUI:
     """Builds one tab's panels; holds only GUI handles. Tab state lives in ``ClientState``."""
@@ -86,6 +112,7 @@ class TabUI:
         with tabs.add_tab("Camera", viser.Icon.CAMERA):
             self.cam_preset = gui.add_dropdown("Preset", ["frame", *CAMERA_PRESETS, "custom"], initial_value="frame")
             self.fx = gui.add_number("fx (px)", 541.14, min=1.0, step=0.01)
+            self.fy = gui.add_number("fy (px)", 541.14, min=1.0, step=0.01)
             self.cx = gui.add_number("cx (px)", 320.0, step=0.01)
             self.cy = gui.add_number("cy (px)", 240.0, step=0.01)
             self.baseline = gui.add_number("baseline (m)", 0.065, min=1e-4, step=0.0001)
@@ -130,6 +157,9 @@ class TabUI:
                                           initial_value=layer_label(ctx.service.mask_read))
             self.head = gui.add_dropdown("Head", ["mean", *[str(i) for i in range(8)]], initial_value="mean")
             self.query = gui.add_slider("Query", 0, q - 1, 1, 0)
+            self.large_gallery = gui.add_checkbox("Large gallery", False,
+                                                  hint="Every query's attention map alone over the whole 2-D "
+                                                       "view, in tiles about 200 px wide")
             gui.add_markdown("The 2-D view shows the chosen query over the left image (top right) and every "
                              "query's map (bottom right; framed in its instance colour where it found an object). "
                              f"Masks come from the chosen decoder layer too; \"{MEAN_OF_LAYERS}\" averages every "
@@ -140,6 +170,7 @@ class TabUI:
 
         with tabs.add_tab("3D", viser.Icon.CUBE):
             self.mode = gui.add_button_group("View", ["2D", "3D"])
+            self.view_from = gui.add_button_group("View from", list(VIEWS_3D))
             self.point_size = gui.add_slider("Point size", 0.0005, 0.01, 0.0005, 0.003)
             self.cloud_colors = gui.add_dropdown("Colours", ["rgb", "instances"], initial_value="rgb")
             self.reference_cloud = gui.add_dropdown("Reference cloud", ["none", "sgbm", "gt"], initial_value="none")
@@ -166,13 +197,13 @@ class TabUI:
             show_errors=self.errors.value, map_kind=self.map_kind.value, map_min=lo, map_max=hi,
             mode=self.settings_mode, point_size=self.point_size.value, cloud_colors=self.cloud_colors.value,
             reference_cloud=self.reference_cloud.value, max_depth=self.max_depth.value,
-            max_disagreement=self.max_disagreement.value)
+            max_disagreement=self.max_disagreement.value, large_gallery=self.large_gallery.value)
 
     # ----------------------------------------------------------------------------- wiring
     def _wire(self, prev_next, up_left, up_right, up_cam, run_uploads, apply_cam, download) -> None:
         redraw = lambda _: self.redraw()  # noqa: E731
         for h in (self.opacity, self.threshold, self.errors, self.map_kind, self.map_range, self.layer, self.head,
-                  self.query, self.point_size, self.cloud_colors, self.reference_cloud, self.max_depth,
+                  self.query, self.large_gallery, self.point_size, self.cloud_colors, self.reference_cloud, self.max_depth,
                   self.max_disagreement):
             h.on_update(redraw)
         self.threshold.on_update(lambda _: self.update_panels())
@@ -186,8 +217,8 @@ class TabUI:
 
         @prev_next.on_click
         def _(event) -> None:
-            opts = list(self.frame.options)
-            i = opts.index(self.frame.value) if self.frame.value in opts else 0
+            opts = self._frame_names()
+            i = opts.index(self.frame.value) if self.frame.value in opts else -1 if event.target.value == "Next" else 0
             self.frame.value = opts[(i + (1 if event.target.value == "Next" else -1)) % len(opts)]
 
         @self.mode.on_click
@@ -196,6 +227,17 @@ class TabUI:
             fr = self.state.frame
             show_mode(self.client, self.settings_mode, fr.left.shape[:2] if fr else (480, 640))
             self.redraw()
+
+        @self.view_from.on_click
+        def _(event) -> None:
+            if self.settings_mode != "3D":
+                self.settings_mode = "3D"
+                show_mode(self.client, "3D", self.state.frame.left.shape[:2] if self.state.frame else (480, 640))
+                self.redraw()
+            b = self.state.bundle
+            front = 0.2 if b is None else frustum_depth(b.camera) + 0.02  # just past the frustum's image
+            position, look_at, up = view_3d(event.target.value, *cloud_frame(self.state, self.max_depth.value), front)
+            aim_camera(self.client, lambda: (position, look_at), FOV_3D, up)
 
         def on_upload(which: str):
             def handler(event) -> None:
@@ -206,9 +248,10 @@ class TabUI:
                     else:
                         img = decode_image(f.content, f.name)
                         setattr(self.state, f"upload_{which}", img)
-                    self.status.content = f"uploaded {which}: {f.name}"
+                    self.state.upload_names[which] = f.name
                 except (ImageError, CameraError, ValueError, Exception) as exc:  # noqa: B014
                     notify_error(self.client, f"Bad {which} upload", exc)
+                self.status.content = self._upload_status()
             return handler
 
         up_left.on_upload(on_upload("left"))
@@ -229,7 +272,13 @@ class TabUI:
                 return
             h, w = s.upload_left.shape[:2]
             cam = (s.upload_camera or Camera.preset("rc_visard")).scaled(w, h)
-            self.set_frame(FrameInput(s.upload_left, s.upload_right, cam, label="upload"))
+            names = {"left": "left image", "right": "right image", **s.upload_names}
+            label = f"upload: {names['left']} + {names['right']}"
+            self.frame.options = [*self._frame_names(), UPLOADED]
+            self.frame.value = UPLOADED  # the dropdown says what is shown; choosing a frame goes back
+            self.set_frame(FrameInput(s.upload_left, s.upload_right, cam, label=label))
+            camera = f"camera {names['camera']}" if s.upload_camera is not None else "the rc_visard preset's camera"
+            self.status.content = f"**showing** {names['left']} (left) + {names['right']} (right), {w}x{h}, {camera}"
 
         @apply_cam.on_click
         def _(_) -> None:
@@ -241,7 +290,7 @@ class TabUI:
             except CameraError as exc:
                 notify_error(self.client, "Bad camera", exc)
                 return
-            self.set_frame(FrameInput(fr.left, fr.right, cam, fr.gt, fr.depth, fr.label, fr.key))
+            self.set_frame(replace(fr, camera=cam))
 
         self.cam_preset.on_update(lambda _: self._preset_to_fields())
 
@@ -249,7 +298,7 @@ class TabUI:
         def _(_) -> None:
             fr = self.state.frame
             if fr is not None:
-                self.set_frame(FrameInput(fr.left, fr.right, fr.camera, fr.gt, fr.depth, fr.label, fr.key))
+                self.set_frame(replace(fr))  # a new input for the same pair and camera
             self.eval.fill()
 
         @download.on_click
@@ -284,8 +333,19 @@ class TabUI:
         self._fill_frames()
         self.eval.fill()
 
+    def _frame_names(self) -> list[str]:
+        return [f.name for f in self._ds().frames if f.sensor == self.sensor.value and f.surface == self.surface.value]
+
+    def _upload_status(self) -> str:
+        """Which files are uploaded so far (each by name), and what is missing."""
+        names = self.state.upload_names
+        have = [f"{w} {names[w]}" for w in ("left", "right", "camera") if w in names]
+        missing = [w for w in ("left", "right") if w not in names]
+        return ("uploaded: " + ", ".join(have) + (f"; still needed: {' and '.join(missing)}" if missing else
+                                                  "; press Run on uploaded pair"))
+
     def _fill_frames(self) -> None:
-        names = [f.name for f in self._ds().frames if f.sensor == self.sensor.value and f.surface == self.surface.value]
+        names = self._frame_names()
         self.frame.options = names
         if self.frame.value != names[0]:
             self.frame.value = names[0]  # triggers load_selected
@@ -293,47 +353,73 @@ class TabUI:
             self.load_selected()
 
     def load_selected(self) -> None:
+        if self.frame.value == UPLOADED:
+            return  # the uploaded pair is shown (set by Run on uploaded pair)
         key = f"{self.sensor.value}/{self.surface.value}/{self.frame.value}"
+        label = f"{self.dataset.value}: {key}"
+        if self.state.frame is not None and self.state.frame.label == label:
+            return  # already open (the dropdowns' chained updates ask again): keep it, and its camera
         try:
             fr = self._ds().load(self._ds().find(key))
         except Exception as exc:  # a broken file in the user's folder must not take the tab down
             notify_error(self.client, f"Cannot load {key}", exc)
             return
-        self.set_frame(FrameInput(fr.left, fr.right, fr.camera, fr.gt, fr.depth, f"{self.dataset.value}: {key}", key))
+        self.set_frame(FrameInput(fr.left, fr.right, fr.camera, fr.gt, fr.depth, label, key))
+        self.status.content = f"**showing** {label}"
 
     # ------------------------------------------------------------------------ inference
     def set_frame(self, frame: FrameInput) -> None:
         self.state.frame, self.state.sgbm, self.state.bundle, self.state.drawn = frame, None, None, None
         self.state.hidden = set()
+        if frame.camera == frame.own_camera and self.cam_preset.value != "frame":
+            self.cam_preset.value = "frame"  # a frame opened with its own calibration
         self._camera_to_fields(frame.camera)
         show_mode(self.client, self.settings_mode, frame.left.shape[:2])
         self.redraw()  # the new images at once; the prediction's panels follow when it is done
         self.run()
 
     def run(self) -> None:
+        """Predict the frame: the single-pass read first when the chosen read takes more (shown as soon as
+        it exists, marked as such), then the chosen read replaces it. Both come from the server's cache
+        when any tab predicted this pair before."""
         fr = self.state.frame
         if fr is None:
             return
-        note = self.client.add_notification("Running INSTR", fr.label, loading=True, with_close_button=False)
-        fut = self.ctx.service.submit(fr.left, fr.right, fr.camera, self.input_size())
+        service, chosen = self.ctx.service, self.input_size()
+        quick = service.quick_input(chosen)
+        if service.cached(fr.left, fr.right, fr.camera, chosen) is not None:
+            quick, note = None, None  # the answer is there: no notice, no first answer
+        else:
+            note = self.client.add_notification("Running INSTR", fr.label, loading=True, with_close_button=False)
+        if quick is not None:
+            service.submit(fr.left, fr.right, fr.camera, quick).add_done_callback(
+                lambda f: self._show_prediction(fr, f, final=False))
 
         def done(f) -> None:
-            note.remove()
-            if self.state.frame is not fr:
-                return  # the user moved on while this ran
+            if note is not None:
+                note.remove()
+            self._show_prediction(fr, f, final=True)
+
+        service.submit(fr.left, fr.right, fr.camera, chosen).add_done_callback(done)
+
+    def _show_prediction(self, fr: FrameInput, f, final: bool) -> None:
+        """Show a finished prediction of ``fr`` unless the user moved on, or (a first answer) the chosen
+        read is already shown."""
+        with self.lock:
+            if self.state.frame is not fr or (not final and self.state.bundle is not None):
+                return
             try:
-                self.state.bundle = f.result()
+                bundle = f.result()
             except Exception as exc:
                 notify_error(self.client, "Prediction failed", exc)
                 return
-            self._ensure_sgbm(redraw=False)
-            self.redraw()
-            self.update_panels()
-            self.state.drawn = self.state.bundle
-            if self.ctx.recorder is not None:
-                self.ctx.recorder.log_bundle(self.state)
-
-        fut.add_done_callback(done)
+            self.state.bundle = bundle
+        self._ensure_sgbm(redraw=False)
+        self.redraw()
+        self.update_panels()
+        self.state.drawn = bundle
+        if final and self.ctx.recorder is not None:
+            self.ctx.recorder.log_bundle(self.state)
 
     def _needs_sgbm(self) -> bool:
         """SGBM is the reference panel's map when the frame has no gt depth, and the cloud's on request."""
@@ -364,6 +450,8 @@ class TabUI:
         ious = compose.matched_ious(inst, fr.gt) if fr.gt is not None else {}
         net = b.network.label if b.network else format_sizes((tuple(b.logits.shape[-2:]),))  # what the network ran on
         lines = [f"**{fr.label}** · {len(inst.scores)} instances · {b.latency_ms:.0f} ms at {net}"]
+        if b.network is not None and b.network != self.input_size():
+            lines[0] += f" · *first answer, the single pass: the full read ({self.input_size().label}) follows*"
         if fr.gt is not None:
             sc = b.frame_scores(fr.gt, s.layer)
             on = b.shown_scores(fr.gt, s.score_threshold, s.layer)
@@ -387,10 +475,8 @@ class TabUI:
         self.toggles = []
         with self.instance_folder:
             for k, (qid, score) in enumerate(zip(inst.query_ids, inst.scores)):
-                label = f"#{k + 1} q{int(qid)} score {score:.2f}" + (f" IoU {ious[int(qid)]:.2f}" if ious else "")
-                p = fate_of.get(k + 1)
-                if p is not None:  # which gt object it answers, and how
-                    label += f" · {p['fate']}" + (f" gt {p['object']}" if p["object"] is not None else "")
+                label = instance_label(k + 1, int(qid), float(score), ious.get(int(qid)) if ious else None,
+                                       fate_of.get(k + 1))
                 cb = self.client.gui.add_checkbox(label, int(qid) not in self.state.hidden)
 
                 def toggle(event, qid=int(qid)) -> None:
@@ -402,7 +488,8 @@ class TabUI:
 
     # --------------------------------------------------------------------------- camera
     def _camera_to_fields(self, cam: Camera) -> None:
-        self.fx.value, self.cx.value, self.cy.value, self.baseline.value = cam.fx, cam.cx, cam.cy, cam.baseline
+        self.fx.value, self.fy.value, self.cx.value, self.cy.value = cam.fx, cam.fy, cam.cx, cam.cy
+        self.baseline.value = cam.baseline
         c1 = self.ctx.service.predictor.model.corr_layer1
         d = max_disparity_for(c1.d_max_train, cam.focal_640, cam.baseline)
         self.adapt_info.content = (f"f at 640 px = {cam.focal_640:.1f}, f·b = {cam.focal_640 * cam.baseline:.2f}: "
@@ -412,15 +499,19 @@ class TabUI:
         fr = self.state.frame
         if fr is None or self.cam_preset.value in ("custom",):
             return
-        cam = fr.camera if self.cam_preset.value == "frame" else Camera.preset(
+        cam = fr.own_camera if self.cam_preset.value == "frame" else Camera.preset(
             self.cam_preset.value, fr.left.shape[1], fr.left.shape[0])
         self._camera_to_fields(cam)
 
     def camera_from_panel(self, fr: FrameInput) -> Camera:
         h, w = fr.left.shape[:2]
-        ratio = fr.camera.fy / fr.camera.fx
-        return Camera(float(self.fx.value), float(self.fx.value) * ratio, float(self.cx.value), float(self.cy.value),
+        return Camera(float(self.fx.value), float(self.fy.value), float(self.cx.value), float(self.cy.value),
                       float(self.baseline.value), w, h)
+
+    def settled(self) -> bool:
+        """Whether the chosen read of the open frame is drawn with its figures (not only a first answer)."""
+        b = self.state.bundle
+        return b is not None and self.state.drawn is b and b.network == self.input_size()
 
     def input_size(self) -> NetworkInput:
         """What this tab runs the network on (the "Network input" choice)."""

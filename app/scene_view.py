@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 import viser
 
-from instr.palette import colorize, instance_colors
+from instr.palette import REFERENCE_COLOR, colorize, instance_colors
 from instr.read.layer_ensemble import ENSEMBLE
 
 from . import compose, fate_view
@@ -69,6 +69,7 @@ class DisplaySettings:
     reference_cloud: str = "none"  # "sgbm", "gt" or "none"
     max_depth: float = 3.0
     max_disagreement: float = 0.0  # px; > 0 hides the points whose two views disagree more (0: all points)
+    large_gallery: bool = False  # the query gallery alone over the whole 2-D view
 
 
 def panel_layout(shape: tuple[int, int]) -> dict[str, ImagePlane]:
@@ -93,6 +94,30 @@ def layout_bounds(shape: tuple[int, int]) -> tuple[float, float, float, float]:
     return left, right, bottom, 0.0
 
 
+def head_label(head: int | None) -> str:
+    return "mean of the heads" if head is None else f"head {head}"
+
+
+def layer_text(s: DisplaySettings, mask_layer: int | None) -> str:
+    """Which decoder layer's attention is shown: 'layer 1', or 'layer 2 of the mean' for the ensemble."""
+    if s.layer is None:
+        return "mask layer"
+    if s.layer == ENSEMBLE:
+        return ("the reference" if mask_layer is None else f"layer {mask_layer}") + " of the mean"
+    return f"layer {s.layer}"
+
+
+def large_gallery_plane(shape: tuple[int, int], gallery_shape: tuple[int, int]) -> ImagePlane:
+    """The large gallery's plane: the grid's whole width below one title band, or less where the
+    gallery is taller than the grid."""
+    left, right, bottom, top = layout_bounds(shape)
+    width = right - left
+    height = top - TITLE_H - bottom
+    aspect = gallery_shape[0] / gallery_shape[1]
+    width = min(width, height / aspect)
+    return ImagePlane(((left + right) / 2, top - TITLE_H - width * aspect / 2), width, gallery_shape)
+
+
 def panel_titles(s: DisplaySettings, ref_label: str | None, mask_layer: int | None = None,
                  has_gt: bool = True) -> dict[str, str]:
     """mask_layer: the layer the ensemble is matched to, whose attention it shows; has_gt: whether the
@@ -101,14 +126,13 @@ def panel_titles(s: DisplaySettings, ref_label: str | None, mask_layer: int | No
     kind = "disparity" if s.map_kind == ERROR_MAP else s.map_kind
     fates = s.show_errors and has_gt
     left = "left: each object's fate" if fates else "left + instance masks"
-    ref_layer = "the reference" if mask_layer is None else f"layer {mask_layer}"
     right = "gt objects: id and fate" if fates else "right"
-    return {"left": left, "right": right, "attention": f"attention: query {s.query} "
-            + ("(mask layer)" if s.layer is None else f"({ref_layer} of the mean)" if s.layer == ENSEMBLE
-               else f"(layer {s.layer})"),
+    return {"left": left, "right": right,
+            "attention": f"attention: query {s.query} ({layer_text(s, mask_layer)}, {head_label(s.head)})",
             "disparity": (f"INSTR disparity error vs {ref_label} (px)" if s.map_kind == ERROR_MAP and ref_label
                           else f"INSTR {s.map_kind} ({unit})"), "reference": f"{ref_label} {kind} ({unit})"
-            if ref_label else "reference: none for this frame", "gallery": "all queries (framed = found an object)"}
+            if ref_label else "reference: none for this frame",
+            "gallery": f"all queries, {head_label(s.head)} (framed = found an object)"}
 
 
 def _map_range(values: np.ndarray, s: DisplaySettings) -> tuple[float, float]:
@@ -143,7 +167,7 @@ def reference_map(state: ClientState, s: DisplaySettings) -> tuple[np.ndarray | 
     if fr is None:
         return None, None
     if fr.depth is not None:  # the error map compares disparities
-        return (fr.depth if s.map_kind == "depth" else fr.camera.depth_to_disparity(fr.depth)), "gt"
+        return (fr.depth if s.map_kind == "depth" else fr.gt_disparity()), "gt"
     if state.sgbm is not None:
         return (fr.camera.disparity_to_depth(state.sgbm) if s.map_kind == "depth" else state.sgbm), "SGBM"
     return None, None
@@ -207,13 +231,27 @@ def show_images(client: viser.ClientHandle, state: ClientState, s: DisplaySettin
         else:
             client.scene.add_frame(f"/images/colorbars/{name}", show_axes=False, visible=False)
     shown["left"] = left
+    titles = panel_titles(s, ref_label, None if b is None else b.mask_layer, fr.gt is not None and b is not None)
+    if s.large_gallery and b is not None:  # every query's map at a readable size, the panels hidden
+        g = b.gallery(s.layer, s.head, frozenset(int(x) for x in inst.query_ids), large=True)
+        plane = large_gallery_plane(fr.left.shape[:2], g.shape[:2])
+        plane.show(client.scene, "/images/large_gallery", g, jpeg_quality=JPEG_Q)
+        _title(client, "large_gallery", plane, f"all queries' attention ({layer_text(s, b.mask_layer)}, "
+               f"{head_label(s.head)}; framed = found an object)")
+        for name in planes:
+            client.scene.add_frame(f"/images/{name}", show_axes=False, visible=False)
+            client.scene.add_frame(f"/images/titles/{name}", show_axes=False, visible=False)
+        for name in ("disparity", "reference"):
+            client.scene.add_frame(f"/images/colorbars/{name}", show_axes=False, visible=False)
+        return {"large_gallery": g}
+    client.scene.add_frame("/images/large_gallery", show_axes=False, visible=False)
+    client.scene.add_frame("/images/titles/large_gallery", show_axes=False, visible=False)
     for name, plane in planes.items():
         if name in shown:
             plane.show(client.scene, f"/images/{name}", shown[name], jpeg_quality=JPEG_Q)
         else:
             client.scene.add_frame(f"/images/{name}", show_axes=False, visible=False)
-    for name, text in panel_titles(s, ref_label, None if b is None else b.mask_layer,
-                                   fr.gt is not None and b is not None).items():
+    for name, text in titles.items():
         _title(client, name, planes[name], text)
     return shown
 
@@ -250,15 +288,69 @@ def show_cloud(client: viser.ClientHandle, state: ClientState, s: DisplaySetting
         ref = cam.disparity_to_depth(state.sgbm)
     if ref is not None:
         rpts, _ = cam.backproject(np.where(ref <= s.max_depth, ref, 0), mask)
-        client.scene.add_point_cloud("/cloud/reference", rpts.astype(np.float32), (255, 200, 0),
+        client.scene.add_point_cloud("/cloud/reference", rpts.astype(np.float32), REFERENCE_COLOR,
                                      point_size=s.point_size, precision="float32", wxyz=CAM_TO_WORLD_WXYZ)
     else:
         client.scene.add_frame("/cloud/reference", show_axes=False)
     fov = 2 * np.arctan2(cam.height / 2, cam.fy)
     # thin lines: viser's default (0.02 world units) is a quarter of this 8 cm frustum and hid the
     # cloud behind a thick black frame in the initial 3-D view
-    client.scene.add_camera_frustum("/cloud/camera", fov=float(fov), aspect=cam.width / cam.height, scale=0.08,
+    client.scene.add_camera_frustum("/cloud/camera", fov=float(fov), aspect=cam.width / cam.height, scale=FRUSTUM,
                                     thickness=0.002, image=fr.left[::4, ::4], format="jpeg", wxyz=CAM_TO_WORLD_WXYZ)
+
+
+VIEWS_3D = ("front", "side", "top", "reset")  # the 3D tab's "View from" buttons
+FRUSTUM = 0.08  # the camera frustum's scale (viser: its volume's cube root), metres
+
+
+def frustum_depth(cam) -> float:
+    """How far the drawn frustum (and the left image on it) reaches along the line of sight: viser
+    scales the pyramid of half-sizes (tan(fov/2) * aspect, tan(fov/2), 1) to a volume of FRUSTUM^3."""
+    y = cam.height / 2 / cam.fy
+    return FRUSTUM / float(np.cbrt(y * y * cam.width / cam.height / 3.0))
+HOME_3D = ((0.0, 0.3, 0.35), (0.0, 0.0, -0.8))  # the 3-D view's first aim (position, look_at), world metres
+
+
+def cloud_frame(state: ClientState, max_depth: float) -> tuple[np.ndarray, np.ndarray]:
+    """The shown cloud's median point and its flattest direction (the table's normal on a table-top
+    scene, turned towards the camera), in world coordinates (camera x, -y, -z); 0.8 m ahead and +y
+    when nothing is within ``max_depth``."""
+    b = state.bundle
+    home = np.array(HOME_3D[1]), np.array([0.0, 1.0, 0.0])
+    if b is None:
+        return home
+    depth = np.where(b.depth <= max_depth, b.depth, 0)
+    mask = np.zeros(depth.shape, bool)
+    mask[::4, ::4] = True
+    pts, _ = b.camera.backproject(depth, mask)
+    if len(pts) < 3:
+        return home
+    pts = pts * np.array([1.0, -1.0, -1.0])
+    centre = np.median(pts, axis=0)
+    _, _, vt = np.linalg.svd(pts - pts.mean(0), full_matrices=False)
+    normal = vt[-1] if np.dot(vt[-1], -centre) > 0 else -vt[-1]
+    return centre, normal
+
+
+def view_3d(name: str, centre: np.ndarray, normal: np.ndarray, front: float = 0.2) -> tuple[tuple, tuple, tuple]:
+    """(position, look_at, up) for a "View from" preset: front (from just ahead of the left camera's
+    frustum, as the camera sees the scene), side (along the table from the camera's right, edge-on:
+    its flatness and what stands on it), top (down the table's normal, the far edge up) or reset (the
+    first 3-D view). ``front``: the front view's distance from the camera, past its frustum. Orbiting
+    then turns about ``up``: the table's normal for side and top."""
+    if name == "reset":
+        return (*HOME_3D, (0.0, 1.0, 0.0))
+    c, n = np.asarray(centre, float), np.asarray(normal, float)
+    dist = max(float(np.linalg.norm(c)), 1e-6)
+    r = max(0.4, 1.1 * dist)  # as far from the centre as the camera is, or more
+    if name == "front":
+        return tuple(c * min(front, 0.5 * dist) / dist), tuple(c), (0.0, 1.0, 0.0)
+    ahead = c - np.dot(c, n) * n  # the line of sight within the table: the top view's up
+    ahead /= max(float(np.linalg.norm(ahead)), 1e-6)
+    if name == "top":
+        return tuple(c + r * n), tuple(c), tuple(ahead)
+    x = np.cross(ahead, n)  # the camera's right, within the table
+    return tuple(c + r * x + 0.05 * r * n), tuple(c), tuple(n)
 
 
 def show_mode(client: viser.ClientHandle, mode: str, shape: tuple[int, int]) -> None:
@@ -268,7 +360,7 @@ def show_mode(client: viser.ClientHandle, mode: str, shape: tuple[int, int]) -> 
     if mode == "2D":
         aim_camera(client, lambda: fit_camera(client, layout_bounds(shape)), FOV_2D)
     else:
-        aim_camera(client, lambda: ((0.0, 0.3, 0.35), (0.0, 0.0, -0.8)), FOV_3D)
+        aim_camera(client, lambda: HOME_3D, FOV_3D)
 
 
 def refresh(client: viser.ClientHandle, state: ClientState, s: DisplaySettings) -> dict[str, np.ndarray]:

@@ -63,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
         server, tabs = build_server(AppContext(service, {"demo": StiosDataset(DEMO)}), "127.0.0.1", 0)
         page = browser.new_page(viewport={"width": w, "height": h})
         page.goto(f"http://127.0.0.1:{server.get_port()}")
-        _wait(lambda: tabs and (st := next(iter(tabs.values())).state).drawn is not None and st.drawn is st.bundle)
+        _wait(lambda: tabs and next(iter(tabs.values())).settled())
         ui = next(iter(tabs.values()))
         _settle(page)
         page.screenshot(path=str(args.out / "app_2d.png"))
@@ -74,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
         _settle(page)
         page.screenshot(path=str(args.out / "app_3d.png"))
         # the same cloud from the side (camera to the right of the scene, looking along -x), beside
-        # the ground-truth cloud in yellow: how flat the table is and how far objects stand out
+        # the ground-truth cloud in magenta (a colour no instance takes): how flat the table is and how far objects stand out
         ui.reference_cloud.value = "gt"
         depth = float(np.median(ui.state.bundle.depth[ui.state.bundle.depth > 0]))
         ui.client.camera.up_direction = (0.0, 1.0, 0.0)
@@ -89,11 +89,10 @@ def main(argv: list[str] | None = None) -> int:
         page.goto(f"http://127.0.0.1:{server.get_port()}")
         _wait(lambda: set(tabs) - before)
         ui = tabs[next(iter(set(tabs) - before))]
-        _wait(lambda: ui.state.drawn is not None and ui.state.drawn is ui.state.bundle)
+        _wait(ui.settled)
         ui.sensor.value = "zed"
         ui.frame.value = "02"
-        _wait(lambda: ui.state.frame.key == "zed/demo/02" and ui.state.drawn is ui.state.bundle
-              and ui.state.bundle is not None)
+        _wait(lambda: ui.state.frame.key == "zed/demo/02" and ui.settled())
         ui.errors.value = True
         page.get_by_text("Display", exact=True).first.click()
         _settle(page)

@@ -25,6 +25,16 @@ class FrameInput:
     depth: np.ndarray | None = None
     label: str = ""
     key: str | None = None  # "sensor/surface/frame" when it comes from a dataset
+    own_camera: Camera | None = None  # the frame's own calibration (its file's), kept when another is applied
+
+    def __post_init__(self) -> None:
+        if self.own_camera is None:
+            self.own_camera = self.camera
+
+    def gt_disparity(self) -> np.ndarray | None:
+        """(H, W) px: the gt depth as disparity, through the frame's own calibration (the depth was measured
+        with it, whatever camera the user applies), or None without gt depth."""
+        return None if self.depth is None else self.own_camera.depth_to_disparity(self.depth)
 
 
 @dataclass
@@ -38,6 +48,7 @@ class ClientState:
     upload_left: np.ndarray | None = None
     upload_right: np.ndarray | None = None
     upload_camera: Camera | None = None
+    upload_names: dict[str, str] = field(default_factory=dict)  # "left"/"right"/"camera" -> file name
     shown: dict[str, np.ndarray] = field(default_factory=dict)  # 2-D panel name -> image sent to the browser
 
 

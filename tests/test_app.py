@@ -49,8 +49,8 @@ def open_tab(browser, tabs: dict, url: str, **page_args):
 
 
 def prediction_drawn(ui) -> bool:
-    """The tab's prediction is drawn and its figures are written (it is published before that)."""
-    return ui.state.bundle is not None and ui.state.drawn is ui.state.bundle
+    """The tab's chosen read is drawn and its figures are written (it is published before that)."""
+    return ui.settled()
 
 
 @pytest.fixture(scope="module")
@@ -356,4 +356,63 @@ def test_panels_titles_legend_metrics_and_eval_follow_the_settings(app_server, b
 
     with pytest.raises(CameraError, match=r"camera file cam\.yaml, line 2, column \d+: .*expected YAML lines like 'fx: 541\.14'"):
         Camera.from_yaml_text(b"fx: [541.1, 2\ncy: 3\n", "cam.yaml")
+    page.close()
+
+
+def test_camera_presets_show_their_own_values_and_fy_is_used(app_server, browser):
+    """After 'zed' is applied, the preset 'frame' shows the frame's calibration again (in the page's
+    fields too); fy is the panel's own number, and the gt disparity stays the frame's."""
+    server, tabs, url, ctx = app_server
+    page, ui = open_tab(browser, tabs, url)
+    fr = ui.state.frame
+    own, h, w = fr.own_camera, *fr.left.shape[:2]
+    gt_disp = fr.gt_disparity()
+    zed = Camera.preset("zed", w, h)
+    assert ui.cam_preset.value == "frame" and ui.fx.value == pytest.approx(own.fx)
+    ui.cam_preset.value = "zed"
+    assert (ui.fx.value, ui.fy.value, ui.baseline.value) == pytest.approx((zed.fx, zed.fy, zed.baseline))
+    ui.fy.value = zed.fx * 1.01
+    page.get_by_text("Camera", exact=True).first.click()
+    page.get_by_role("button", name="Apply and re-run").click()
+    wait_for(lambda: ui.state.frame.camera.fx == pytest.approx(zed.fx) and ui.settled(), what="the re-run")
+    assert ui.state.frame.camera.fy == pytest.approx(zed.fx * 1.01)
+    assert np.allclose(ui.state.frame.gt_disparity(), gt_disp, equal_nan=True)  # measured with the frame's camera
+    ui.cam_preset.value = "frame"
+    assert (ui.fx.value, ui.fy.value, ui.baseline.value) == pytest.approx((own.fx, own.fy, own.baseline))
+
+    def page_numbers() -> list[float]:
+        values = page.locator("input").evaluate_all("els => els.map(e => e.value)")
+        return [float(v) for v in values if v.replace(".", "", 1).isdigit()]
+
+    wait_for(lambda: any(abs(v - own.fx) < 0.01 for v in page_numbers()), what="the frame's fx in the page")
+    assert not any(abs(v - zed.fx) < 0.01 for v in page_numbers())
+    page.close()
+
+
+def test_an_uploaded_pair_is_named_in_the_status_and_the_frame_dropdown(app_server, browser, tmp_path):
+    """Uploads through the page's file choosers: the status names every file so far and what is
+    missing; the run shows the pair under its files' names and the Frame dropdown says an uploaded
+    pair is shown; choosing a frame goes back to the dataset."""
+    import shutil
+
+    server, tabs, url, ctx = app_server
+    page, ui = open_tab(browser, tabs, url)
+    src = DEMO / "rc_visard" / "demo"
+    files = {"Left image": tmp_path / "scene_L.png", "Right image": tmp_path / "scene_R.png"}
+    shutil.copy(src / "left_rgb" / "01.png", files["Left image"])
+    shutil.copy(src / "right_rgb" / "01.png", files["Right image"])
+    for button, path in files.items():
+        with page.expect_file_chooser() as chooser:
+            page.get_by_role("button", name=button).click()
+        chooser.value.set_files(str(path))
+        wait_for(lambda path=path: path.name in ui.status.content, what=f"{path.name} in the status")
+        if button == "Left image":
+            page.get_by_text("still needed: right").wait_for(timeout=10000)
+    page.get_by_text("left scene_L.png, right scene_R.png").wait_for(timeout=10000)
+    page.get_by_role("button", name="Run on uploaded pair").click()
+    wait_for(lambda: ui.state.frame.label == "upload: scene_L.png + scene_R.png" and ui.settled(), what="the pair")
+    assert ui.frame.value == "(uploaded pair)" and ui.state.frame.key is None
+    page.get_by_text("scene_L.png (left) + scene_R.png (right)").wait_for(timeout=10000)
+    ui.frame.value = "02"
+    wait_for(lambda: ui.state.frame.key == "rc_visard/demo/02" and ui.settled(), what="back to the dataset")
     page.close()

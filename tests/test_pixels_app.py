@@ -11,7 +11,7 @@ import pytest
 
 from app.inference import ModelService
 from app.main import build_server
-from app.scene_view import panel_layout
+from app.scene_view import large_gallery_plane, panel_layout
 from app.state import AppContext
 from instr.image_io import read_image
 from instr.predictor import Predictor
@@ -128,5 +128,55 @@ def test_every_panel_is_upright_and_in_view(pattern_app, browser, viewport, shap
             assert up > 0.85, f"{name}: correlation {up:.2f} with what was sent"
             if correlation(want, want[::-1]) < 0.7:  # an image that is not its own mirror
                 assert up > flipped + 0.05, f"{name}: {up:.2f} upright vs {flipped:.2f} flipped"
+    finally:
+        page.close()
+
+
+def test_the_large_gallery_fills_the_grid_with_readable_tiles(pattern_app, browser):
+    """'Large gallery' shows every query's map over the whole grid, each tile at least 128 px wide on
+    a 1400x860 page, names the head in its title and hides the panels; turning it off brings them back."""
+    root, tabs, url = pattern_app
+    shape = (480, 640)
+    before = set(tabs)
+    page = browser.new_page(viewport={"width": 1400, "height": 860})
+    try:
+        page.goto(url)
+        ui = wait_for(lambda: next((tabs[k] for k in tabs if k not in before), None), what="a new tab")
+        wait_for(lambda: prediction_drawn(ui), what="the first prediction")
+        ui.threshold.value = 1.0
+        if ui.surface.value != "s640x480":
+            ui.surface.value = "s640x480"
+        wait_for(lambda: ui.state.frame.key == "pattern/s640x480/00" and prediction_drawn(ui), what="this frame")
+        dismiss_notifications(page)
+        found = find_marks(steady_screenshot(page), count=2)
+        assert all(len(v) == 2 for v in found.values()), "the panels' corner marks are not visible"
+        fit = fit_image_to_screen({k: v[0][:2] for k, v in found.items()}, shape)
+        left_plane = panel_layout(shape)["left"]
+
+        ui.large_gallery.value = True
+        wait_for(lambda: "large_gallery" in ui.state.shown, what="the large gallery")
+        time.sleep(1.0)
+        shot = steady_screenshot(page)
+        g = ui.state.shown["large_gallery"]
+        plane = large_gallery_plane(shape, g.shape[:2])
+        left, right, bottom, top = plane.bounds
+        corners = [to_screen(fit, *_pixel(left_plane, x, y)) for x, y in ((left, top), (right, top), (left, bottom),
+                                                                         (right, bottom))]
+        tile_px = (corners[1][0] - corners[0][0]) * 320 / g.shape[1]  # 320-px tiles in the sent image
+        assert tile_px >= 128, f"a gallery tile is {tile_px:.0f} px wide on screen"
+        seen = small(crop_rect(shot, corners, (g.shape[1] // 4, g.shape[0] // 4)), (g.shape[1] // 8, g.shape[0] // 8))
+        want = small(g, (g.shape[1] // 8, g.shape[0] // 8))
+        assert correlation(seen, want) > 0.85, "the screen does not show the gallery that was sent"
+        assert not any(find_marks(shot, count=2).values()), "the left and right panels are still shown"
+        title = ui.client.scene._handle_from_node_name["/images/titles/large_gallery"].text
+        assert "mean of the heads" in title
+        ui.head.value = "1"
+        wait_for(lambda: "head 1" in ui.client.scene._handle_from_node_name["/images/titles/large_gallery"].text,
+                 what="the head in the title")
+
+        ui.large_gallery.value = False
+        wait_for(lambda: "large_gallery" not in ui.state.shown, what="the panels")
+        time.sleep(1.0)
+        assert all(len(v) == 2 for v in find_marks(steady_screenshot(page), count=2).values())
     finally:
         page.close()

@@ -4,6 +4,7 @@ the left camera sees first of all, and gets them back at 0."""
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import numpy as np
@@ -67,3 +68,40 @@ def test_the_disagreement_slider_hides_the_points_the_views_disagree_on(shipped_
     rows = slice(300, 560)
     left_edge = lambda m: np.median([np.argmax(r) for r in m[rows] if r.any()])  # noqa: E731
     assert left_edge(filtered) > left_edge(full) + 10
+
+
+def _extent(mask: np.ndarray) -> tuple[int, int]:
+    """(height, width) in screen pixels of the rows and columns that hold most of the cloud (the
+    1st to 99th percentile of its pixels: a few stray points do not count)."""
+    ys, xs = np.nonzero(mask)
+    return (int(np.percentile(ys, 99) - np.percentile(ys, 1)), int(np.percentile(xs, 99) - np.percentile(xs, 1)))
+
+
+def test_view_presets_show_the_scene_as_the_camera_sees_it_edge_on_and_from_above(shipped_app, browser):
+    """'View from': front fills the view like the left image, side shows the table edge-on (a flat
+    band), top looks down its normal, and reset gives back the first 3-D view."""
+    tabs, url = shipped_app
+    page = browser.new_page(viewport=VIEWPORT)
+    before = set(tabs)
+    page.goto(url)
+    ui = wait_for(lambda: next((tabs[k] for k in tabs if k not in before), None), what="a new tab")
+    wait_for(lambda: prediction_drawn(ui), what="prediction")
+    page.get_by_text("3D", exact=True).first.click()
+    page.get_by_role("button", name="3D").click()
+    wait_for(lambda: ui.settings_mode == "3D", what="3-D view")
+    dismiss_notifications(page)
+    home = steady_screenshot(page)
+    shots = {}
+    for name in ("front", "side", "top", "reset"):
+        page.get_by_role("button", name=name, exact=True).click()
+        time.sleep(1.0)
+        shots[name] = steady_screenshot(page)
+    page.close()
+    masks = {k: cloud_pixels(v) for k, v in shots.items()}
+    canvas = masks["front"].size - 80 * 80 - masks["front"].shape[0] * (masks["front"].shape[1] - 1050)
+    assert masks["front"].sum() > 0.7 * canvas, "the front view does not fill the view with the scene"
+    h, w = _extent(masks["side"])
+    assert h < 0.4 * w, f"the side view is not edge-on: the cloud is {w}x{h} px"
+    th, tw = _extent(masks["top"])
+    assert th > 2 * h and masks["top"].sum() > 2 * masks["side"].sum(), "the top view does not look down on the table"
+    assert np.abs(shots["reset"].astype(int) - home.astype(int)).mean() < 3, "reset does not restore the first view"
