@@ -181,7 +181,7 @@ class AnnotateUI:
         self._release()
         self.s = state
         self._show_read_only()
-        aim_camera(self.client, lambda: fit_camera(self.client, self.s.plane.bounds), 30.0)
+        aim_camera(self.client, lambda: fit_camera(self.client, self.s.plane.bounds, 30.0), 30.0)
         self._predict(fr)
         self.redraw()
         self.fill_instances()

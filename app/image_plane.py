@@ -100,14 +100,30 @@ def _reported(client: viser.ClientHandle) -> bool:
     return cam.update_timestamp != 0.0 and cam.image_height > 0
 
 
-def fit_camera(client: viser.ClientHandle, bounds: tuple[float, float, float, float],
+def _render_scale(client: viser.ClientHandle, w_px: int, h_px: int) -> float:
+    """The canvas's render pixels per pixel of its largest size seen at this aspect ratio: viser lowers
+    its render resolution to as little as 75% while frames come slowly (seen: 1400x860 -> 1225x752
+    after Next), and the control panel keeps its size on the page, so its reserve shrinks with it. A
+    change of aspect ratio (the window resized) starts over."""
+    full = getattr(client, "_instr_full_canvas", None)
+    aspect = w_px / max(h_px, 1)
+    if full is None or abs(full[0] / full[1] - aspect) > 0.01 * aspect or w_px > full[0] or w_px < 0.74 * full[0]:
+        client._instr_full_canvas = full = (w_px, max(h_px, 1))
+    return w_px / full[0]
+
+
+def fit_camera(client: viser.ClientHandle, bounds: tuple[float, float, float, float], fov_deg: float | None = None,
                reserve_right_px: int = CONTROL_PANEL_PX, margin: float = 1.04,
                ) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
     """Camera (position, look_at) looking straight down -z so that ``bounds`` (left, right, bottom, top)
-    fill the canvas left of ``reserve_right_px`` (the floating control panel)."""
+    fill the canvas left of ``reserve_right_px`` (the floating control panel). fov_deg: the field the
+    aim sets (a report can still carry the browser's previous one: a fit from it came out 6% too
+    close on a page's first frame, and the grid shrank on the next); None: the reported field."""
     fov, w_px, h_px = _canvas(client)
+    if fov_deg is not None:
+        fov = float(np.deg2rad(fov_deg))
     left, right, bottom, top = bounds
-    reserve = min(reserve_right_px, int(w_px * 0.45))
+    reserve = min(reserve_right_px * _render_scale(client, w_px, h_px), int(w_px * 0.45))
     usable = max(w_px - reserve, 100)
     tan = np.tan(fov / 2)
     dist = margin * max((top - bottom) / 2 / tan, (right - left) / 2 / (tan * usable / h_px))

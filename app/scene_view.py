@@ -95,15 +95,17 @@ def layout_bounds(shape: tuple[int, int]) -> tuple[float, float, float, float]:
 
 
 def head_label(head: int | None) -> str:
-    return "mean of the heads" if head is None else f"head {head}"
+    """The Attention tab's head as titles name it ('head mean': averaged over the heads)."""
+    return "head mean" if head is None else f"head {head}"
 
 
 def layer_text(s: DisplaySettings, mask_layer: int | None) -> str:
-    """Which decoder layer's attention is shown: 'layer 1', or 'layer 2 of the mean' for the ensemble."""
+    """Which decoder layer's attention is shown: 'layer 1', or 'layer 2 of mean' for the ensemble (short:
+    a title stays within its 640-px-wide panel at 1200x800)."""
     if s.layer is None:
         return "mask layer"
     if s.layer == ENSEMBLE:
-        return ("the reference" if mask_layer is None else f"layer {mask_layer}") + " of the mean"
+        return ("the reference" if mask_layer is None else f"layer {mask_layer}") + " of mean"
     return f"layer {s.layer}"
 
 
@@ -128,11 +130,11 @@ def panel_titles(s: DisplaySettings, ref_label: str | None, mask_layer: int | No
     left = "left: each object's fate" if fates else "left + instance masks"
     right = "gt objects: id and fate" if fates else "right"
     return {"left": left, "right": right,
-            "attention": f"attention: query {s.query} ({layer_text(s, mask_layer)}, {head_label(s.head)})",
+            "attention": f"attention: query {s.query}, {layer_text(s, mask_layer)}, {head_label(s.head)}",
             "disparity": (f"INSTR disparity error vs {ref_label} (px)" if s.map_kind == ERROR_MAP and ref_label
                           else f"INSTR {s.map_kind} ({unit})"), "reference": f"{ref_label} {kind} ({unit})"
             if ref_label else "reference: none for this frame",
-            "gallery": f"all queries, {head_label(s.head)} (framed = found an object)"}
+            "gallery": f"all queries, {head_label(s.head)} (framed: found an object)"}
 
 
 def _map_range(values: np.ndarray, s: DisplaySettings) -> tuple[float, float]:
@@ -237,7 +239,7 @@ def show_images(client: viser.ClientHandle, state: ClientState, s: DisplaySettin
         plane = large_gallery_plane(fr.left.shape[:2], g.shape[:2])
         plane.show(client.scene, "/images/large_gallery", g, jpeg_quality=JPEG_Q)
         _title(client, "large_gallery", plane, f"all queries' attention ({layer_text(s, b.mask_layer)}, "
-               f"{head_label(s.head)}; framed = found an object)")
+               f"{head_label(s.head)}; framed: found an object)")
         for name in planes:
             client.scene.add_frame(f"/images/{name}", show_axes=False, visible=False)
             client.scene.add_frame(f"/images/titles/{name}", show_axes=False, visible=False)
@@ -358,7 +360,7 @@ def show_mode(client: viser.ClientHandle, mode: str, shape: tuple[int, int]) -> 
     client.scene.add_frame("/images", show_axes=False, visible=mode == "2D")
     client.scene.add_frame("/cloud", show_axes=False, visible=mode == "3D")
     if mode == "2D":
-        aim_camera(client, lambda: fit_camera(client, layout_bounds(shape)), FOV_2D)
+        aim_camera(client, lambda: fit_camera(client, layout_bounds(shape), FOV_2D), FOV_2D)
     else:
         aim_camera(client, lambda: HOME_3D, FOV_3D)
 

@@ -1,9 +1,11 @@
-"""The app answers at once: with the shipped weights a new frame first shows the single-pass read,
-marked as such, then the full read replaces it; a frame another tab has predicted comes from the
-server's cache (no prediction, no notice), and so does a frame a tab has seen before."""
+"""The app answers at once and keeps its layout: with the shipped weights a new frame first shows the
+single-pass read, marked as such, then the full read replaces it; a frame another tab has predicted
+comes from the server's cache (no prediction, no notice), and so does a frame a tab has seen before;
+the grid keeps its size from frame to frame."""
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from app.main import DEMO, build_server
@@ -76,3 +78,27 @@ def test_a_second_tab_on_a_predicted_frame_gets_it_from_the_cache(shipped_app, b
     assert service.cache.misses == misses and service.cache.hits > hits
     for p in (page, other):
         p.close()
+
+
+def grid_span(shot, panel_left: float) -> tuple[int, int]:
+    """(left, right) screen columns of the 2-D grid's images: non-white pixels in the rows the images
+    fill across most of the grid (titles and colour bars fill less), left of the control panel."""
+    area = shot[:, : int(panel_left), :3].min(-1) < 240
+    rows = area.mean(1) > 0.5 * area.mean(1).max()
+    cols = np.nonzero(area[rows].mean(0) > 0.5)[0]
+    return int(cols[0]), int(cols[-1])
+
+
+def test_the_grid_keeps_its_size_across_frames_and_clear_of_the_control_panel(shipped_app, browser):
+    service, tabs, url = shipped_app
+    page, ui = open_tab(browser, tabs, url, viewport={"width": 1400, "height": 860})
+    dismiss_notifications(page)
+    panel_left = page.get_by_text("Dataset", exact=True).first.bounding_box()["x"] - 12
+    first = grid_span(steady_screenshot(page), panel_left)
+    page.get_by_role("button", name="Next").first.click()
+    wait_for(lambda: ui.state.frame.key == "rc_visard/demo/01" and ui.settled(), what="the next frame")
+    dismiss_notifications(page)
+    second = grid_span(steady_screenshot(page), panel_left)
+    assert abs((first[1] - first[0]) - (second[1] - second[0])) <= 3, f"the grid went from {first} to {second}"
+    assert first[1] < panel_left - 8 and second[1] < panel_left - 8, "the grid reaches the control panel"
+    page.close()

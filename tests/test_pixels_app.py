@@ -169,7 +169,7 @@ def test_the_large_gallery_fills_the_grid_with_readable_tiles(pattern_app, brows
         assert correlation(seen, want) > 0.85, "the screen does not show the gallery that was sent"
         assert not any(find_marks(shot, count=2).values()), "the left and right panels are still shown"
         title = ui.client.scene._handle_from_node_name["/images/titles/large_gallery"].text
-        assert "mean of the heads" in title
+        assert "head mean" in title
         ui.head.value = "1"
         wait_for(lambda: "head 1" in ui.client.scene._handle_from_node_name["/images/titles/large_gallery"].text,
                  what="the head in the title")
