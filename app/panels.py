@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
 
 import numpy as np
@@ -90,6 +91,9 @@ class TabUI:
     def __init__(self, client: viser.ClientHandle, ctx: AppContext, state: ClientState):
         self.client, self.ctx, self.state = client, ctx, state
         self.lock = threading.Lock()
+        # Predictions are drawn here, in order, not on the inference thread that finished them: the
+        # first answer's drawing (100-300 ms) would otherwise hold back the full read behind it.
+        self._draws = ThreadPoolExecutor(max_workers=1, thread_name_prefix="instr-draw")
         gui = client.gui
         tabs = gui.add_tab_group()
         n_layers = ctx.service.num_layers
@@ -393,14 +397,25 @@ class TabUI:
             note = self.client.add_notification("Running INSTR", fr.label, loading=True, with_close_button=False)
         if quick is not None:
             service.submit(fr.left, fr.right, fr.camera, quick).add_done_callback(
-                lambda f: self._show_prediction(fr, f, final=False))
+                lambda f: self._draw(self._show_prediction, fr, f, False))
 
         def done(f) -> None:
             if note is not None:
                 note.remove()
-            self._show_prediction(fr, f, final=True)
+            self._show_prediction(fr, f, True)
 
-        service.submit(fr.left, fr.right, fr.camera, chosen).add_done_callback(done)
+        service.submit(fr.left, fr.right, fr.camera, chosen).add_done_callback(lambda f: self._draw(done, f))
+
+    def _draw(self, fn, *args) -> None:
+        """Run ``fn`` on this tab's drawing thread (a closed tab draws nothing)."""
+        try:
+            self._draws.submit(fn, *args)
+        except RuntimeError:
+            pass
+
+    def close(self) -> None:
+        """The tab's browser page is gone: its drawing thread ends once idle."""
+        self._draws.shutdown(wait=False, cancel_futures=True)
 
     def _show_prediction(self, fr: FrameInput, f, final: bool) -> None:
         """Show a finished prediction of ``fr`` unless the user moved on, or (a first answer) the chosen
@@ -451,7 +466,15 @@ class TabUI:
         net = b.network.label if b.network else format_sizes((tuple(b.logits.shape[-2:]),))  # what the network ran on
         lines = [f"**{fr.label}** · {len(inst.scores)} instances · {b.latency_ms:.0f} ms at {net}"]
         if b.network is not None and b.network != self.input_size():
-            lines[0] += f" · *first answer, the single pass: the full read ({self.input_size().label}) follows*"
+            # a first answer is on screen for about a second: its masks only, so that its figures
+            # (scores, fates, toggles: 100-450 ms on 2 cores) do not hold back the full read's
+            self.metrics.content = (lines[0] + f" · *first answer, the single pass: the full read "
+                                    f"({self.input_size().label}) and its figures follow*")
+            self.fate_list.content, self.fate_legend.visible = "", False
+            for t in self.toggles:
+                t.remove()
+            self.toggles = []
+            return
         if fr.gt is not None:
             sc = b.frame_scores(fr.gt, s.layer)
             on = b.shown_scores(fr.gt, s.score_threshold, s.layer)
