@@ -73,13 +73,11 @@ def main(argv: list[str] | None = None) -> int:
         ui.cloud_colors.value = "instances"
         _settle(page)
         page.screenshot(path=str(args.out / "app_3d.png"))
-        # the same cloud from the side (camera to the right of the scene, looking along -x), beside
-        # the ground-truth cloud in magenta (a colour no instance takes): how flat the table is and how far objects stand out
+        # the same cloud from the side ("View from: side", along the table, edge-on), beside the
+        # ground-truth cloud in magenta (a colour no instance takes): how flat the table is and how far
+        # objects stand out
         ui.reference_cloud.value = "gt"
-        depth = float(np.median(ui.state.bundle.depth[ui.state.bundle.depth > 0]))
-        ui.client.camera.up_direction = (0.0, 1.0, 0.0)
-        ui.client.camera.position = (1.1 * depth, 0.0, -depth)
-        ui.client.camera.look_at = (0.0, 0.0, -depth)
+        page.get_by_role("button", name="side", exact=True).click()
         _settle(page)
         page.screenshot(path=str(args.out / "app_3d_side.png"))
         page.close()
