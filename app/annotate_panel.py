@@ -41,6 +41,11 @@ TOOL_HINTS = {
     "select": "click a labelled object to select its instance",
 }
 TOOLS = list(TOOL_HINTS)
+# The folders of one tool's controls, shown only while that tool is chosen (and inside them, each
+# control only for its tool): the panel then fits a 1400x860 page (with all of them it ran 200 px past).
+TOOL_FOLDERS = {"Polygon": ("polygon",), "Click-to-segment": ("click object", "grabcut clicks", "superpixel"),
+                "Stereo fill": ("stereo fill",)}
+SIZED_TOOLS = ("brush", "eraser")  # the tools that read "Brush size"
 PREVIEW_COLOR = np.array(palette.PREVIEW_COLOR, np.float32)  # a colour no instance takes
 WATCH_S = 1.0  # how often a read-only tab tries to take its frame over (and shows the other tab's edits)
 READ_ONLY = ("**Read-only:** {why}. Nothing can be edited here; this tab becomes editable by itself when "
@@ -100,38 +105,47 @@ class AnnotateUI:
         self.opacity = gui.add_slider("Opacity", 0.1, 1.0, 0.05, 0.5)
         self.overwrite = gui.add_checkbox("Paint over other instances", False,
                                           hint="off: tools only take unlabelled pixels and the selected instance's own")
+        history = gui.add_button_group("History", ["Undo", "Redo"])
         with gui.add_folder("Instances"):
             self.current = gui.add_dropdown("Selected", ["-"])
-            self.label_scheme = gui.add_dropdown("Labels", ["YCB (STIOS)", "custom"], initial_value="YCB (STIOS)")
-            self.ycb = gui.add_dropdown("YCB object", [f"{i}: {n}" for i, n in ycb_labels().items()])
-            self.custom = gui.add_text("Custom label", "object")
-            buttons = {"add": gui.add_button("Add instance"), "rename": gui.add_button("Rename selected"),
-                       "order": gui.add_button_group("Z-order", ["Bring forward", "Send back"]),
+            buttons = {"history": history, "add": gui.add_button("Add instance"),
                        "delete": gui.add_button("Delete selected", color="red")}
-        with gui.add_folder("Polygon"):
+            # what a new instance is called and the stacking order: set once in a while, folded away
+            with gui.add_folder("Label and order", expand_by_default=False):
+                self.label_scheme = gui.add_dropdown("Labels", ["YCB (STIOS)", "custom"], initial_value="YCB (STIOS)")
+                self.ycb = gui.add_dropdown("YCB object", [f"{i}: {n}" for i, n in ycb_labels().items()])
+                self.custom = gui.add_text("Custom label", "object")
+                buttons["rename"] = gui.add_button("Rename selected")
+                buttons["order"] = gui.add_button_group("Z-order", ["Bring forward", "Send back"])
+        self.tool_folders = {name: gui.add_folder(name) for name in TOOL_FOLDERS}
+        with self.tool_folders["Polygon"]:
             buttons["close_poly"] = gui.add_button("Commit polygon")
             buttons["poly_edit"] = gui.add_button_group("Vertices", ["Delete last", "Clear"])
-        with gui.add_folder("Click-to-segment"):
+        with self.tool_folders["Click-to-segment"]:
             self.click_sign = gui.add_dropdown("Clicks mark", ["object", "background"], initial_value="object",
                                                hint="the 'click object' tool: what the next click marks")
             buttons["click_object"] = gui.add_button_group("Object", ["Accept object", "Reset"])
             buttons["grabcut"] = gui.add_button("GrabCut from clicks")
             buttons["snap"] = gui.add_button("Snap selected to superpixels")
-        with gui.add_folder("Stereo fill"):
-            self.fill_step = gui.add_slider("Max disparity step (px)", 0.1, 3.0, 0.1, 0.4)
-            self.fill_range = gui.add_slider("Max disparity range (px)", 1.0, 40.0, 0.5, 4.0)
-            self.fill_color = gui.add_slider("Colour tolerance (ΔE)", 5.0, 100.0, 1.0, 20.0)
-            self.fill_area = gui.add_slider("Max area (% of frame)", 1.0, 50.0, 1.0, 15.0)
+        with self.tool_folders["Stereo fill"]:
             buttons["fill"] = gui.add_button_group("Preview", ["Accept fill", "Discard"])
+            with gui.add_folder("Fill limits", expand_by_default=False):
+                self.fill_step = gui.add_slider("Max disparity step (px)", 0.1, 3.0, 0.1, 0.4)
+                self.fill_range = gui.add_slider("Max disparity range (px)", 1.0, 40.0, 0.5, 4.0)
+                self.fill_color = gui.add_slider("Colour tolerance (ΔE)", 5.0, 100.0, 1.0, 20.0)
+                self.fill_area = gui.add_slider("Max area (% of frame)", 1.0, 50.0, 1.0, 15.0)
         with gui.add_folder("INSTR pre-label"):
             self.pre_sel = gui.add_dropdown("Predicted instance", ["-"])
             buttons["prelabel"] = gui.add_button_group("Accept", ["Selected", "All"])
         self.finetune = annotate_finetune.add_controls(self)
-        buttons["history"] = gui.add_button_group("History", ["Undo", "Redo"])
         buttons["coco"] = gui.add_button("Export COCO JSON")
         self.status = gui.add_markdown("")
         annotate_actions.wire(self, buttons)
         self.tool.on_update(lambda _: self.guarded(self._tool_changed)())
+        self.tool_controls = [*((f, TOOL_FOLDERS[n]) for n, f in self.tool_folders.items()), (self.size, SIZED_TOOLS),
+                              (self.click_sign, ("click object",)), (buttons["click_object"], ("click object",)),
+                              (buttons["grabcut"], ("grabcut clicks",)), (buttons["snap"], ("superpixel",))]
+        self._show_tool_controls()
         client.scene.on_click()(annotate_input.on_click(self))
         self.fill_frames()
 
@@ -341,8 +355,15 @@ class AnnotateUI:
 
     def _tool_changed(self) -> None:
         self.hint.content = f"*{TOOL_HINTS[self.tool.value]}*"
+        self._show_tool_controls()
         self.s.stroke = []
         self.draw_pending()
+
+    def _show_tool_controls(self) -> None:
+        """Only the chosen tool's controls (the brush size for the tools that paint)."""
+        with self.client.atomic():
+            for handle, tools in self.tool_controls:
+                handle.visible = self.tool.value in tools
 
     # ---------------------------------------------------------------------------- drawing
     def overlay(self) -> np.ndarray:

@@ -241,3 +241,26 @@ def test_annotator_usability_in_browser(tmp_path, page):
         wait_for(lambda: " 0 added" in ui.status.content and "already labelled" in ui.status.content,
                  what="second accept")
         assert len(ui.doc.instances) == n
+
+
+def test_each_tool_shows_its_own_controls_and_the_panel_fits_the_page(label_root, page, lite_checkpoint):
+    """At 1400x860 the panel, status line included, fits the page with every tool; a tool's own
+    buttons show only while it is chosen."""
+    from app.annotate_panel import TOOLS
+
+    page.set_viewport_size({"width": 1400, "height": 860})
+    own = {"polygon": "Commit polygon", "click object": "Accept object", "grabcut clicks": "GrabCut from clicks",
+           "superpixel": "Snap selected to superpixels", "stereo fill": "Accept fill"}
+    with annotator(label_root, lite_checkpoint, page) as (ui, _):
+        wait_for(lambda: ui.s.session is not None, what="frame opened")
+        for tool in TOOLS:
+            ui.tool.value = tool
+            time.sleep(0.5)
+            for other, button in own.items():
+                shown = page.get_by_role("button", name=button).is_visible()
+                assert shown == (other == tool), f"with {tool}: '{button}' {'shown' if shown else 'hidden'}"
+            bottom = page.evaluate("() => Math.max(...[...document.querySelectorAll('*')]"
+                                   ".map(e => e.getBoundingClientRect().bottom))")
+            assert bottom <= 860, f"with {tool} the panel runs {bottom - 860:.0f} px past the page"
+            status = page.get_by_text("opened rc_visard/demo/00").first.bounding_box()
+            assert status is not None and status["y"] + status["height"] <= 860

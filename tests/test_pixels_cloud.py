@@ -17,7 +17,7 @@ from instr.predictor import Predictor
 from instr.stios import StiosDataset
 
 from .pixels import dismiss_notifications, steady_screenshot
-from .test_app import free_port, prediction_drawn, wait_for
+from .test_app import free_port, open_tab, wait_for
 
 DEMO = Path(__file__).resolve().parent.parent / "assets" / "demo"
 VIEWPORT = {"width": 1400, "height": 860}
@@ -43,11 +43,7 @@ def cloud_pixels(shot: np.ndarray) -> np.ndarray:
 
 def test_the_disagreement_slider_hides_the_points_the_views_disagree_on(shipped_app, browser):
     tabs, url = shipped_app
-    page = browser.new_page(viewport=VIEWPORT)
-    before = set(tabs)
-    page.goto(url)
-    ui = wait_for(lambda: next((tabs[k] for k in tabs if k not in before), None), what="a new tab")
-    wait_for(lambda: prediction_drawn(ui), what="prediction")
+    page, ui = open_tab(browser, tabs, url, viewport=VIEWPORT)
     b = ui.state.bundle
     assert b.network.mirror and b.disagreement is not None
     page.get_by_text("3D", exact=True).first.click()
@@ -81,11 +77,7 @@ def test_view_presets_show_the_scene_as_the_camera_sees_it_edge_on_and_from_abov
     """'View from': front fills the view like the left image, side shows the table edge-on (a flat
     band), top looks down its normal, and reset gives back the first 3-D view."""
     tabs, url = shipped_app
-    page = browser.new_page(viewport=VIEWPORT)
-    before = set(tabs)
-    page.goto(url)
-    ui = wait_for(lambda: next((tabs[k] for k in tabs if k not in before), None), what="a new tab")
-    wait_for(lambda: prediction_drawn(ui), what="prediction")
+    page, ui = open_tab(browser, tabs, url, viewport=VIEWPORT)
     page.get_by_text("3D", exact=True).first.click()
     page.get_by_role("button", name="3D").click()
     wait_for(lambda: ui.settings_mode == "3D", what="3-D view")
