@@ -51,6 +51,11 @@ CONFIGS = {
     "lite fp32, not refined": {"preset": "lite", "mode": "predictor", "precision": "fp32", "refine": False},
     "lite fp32, 3 inputs, not mirrored": {"preset": "lite", "mode": "predictor", "precision": "fp32", "mirror": False,
                                           "refine": False},
+    # the refinements kept, the extra inputs (and the mirrored pass) dropped: where the score is
+    "lite fp32, 240x320 + mirrored, refined": {"preset": "lite", "mode": "predictor", "precision": "fp32",
+                                               "extra": []},
+    "lite fp32, 240x320 only, refined": {"preset": "lite", "mode": "predictor", "precision": "fp32", "extra": [],
+                                         "mirror": False},
     "lite fp32, 240x320 only": {"preset": "lite", "mode": "predictor", "precision": "fp32", "extra": [],
                                 "mirror": False, "refine": False},
     "lite fp32, 240x320, last layer only": {"preset": "lite", "mode": "predictor", "precision": "fp32",
