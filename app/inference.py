@@ -15,7 +15,13 @@ from instr.eval.metrics import gt_masks, stios_scores
 from instr.model.presets import format_sizes, input_size_choices
 from instr.predictor import SIZES, Predictor
 from instr.read.layer_ensemble import ENSEMBLE, ensemble_logits
-from instr.read.postprocess import Instances, default_min_area, instances_from_logits, token_coverage
+from instr.read.postprocess import (
+    Instances,
+    default_min_area,
+    instances_from_logits,
+    query_scores_from_logits,
+    token_coverage,
+)
 
 from . import compose
 from .prediction_cache import PredictionCache, pair_key
@@ -192,6 +198,20 @@ class PredictionBundle:
                                               tile_w=320 if large else 192, coverage=self.attention_coverage)
                 self._cache[key] = g if large else compose.fit_into(g, self.left.shape[:2])
             return self._cache[key]
+
+    def query_fit(self, mask: np.ndarray, layer: int | str | None = None) -> tuple[int, float, float]:
+        """(query, IoU, score) of the query whose own mask best fits ``mask`` (an (H, W) bool gt object)
+        in this read, every query shown or not (``selection.best_query``)."""
+        import torch
+
+        from .selection import best_query
+
+        with self._memo_lock:
+            key = ("query scores", self._layer(layer))
+            logits = self._logits(key[1])
+            if key not in self._cache:
+                self._cache[key] = query_scores_from_logits(torch.from_numpy(logits)).numpy()
+            return best_query(logits, self._cache[key], mask)
 
     @property
     def attention_coverage(self) -> tuple[float, float]:

@@ -34,6 +34,7 @@ from .scene_view import (
     show_mode,
     view_3d,
 )
+from .select_controls import SelectionControls
 from .state import AppContext, ClientState, FrameInput
 from .tab_text import disparity_lines, instance_label, refine_note, upload_status
 
@@ -103,6 +104,7 @@ class TabUI:
             self.metrics = gui.add_markdown("")
             self.fate_legend = gui.add_html("", visible=False)
             self.fate_list = gui.add_markdown("")  # what became of each gt object, the errors first
+            self.select = SelectionControls(self)
             download = gui.add_button("Download prediction (.zip)", icon=viser.Icon.DOWNLOAD,
                                       hint="The instances shown (this threshold and layer, without the ones "
                                            "switched off), masks, disparity, depth, point cloud (without the "
@@ -321,7 +323,7 @@ class TabUI:
     # ------------------------------------------------------------------------ inference
     def set_frame(self, frame: FrameInput) -> None:
         self.state.frame, self.state.sgbm, self.state.bundle, self.state.drawn = frame, None, None, None
-        self.state.hidden = set()
+        self.state.hidden, self.state.selected = set(), None
         if frame.camera == frame.own_camera and self.cam_preset.value != "frame":
             self.cam_preset.value = "frame"  # a frame opened with its own calibration
         self._camera_to_fields(frame.camera)
@@ -418,6 +420,7 @@ class TabUI:
             self.metrics.content = (lines[0] + f" · *first answer, the single pass: the full read "
                                     f"({self.input_size().label}) and its figures follow*")
             self.fate_list.content, self.fate_legend.visible = "", False
+            self.select.clear()
             for t in self.toggles:
                 t.remove()
             self.toggles = []
@@ -439,6 +442,7 @@ class TabUI:
         self.metrics.content = "  \n".join(lines)
         self.fate_legend.content = fate_view.legend_html(fates["counts"]) if fates else ""
         self.fate_legend.visible = fates is not None
+        self.select.refresh()
         fate_of = {p["id"]: p for p in fates["predictions"]} if fates else {}
         for t in self.toggles:
             t.remove()

@@ -25,7 +25,7 @@ import viser
 from instr.palette import REFERENCE_COLOR, colorize, instance_colors
 from instr.read.layer_ensemble import ENSEMBLE
 
-from . import compose, fate_view
+from . import compose, fate_view, selection
 from .image_plane import ImagePlane, aim_camera, fit_camera
 from .state import ClientState
 
@@ -233,6 +233,10 @@ def show_images(client: viser.ClientHandle, state: ClientState, s: DisplaySettin
         else:
             client.scene.add_frame(f"/images/colorbars/{name}", show_axes=False, visible=False)
     shown["left"] = left
+    if b is not None and state.selected is not None:  # the selected object and its counterpart, outlined
+        sel = selection.current(b, fr.gt, state.selected, s.score_threshold, s.layer)
+        on_gt = ("right",) if s.show_errors and fr.gt is not None else ()
+        selection.outlined(sel, shown, inst.instances, fr.gt, ("left", "attention", "disparity", *on_gt))
     titles = panel_titles(s, ref_label, None if b is None else b.mask_layer, fr.gt is not None and b is not None)
     if s.large_gallery and b is not None:  # every query's map at a readable size, the panels hidden
         g = b.gallery(s.layer, s.head, frozenset(int(x) for x in inst.query_ids), large=True)

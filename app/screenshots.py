@@ -95,6 +95,12 @@ def main(argv: list[str] | None = None) -> int:
         page.get_by_text("Display", exact=True).first.click()
         _settle(page)
         page.screenshot(path=str(args.out / "app_fates.png"))
+        # the merged object selected: it and the prediction that swallowed it outlined, the rest dimmed
+        merged = next((t for label, t in ui.select._targets.items() if label.endswith(": merged")), None)
+        if merged is not None:
+            ui.select.choose(merged)
+            _settle(page)
+            page.screenshot(path=str(args.out / "app_select.png"))
         page.close()
         server.stop()
         # the annotator on a copy of the demo scenes (labels of frame 00 shown)
@@ -135,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
         ui.close()
         server.stop()
         browser.close()
-    print(f"wrote {args.out}/app_2d.png, app_3d.png, app_3d_side.png, app_fates.png, annotator.png, "
+    print(f"wrote {args.out}/app_2d.png, app_3d.png, app_3d_side.png, app_fates.png, app_select.png, annotator.png, "
           "annotator_click.png")
     return 0
 

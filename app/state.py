@@ -43,6 +43,7 @@ class ClientState:
     bundle: PredictionBundle | None = None
     drawn: PredictionBundle | None = None  # the prediction whose panels and figures are on screen
     hidden: set[int] = field(default_factory=set)  # query ids the user switched off
+    selected: tuple[str, int] | None = None  # ("prediction", query id) or ("object", gt id): app.selection
     sgbm: np.ndarray | None = None
     busy: bool = False
     upload_left: np.ndarray | None = None

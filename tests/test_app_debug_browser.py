@@ -153,3 +153,60 @@ def test_the_disparity_error_map_and_the_frames_disparity_figures(shipped_app, b
         assert best_match(steady_screenshot(page), want) > 0.85, "the error map is not on screen"
     finally:
         page.close()
+
+
+def test_a_click_selects_an_object_with_its_counterpart_and_query(shipped_app, browser):
+    from app.image_plane import screen_from_world
+    from app.scene_view import panel_layout
+    from app.selection import OBJECT, PREDICTION
+
+    tabs, url = shipped_app
+    page, ui = open_tab(browser, tabs, url, viewport={"width": 1400, "height": 860})
+    try:
+        fr, b = ui.state.frame, ui.state.bundle
+        inst = b.instances(ui.threshold.value)
+        plain = ui.state.shown["left"].copy()
+        k = 1 + int(np.argmax([(inst.instances == k).sum() for k in range(1, len(inst.scores) + 1)]))
+        qid = int(inst.query_ids[k - 1])
+        # the instance's most interior pixel: a click there is on it even a few pixels off
+        dist = cv2.distanceTransform(np.pad((inst.instances == k).astype(np.uint8), 1), cv2.DIST_L2, 3)[1:-1, 1:-1]
+        r, c = np.unravel_index(int(np.argmax(dist)), dist.shape)
+        dismiss_notifications(page)
+        steady_screenshot(page)  # the view has settled: the projection below is where the image is
+        plane = panel_layout(fr.left.shape[:2])["left"]
+        for _ in range(5):  # the first click can land before the scene is interactive
+            x, y = screen_from_world(ui.client, plane.world_from_pixel(float(c), float(r)))
+            box = page.locator("canvas").first.bounding_box()
+            page.mouse.click(box["x"] + x, box["y"] + y)
+            try:
+                wait_for(lambda: ui.state.selected is not None, timeout=10, what="the click")
+                break
+            except AssertionError:
+                continue
+        assert ui.state.selected == (PREDICTION, qid), f"selected {ui.state.selected}, not query {qid}"
+        wait_for(lambda: int(ui.query.value) == qid and f"#{k} (query {qid}" in ui.select.text.content,
+                 what="the query's attention and the selection's line")
+        gt_id = int(np.bincount(fr.gt[inst.instances == k]).argmax())
+        assert f"gt {gt_id}" in ui.select.text.content, ui.select.text.content  # its counterpart named
+        wait_for(lambda: not np.array_equal(ui.state.shown.get("left"), plain), what="the highlight drawn")
+        highlighted = ui.state.shown["left"]
+        assert highlighted[int(r), int(c)].tolist() == plain[int(r), int(c)].tolist()  # the selection as it was
+        outside = (inst.instances == 0) & (fr.gt == 0)
+        assert highlighted[outside].mean() < 0.6 * plain[outside].mean()  # the rest dimmed
+        time.sleep(1.0)
+        shot = steady_screenshot(page)
+        on_sel, on_plain = best_match(shot, highlighted), best_match(shot, plain)
+        assert on_sel > 0.85 and on_sel > on_plain + 0.02, f"the selection is not on screen ({on_sel:.3f} vs {on_plain:.3f})"
+        # a gt object chosen from the list (how a missed one is reached) comes with its prediction
+        label = next(lbl for lbl, t in ui.select._targets.items() if t == (OBJECT, gt_id))
+        ui.select.dropdown.value = label
+        wait_for(lambda: ui.state.selected == (OBJECT, gt_id) and f"gt {gt_id} (" in ui.select.text.content,
+                 what="the gt object selected")
+        # a click on the background clears it
+        bg = np.argwhere(outside)[len(np.argwhere(outside)) // 2]
+        x, y = screen_from_world(ui.client, plane.world_from_pixel(float(bg[1]), float(bg[0])))
+        page.mouse.click(box["x"] + x, box["y"] + y)
+        wait_for(lambda: ui.state.selected is None and ui.select.dropdown.value == "none", what="cleared")
+        wait_for(lambda: np.array_equal(ui.state.shown.get("left"), plain), what="the plain view back")
+    finally:
+        page.close()
