@@ -15,7 +15,7 @@ from instr.model.correlation import max_disparity_for
 from instr.model.presets import format_sizes
 
 from . import compose, fate_view
-from .download import archive_name, prediction_zip
+from .compare_controls import CompareControls
 from .eval_panel import EvalPanel
 from .image_plane import aim_camera
 from .inference import NetworkInput
@@ -35,6 +35,7 @@ from .scene_view import (
     view_3d,
 )
 from .select_controls import SelectionControls
+from .share_controls import add_share_buttons
 from .state import AppContext, ClientState, FrameInput
 from .tab_text import disparity_lines, instance_label, refine_note, upload_status
 
@@ -105,11 +106,7 @@ class TabUI:
             self.fate_legend = gui.add_html("", visible=False)
             self.fate_list = gui.add_markdown("")  # what became of each gt object, the errors first
             self.select = SelectionControls(self)
-            download = gui.add_button("Download prediction (.zip)", icon=viser.Icon.DOWNLOAD,
-                                      hint="The instances shown (this threshold and layer, without the ones "
-                                           "switched off), masks, disparity, depth, point cloud (without the "
-                                           "points the 3D tab's disagreement filter hides) and camera, as "
-                                           "instr predict writes them")
+            add_share_buttons(self)
             self.instance_folder = gui.add_folder("Instances")
             self.toggles: list = []
 
@@ -118,6 +115,7 @@ class TabUI:
                                           initial_value=layer_label(ctx.service.mask_read))
             self.head = gui.add_dropdown("Head", ["mean", *[str(i) for i in range(8)]], initial_value="mean")
             self.query = gui.add_slider("Query", 0, q - 1, 1, 0)
+            self.compare = CompareControls(self)
             self.large_gallery = gui.add_checkbox("Large gallery", False,
                                                   hint="Every query's attention map alone over the whole 2-D "
                                                        "view, in tiles about 200 px wide")
@@ -146,7 +144,7 @@ class TabUI:
             self.eval = EvalPanel(self)
 
         self.settings_mode = "2D"
-        self._wire(prev_next, up_left, up_right, up_cam, run_uploads, apply_cam, download)
+        self._wire(prev_next, up_left, up_right, up_cam, run_uploads, apply_cam)
         self._fill_sensors()
 
     # --------------------------------------------------------------------------- settings
@@ -158,10 +156,11 @@ class TabUI:
             show_errors=self.errors.value, map_kind=self.map_kind.value, map_min=lo, map_max=hi,
             mode=self.settings_mode, point_size=self.point_size.value, cloud_colors=self.cloud_colors.value,
             reference_cloud=self.reference_cloud.value, max_depth=self.max_depth.value,
-            max_disagreement=self.max_disagreement.value, large_gallery=self.large_gallery.value)
+            max_disagreement=self.max_disagreement.value, large_gallery=self.large_gallery.value,
+            compare=self.compare.dropdown.value)
 
     # ----------------------------------------------------------------------------- wiring
-    def _wire(self, prev_next, up_left, up_right, up_cam, run_uploads, apply_cam, download) -> None:
+    def _wire(self, prev_next, up_left, up_right, up_cam, run_uploads, apply_cam) -> None:
         redraw = lambda _: self.redraw()  # noqa: E731
         for h in (self.opacity, self.threshold, self.errors, self.map_kind, self.map_range, self.layer, self.head,
                   self.query, self.large_gallery, self.point_size, self.cloud_colors, self.reference_cloud, self.max_depth,
@@ -262,21 +261,6 @@ class TabUI:
                 self.set_frame(replace(fr))  # a new input for the same pair and camera
             self.eval.fill()
 
-        @download.on_click
-        def _(_) -> None:
-            b, fr, s = self.state.bundle, self.state.frame, self.settings()
-            if b is None or fr is None:
-                self.client.add_notification("Nothing to download", "no prediction yet", color="yellow")
-                return
-            try:
-                data = prediction_zip(b, s.score_threshold, s.layer, set(self.state.hidden), s.max_disagreement,
-                                      gt=fr.gt, opacity=s.opacity,
-                                      settings={"frame": fr.key or fr.label, "weights": self.ctx.service.predictor.name})
-            except Exception as exc:  # a disk or encoder failure is reported, the server keeps running
-                notify_error(self.client, "Download failed", exc)
-                return
-            self.client.send_file_download(archive_name(fr.key or fr.label), data, save_immediately=True)
-
     # ------------------------------------------------------------------------- browsing
     def _ds(self):
         return self.ctx.datasets[self.dataset.value]
@@ -323,7 +307,7 @@ class TabUI:
     # ------------------------------------------------------------------------ inference
     def set_frame(self, frame: FrameInput) -> None:
         self.state.frame, self.state.sgbm, self.state.bundle, self.state.drawn = frame, None, None, None
-        self.state.hidden, self.state.selected = set(), None
+        self.state.hidden, self.state.selected, self.state.single_pass = set(), None, None
         if frame.camera == frame.own_camera and self.cam_preset.value != "frame":
             self.cam_preset.value = "frame"  # a frame opened with its own calibration
         self._camera_to_fields(frame.camera)
@@ -443,6 +427,7 @@ class TabUI:
         self.fate_legend.content = fate_view.legend_html(fates["counts"]) if fates else ""
         self.fate_legend.visible = fates is not None
         self.select.refresh()
+        self.compare.refresh()
         fate_of = {p["id"]: p for p in fates["predictions"]} if fates else {}
         for t in self.toggles:
             t.remove()

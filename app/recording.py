@@ -6,6 +6,7 @@ from __future__ import annotations
 import hashlib
 import logging
 import queue
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -85,29 +86,9 @@ class Recorder:
         frame = self.frame
 
         def job() -> None:
-            rec = self.rec
-            rec.set_time("frame", sequence=frame)
-            if new_camera:
-                rerun_log.log_camera(rec, b.camera)
-            if new_frame:
-                rerun_log.log_stereo(rec, b.left, b.right)
-            inst = b.instances(0.5)
-            rerun_log.log_instances(rec, inst.instances)
-            rerun_log.log_depth(rec, b.depth)
-            if b.disagreement is not None:
-                rerun_log.log_disagreement(rec, b.disagreement)
-            grid = np.zeros(b.depth.shape, bool)
-            step = max(2, int(np.sqrt(b.depth.size / 20_000)))  # about 20k points (the depth image has them all)
-            grid[::step, ::step] = True
-            pts, pix = b.camera.backproject(b.depth, grid)
-            rerun_log.log_points(rec, pts, b.left[pix[:, 0], pix[:, 1]])
-            for k in range(b.attention.shape[0]):
-                rerun_log.log_attention(rec, k, b.attention_maps(k, None))
-            if fr.gt is not None:
-                if new_frame:
-                    rerun_log.log_gt(rec, fr.gt)
-                rerun_log.log_errors(rec, fr.gt, inst.instances)
-            rerun_log.log_metrics(rec, latency_ms=b.latency_ms)
+            self.rec.set_time("frame", sequence=frame)
+            log_frame(self.rec, b, b.instances(0.5).instances, fr.gt, camera=new_camera, stereo=new_frame,
+                      gt_image=new_frame)
 
         self._put(job)
 
@@ -122,6 +103,46 @@ class Recorder:
         rerun_log.close_recording(self.rec)
         if self.viewer is not None:
             rerun_log.stop_viewer(self.viewer)
+
+
+def log_frame(rec, b, instances: np.ndarray, gt: np.ndarray | None, camera: bool = True, stereo: bool = True,
+              gt_image: bool = True) -> None:
+    """One prediction as rerun artifacts (``instr.rerun_log``; entity paths match the viser scene):
+    the camera, the pair, the instances, depth, the mirrored passes' disagreement, a point cloud, every
+    layer's attention and, with gt, the gt and the errors. camera / stereo / gt_image: whether to log
+    those again (a session logs them only when they change)."""
+    if camera:
+        rerun_log.log_camera(rec, b.camera)
+    if stereo:
+        rerun_log.log_stereo(rec, b.left, b.right)
+    rerun_log.log_instances(rec, instances)
+    rerun_log.log_depth(rec, b.depth)
+    if b.disagreement is not None:
+        rerun_log.log_disagreement(rec, b.disagreement)
+    grid = np.zeros(b.depth.shape, bool)
+    step = max(2, int(np.sqrt(b.depth.size / 20_000)))  # about 20k points (the depth image has them all)
+    grid[::step, ::step] = True
+    pts, pix = b.camera.backproject(b.depth, grid)
+    rerun_log.log_points(rec, pts, b.left[pix[:, 0], pix[:, 1]])
+    for k in range(b.attention.shape[0]):
+        rerun_log.log_attention(rec, k, b.attention_maps(k, None))
+    if gt is not None:
+        if gt_image:
+            rerun_log.log_gt(rec, gt)
+        rerun_log.log_errors(rec, gt, instances)
+    rerun_log.log_metrics(rec, latency_ms=b.latency_ms)
+
+
+def frame_recording(b, instances: np.ndarray, gt: np.ndarray | None) -> bytes:
+    """One frame's prediction as the bytes of a .rrd a colleague opens with ``rerun FILE.rrd``:
+    ``instances`` are the ones the tab shows (its threshold, layer and toggles)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "frame.rrd"
+        rec = rerun_log.new_recording(path)
+        rec.set_time("frame", sequence=0)
+        log_frame(rec, b, instances, gt)
+        rerun_log.close_recording(rec)
+        return path.read_bytes()
 
 
 def _digest(*arrays: np.ndarray | None) -> str:

@@ -25,7 +25,7 @@ import viser
 from instr.palette import REFERENCE_COLOR, colorize, instance_colors
 from instr.read.layer_ensemble import ENSEMBLE
 
-from . import compose, fate_view, selection
+from . import compare_view, compose, fate_view, selection
 from .image_plane import ImagePlane, aim_camera, fit_camera
 from .state import ClientState
 
@@ -70,6 +70,7 @@ class DisplaySettings:
     max_depth: float = 3.0
     max_disagreement: float = 0.0  # px; > 0 hides the points whose two views disagree more (0: all points)
     large_gallery: bool = False  # the query gallery alone over the whole 2-D view
+    compare: str = "none"  # another read in place of the right view (``compare_view.compare_choices``)
 
 
 def panel_layout(shape: tuple[int, int]) -> dict[str, ImagePlane]:
@@ -129,6 +130,8 @@ def panel_titles(s: DisplaySettings, ref_label: str | None, mask_layer: int | No
     fates = s.show_errors and has_gt
     left = "left: each object's fate" if fates else "left + instance masks"
     right = "gt objects: id and fate" if fates else "right"
+    if s.compare != "none":
+        right = f"{s.compare}: red where it differs"
     return {"left": left, "right": right,
             "attention": f"attention: query {s.query}, {layer_text(s, mask_layer)}, {head_label(s.head)}",
             "disparity": (f"INSTR disparity error vs {ref_label} (px)" if s.map_kind == ERROR_MAP and ref_label
@@ -233,11 +236,18 @@ def show_images(client: viser.ClientHandle, state: ClientState, s: DisplaySettin
         else:
             client.scene.add_frame(f"/images/colorbars/{name}", show_axes=False, visible=False)
     shown["left"] = left
+    if b is not None and s.compare != "none":  # another read beside the one shown, the difference marked
+        other = compare_view.other_read(s.compare, b, state.single_pass, s.score_threshold)
+        if other is not None:
+            diff = compare_view.difference(inst.instances, other.instances).diff
+            shown["right"] = compare_view.compare_panel(fr.left, other, diff, s.opacity)
     if b is not None and state.selected is not None:  # the selected object and its counterpart, outlined
         sel = selection.current(b, fr.gt, state.selected, s.score_threshold, s.layer)
-        on_gt = ("right",) if s.show_errors and fr.gt is not None else ()
-        selection.outlined(sel, shown, inst.instances, fr.gt, ("left", "attention", "disparity", *on_gt))
+        aligned = ("right",) if shown["right"] is not fr.right else ()  # the gt objects or another read
+        selection.outlined(sel, shown, inst.instances, fr.gt, ("left", "attention", "disparity", *aligned))
     titles = panel_titles(s, ref_label, None if b is None else b.mask_layer, fr.gt is not None and b is not None)
+    if s.compare != "none" and shown["right"] is fr.right:  # not there yet (the single pass being predicted)
+        titles["right"] = "right"
     if s.large_gallery and b is not None:  # every query's map at a readable size, the panels hidden
         g = b.gallery(s.layer, s.head, frozenset(int(x) for x in inst.query_ids), large=True)
         plane = large_gallery_plane(fr.left.shape[:2], g.shape[:2])

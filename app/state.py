@@ -45,6 +45,7 @@ class ClientState:
     hidden: set[int] = field(default_factory=set)  # query ids the user switched off
     selected: tuple[str, int] | None = None  # ("prediction", query id) or ("object", gt id): app.selection
     sgbm: np.ndarray | None = None
+    single_pass: PredictionBundle | None = None  # the frame's single-pass read, once "Compare with" asks for it
     busy: bool = False
     upload_left: np.ndarray | None = None
     upload_right: np.ndarray | None = None

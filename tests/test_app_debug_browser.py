@@ -210,3 +210,30 @@ def test_a_click_selects_an_object_with_its_counterpart_and_query(shipped_app, b
         wait_for(lambda: np.array_equal(ui.state.shown.get("left"), plain), what="the plain view back")
     finally:
         page.close()
+
+
+def test_another_read_beside_the_one_shown_with_the_difference_marked(shipped_app, browser):
+    from app.compare_view import compare_panel, difference
+
+    tabs, url = shipped_app
+    page, ui = open_tab(browser, tabs, url, viewport={"width": 1400, "height": 860})
+    try:
+        fr, b = ui.state.frame, ui.state.bundle
+        shown = b.instances(ui.threshold.value)
+        for choice, other in (("layer 0", b.instances(ui.threshold.value, 0)), ("single pass", None)):
+            ui.compare.dropdown.value = choice
+            wait_for(lambda c=choice: ui.compare.text.content.startswith(f"**{c}**"), what=f"the {choice} compared")
+            if other is None:  # the first answer, from the server's cache
+                other = ui.state.single_pass.instances(ui.threshold.value, None)
+            expected = compare_panel(fr.left, other, difference(shown.instances, other.instances).diff,
+                                     ui.opacity.value)
+            wait_for(lambda e=expected: np.array_equal(ui.state.shown.get("right"), e), what="the compared panel")
+        time.sleep(1.0)
+        dismiss_notifications(page)
+        shot = steady_screenshot(page)
+        on_compare, on_right = best_match(shot, expected), best_match(shot, fr.right)
+        assert on_compare > 0.85 and on_compare > on_right + 0.02, f"{on_compare:.3f} vs {on_right:.3f}"
+        ui.compare.dropdown.value = "none"
+        wait_for(lambda: ui.state.shown.get("right") is fr.right, what="the right view back")
+    finally:
+        page.close()

@@ -112,3 +112,32 @@ def test_the_download_shares_the_failure_and_works_every_time(shipped_app, brows
         assert sum(fates["counts"]["predictions"].values()) == len(np.unique(png)) - 1
         assert len(rows) == 1 + len(fates["objects"]) + len(fates["predictions"])
     page.close()
+
+
+def test_the_frame_saves_to_a_recording_of_what_the_tab_shows_every_time(shipped_app, browser, tmp_path):  # noqa: F811
+    """'Save this frame to rerun (.rrd)' after threshold, layer and toggle changes: each file opens with
+    rerun's reader and holds the pair, gt, errors, attention and the instances on screen."""
+    from .test_rerun import column, entities
+
+    tabs, url = shipped_app
+    page, ui = open_tab(browser, tabs, url)
+    page.get_by_text("Display", exact=True).first.click()
+    fr, b = ui.state.frame, ui.state.bundle
+    for n, (layer, threshold) in enumerate((("0", 0.3), ("2", 0.7))):
+        ui.layer.value, ui.threshold.value = layer, threshold
+        inst = b.instances(threshold, ui.settings().layer, with_masks=True)
+        ui.state.hidden = {int(inst.query_ids[0])}
+        with page.expect_download(timeout=60000) as dl:
+            page.get_by_role("button", name="Save this frame to rerun (.rrd)").click()
+        path = tmp_path / f"{n}_{dl.value.suggested_filename}"
+        dl.value.save_as(path)
+        assert dl.value.suggested_filename == "rc_visard_demo_00.rrd"
+        ent = entities(path)
+        for name in ("/world/camera/left", "/world/camera/right", "/world/camera/instances", "/world/camera/gt",
+                     "/world/points", "/attention/layer_0"):
+            assert name in ent, (name, sorted(ent))
+        seg = np.array(column(ent["/world/camera/instances"], "SegmentationImage:buffer").to_pylist()[0][0])
+        expected = shown_instances(inst, ui.state.hidden).instances
+        assert np.array_equal(seg.reshape(expected.shape), expected)
+        assert not np.array_equal(expected, fr.gt)  # a real prediction, not the gt copied
+    page.close()
