@@ -34,6 +34,7 @@ GAP = 0.06  # between columns
 TITLE_H = 0.08  # title band above each panel
 BAR_H = 0.075  # colour-bar band below the map panels
 JPEG_Q = 85
+CLOUD_POINTS = 80_000  # about this many points in the 3-D view
 FOV_2D, FOV_3D = 30.0, 60.0  # degrees; a narrow field keeps the 2-D grid nearly orthographic
 # camera frame (x right, y down, z forward) -> viewer world (x right, y up, z towards the viewer)
 CAM_TO_WORLD_WXYZ = (0.0, 1.0, 0.0, 0.0)
@@ -278,7 +279,9 @@ def show_cloud(client: viser.ClientHandle, state: ClientState, s: DisplaySetting
         return
     cam = b.camera
     depth = np.where(b.depth <= s.max_depth, b.depth, 0)
-    stride = max(1, int(np.sqrt(fr.left.shape[0] * fr.left.shape[1] / 150_000)))
+    # every 2nd pixel at 640x480 (77k points, each 3 mm wide at 0.8 m: the same look): a software-GL
+    # browser draws the whole frame's 307k points in about 7 s, a quarter of them in about one
+    stride = max(1, round(np.sqrt(fr.left.shape[0] * fr.left.shape[1] / CLOUD_POINTS)))
     mask = np.zeros(depth.shape, bool)
     mask[::stride, ::stride] = True
     agreeing = b.agreeing(s.max_disagreement)

@@ -9,7 +9,9 @@ emptied before each run (a warm server that has not seen the frame):
 
 - page load: a new page is opened and screenshotted until its masks are on screen;
 - Next: the Next button is clicked and the page screenshotted until the first masks are on screen,
-  then until the full read is.
+  then until the full read is;
+- 3D and Compare with: the 3-D cloud, and layer 0 beside the read shown, from the click until the
+  screen shows them (``view_switch``).
 
 The watched screenshots are clipped to the box of the pixels the tests read; a time is when the
 first screenshot showing the state came back (an upper bound, by one screenshot's time, printed).
@@ -173,6 +175,38 @@ def watch(page, refs: References, t0: float, timeout: float = 20.0) -> tuple[flo
     return first, full, times
 
 
+def view_switch(page, ui, runs: int, choice: str, back: str, shots: list[float]) -> list[float]:
+    """Seconds from asking for a view (the 3D button, or a "Compare with" read) until the screen shows
+    it: 90% of the pixels it changes (> 40 grey levels) within 30 of its steady look."""
+    def ask(value: str) -> None:
+        if value in ("2D", "3D"):
+            page.get_by_role("button", name=value).click()
+            wait(lambda: ui.settings_mode == value)
+        else:
+            ui.compare.dropdown.value = value
+
+    page.get_by_text("3D" if choice in ("2D", "3D") else "Attention", exact=True).first.click()
+    ask(choice)
+    target = steady(page)
+    ask(back)
+    before = steady(page)
+    changed = np.abs(target - before).max(-1) > 40
+    out = []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        ask(choice)
+        while time.perf_counter() - t0 < 120:
+            t1 = time.perf_counter()
+            s = shot(page)
+            shots.append(time.perf_counter() - t1)
+            if float((np.abs(s - target).max(-1) <= 30)[changed].mean()) >= 0.9:
+                break
+        out.append(time.perf_counter() - t0)
+        ask(back)
+        steady(page)
+    return out
+
+
 def main() -> None:
     from playwright.sync_api import sync_playwright
 
@@ -241,6 +275,8 @@ def main() -> None:
             shots += times
         rows += [("Next -> first masks", next_first), ("  the server had drawn them", server_first),
                  ("Next -> full read", next_full), ("  the server had drawn it", server_full)]
+        rows += [("3D -> the cloud", view_switch(page, ui, args.runs, "3D", "2D", shots)),
+                 ("Compare with -> layer 0", view_switch(page, ui, args.runs, "layer 0", "none", shots))]
         browser.close()
     server.stop()
     print(f"{'what':<28}{'median s':>10}{'min s':>8}{'max s':>8}  runs (demo frames {first_frame} -> {next_frame})")

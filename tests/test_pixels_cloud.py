@@ -87,6 +87,7 @@ def test_view_presets_show_the_scene_as_the_camera_sees_it_edge_on_and_from_abov
     for name in ("front", "side", "top", "reset"):
         page.get_by_role("button", name=name, exact=True).click()
         time.sleep(1.0)
+        dismiss_notifications(page)  # the browser's "software WebGL" notice can come late, over the view
         shots[name] = steady_screenshot(page)
     page.close()
     masks = {k: cloud_pixels(v) for k, v in shots.items()}
