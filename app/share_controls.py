@@ -23,36 +23,28 @@ def add_share_buttons(ui) -> None:
                                 hint="The pair, the instances shown, depth, point cloud, every layer's attention and "
                                      "the errors against gt, as one recording: open it with `rerun FILE.rrd`")
 
-    def shown():
+    def send(make, name: str, failure: str) -> None:
+        """Build the file from what the tab shows and send it; a failure is reported, the server keeps running."""
         b, fr, s = ui.state.bundle, ui.state.frame, ui.settings()
         if b is None or fr is None:
             ui.client.add_notification("Nothing to download", "no prediction yet", color="yellow")
-        return b, fr, s
-
-    @zip_button.on_click
-    def _(_) -> None:
-        b, fr, s = shown()
-        if b is None:
             return
         try:
-            data = prediction_zip(b, s.score_threshold, s.layer, set(ui.state.hidden), s.max_disagreement,
-                                  gt=fr.gt, opacity=s.opacity,
-                                  settings={"frame": fr.key or fr.label, "weights": ui.ctx.service.predictor.name})
-        except Exception as exc:  # a disk or encoder failure is reported, the server keeps running
-            notify_error(ui.client, "Download failed", exc)
+            data = make(b, fr, s)
+        except Exception as exc:  # a disk or encoder failure
+            notify_error(ui.client, failure, exc)
             return
-        ui.client.send_file_download(archive_name(fr.key or fr.label), data, save_immediately=True)
+        stem = archive_name(fr.key or fr.label).removesuffix("_prediction.zip")
+        ui.client.send_file_download(name.format(stem=stem), data, save_immediately=True)
 
-    @rrd_button.on_click
-    def _(_) -> None:
-        b, fr, s = shown()
-        if b is None:
-            return
-        try:
-            inst = shown_instances(b.instances(s.score_threshold, s.layer, with_masks=True), set(ui.state.hidden))
-            data = frame_recording(b, inst.instances, fr.gt)
-        except Exception as exc:
-            notify_error(ui.client, "Recording failed", exc)
-            return
-        name = archive_name(fr.key or fr.label).replace("_prediction.zip", ".rrd")
-        ui.client.send_file_download(name, data, save_immediately=True)
+    def zipped(b, fr, s) -> bytes:
+        return prediction_zip(b, s.score_threshold, s.layer, set(ui.state.hidden), s.max_disagreement, gt=fr.gt,
+                              opacity=s.opacity,
+                              settings={"frame": fr.key or fr.label, "weights": ui.ctx.service.predictor.name})
+
+    def recorded(b, fr, s) -> bytes:
+        inst = shown_instances(b.instances(s.score_threshold, s.layer, with_masks=True), set(ui.state.hidden))
+        return frame_recording(b, inst.instances, fr.gt)
+
+    zip_button.on_click(lambda _: send(zipped, "{stem}_prediction.zip", "Download failed"))
+    rrd_button.on_click(lambda _: send(recorded, "{stem}.rrd", "Recording failed"))
