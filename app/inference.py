@@ -6,22 +6,17 @@ import hashlib
 import threading
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
 from instr.camera import Camera
 from instr.eval.metrics import gt_masks, stios_scores
 from instr.model.presets import format_sizes, input_size_choices
-from instr.predictor import SIZES, Predictor
-from instr.read.layer_ensemble import ENSEMBLE, ensemble_logits
-from instr.read.postprocess import (
-    Instances,
-    default_min_area,
-    instances_from_logits,
-    query_scores_from_logits,
-    token_coverage,
-)
+from instr.predictor import Predictor
+from instr.read.layer_ensemble import ENSEMBLE
+from instr.read.postprocess import Instances, query_scores_from_logits
+from instr.read.result import ReadResult
 
 from . import compose
 from .prediction_cache import PredictionCache, pair_key
@@ -56,91 +51,31 @@ class NetworkInput:
 
 
 @dataclass(frozen=True)
-class PredictionBundle:
-    """An immutable snapshot of one prediction, so tabs never read the shared predictor's state.
+class PredictionBundle(ReadResult):
+    """One prediction as a tab shows it: the read's result (``instr.read.result.ReadResult``: what it
+    produced, and the instances, probabilities and attention of any layer choice), what the call ran
+    the network on, its latency, and memoised figures, so tabs never read the shared predictor's
+    state and a redraw never recomputes what the panels already did."""
 
-    logits: (L, Q, h, w) network-resolution mask logits of every decoder layer;
-    attention: (L, heads, Q, th, tw); disparity/depth: (H, W) at the input resolution;
-    guide: the predictor's (H/2, W/2) gray edge guide when it snaps masks to edges (the instances
-    shown are then the ones ``Predictor.instances`` gives), else None. mask_layer: the weights'
-    decoder layer (``Predictor.mask_layer``); mask_read: what ``layer=None`` reads, that layer or
-    ``ENSEMBLE`` (the matched mean of every layer, in mask_layer's query order; ``Predictor.mask_read``).
-    sizes_logits: (Q, h, w) that read averaged over the extra network inputs when the call ran any
-    (``Predictor.set_extra_sizes``, ``set_mirror``): what asking for ``mask_read`` (or None) then
-    shows, else None. network: what the call ran the network on. disagreement: (H, W) how far the
-    main and mirrored passes' disparities disagree, in px (NaN where only one exists), when the
-    call ran the mirrored pass (``Predictor.disparity_disagreement``), else None. refined: (Q,
-    H/2, W/2) the default read's probabilities snapped and refined by the weights' mask refiner
-    when the call refined masks (``Predictor.masks_refined``): its instances and scores come from
-    them, as ``Predictor.instances`` does; else None.
-    """
-
-    left: np.ndarray
-    right: np.ndarray
-    camera: Camera
-    logits: np.ndarray
-    attention: np.ndarray
-    disparity: np.ndarray
-    depth: np.ndarray
-    latency_ms: float
-    guide: np.ndarray | None = None
-    mask_layer: int = -1
-    mask_read: int | str | None = None  # None: mask_layer
-    sizes_logits: np.ndarray | None = None
+    latency_ms: float = 0.0
     network: NetworkInput | None = None
-    disagreement: np.ndarray | None = None
-    refined: np.ndarray | None = None
-    _cache: dict = field(default_factory=dict, compare=False, repr=False)
     # tabs share bundles (``PredictionCache``): one memo computation at a time per bundle
     _memo_lock: threading.RLock = field(default_factory=threading.RLock, compare=False, repr=False)
 
-    def agreeing(self, max_disagreement: float) -> np.ndarray | None:
-        """(H, W) bool: the pixels whose two views' disparities agree within ``max_disagreement`` px
-        (those only one view sees are left out too); None when no filter applies (0, or no mirrored pass)."""
-        if max_disagreement <= 0 or self.disagreement is None:
-            return None
-        return self.disagreement <= max_disagreement
-
-    def _layer(self, layer: int | str | None) -> int | str:
-        if layer is None:
-            layer = self.mask_layer if self.mask_read is None else self.mask_read
-        if self.sizes_logits is not None and layer == self.mask_read:
-            return SIZES
-        return ENSEMBLE if layer == ENSEMBLE else int(layer) % len(self.logits)
-
-    def _logits(self, key: int | str) -> np.ndarray:
-        """(Q, h, w) logits of one decoder layer or of the ensemble (computed once)."""
-        if key == SIZES:
-            return self.sizes_logits
-        if key != ENSEMBLE:
-            return self.logits[key]
-        if ENSEMBLE not in self._cache:
-            import torch
-
-            self._cache[ENSEMBLE] = ensemble_logits(torch.from_numpy(self.logits),
-                                                    self.mask_layer % len(self.logits)).numpy()
-        return self._cache[ENSEMBLE]
-
-    def _refined(self, key: int | str) -> np.ndarray | None:
-        """The refined half-size probabilities when ``key`` is the default read and they exist."""
-        return self.refined if self.refined is not None and key == self._layer(None) else None
+    @classmethod
+    def of(cls, read: ReadResult, latency_ms: float, network: NetworkInput | None) -> PredictionBundle:
+        return cls(**{f.name: getattr(read, f.name) for f in fields(ReadResult) if f.name != "_cache"},
+                   latency_ms=latency_ms, network=network)
 
     def instances(self, score_threshold: float, layer: int | str | None = None, with_masks: bool = False) -> Instances:
         """Memoised per (threshold, layer): the redraw and the panels share one computation."""
         with self._memo_lock:
-            import torch
-
-            key = (round(float(score_threshold), 4), self._layer(layer), with_masks)
+            key = (round(float(score_threshold), 4), self.layer_key(layer), with_masks)
             if key not in self._cache:
                 if len(self._cache) > 16:  # bounded; emptied in place (the bundle is frozen), the ensemble kept
                     for k in [k for k in self._cache if k != ENSEMBLE]:
                         del self._cache[k]
-                size = self.left.shape[:2]
-                guide = None if self.guide is None else torch.from_numpy(self.guide)
-                snapped = self._refined(key[1])
-                self._cache[key] = instances_from_logits(torch.from_numpy(self._logits(key[1])), size, score_threshold,
-                                                         default_min_area(size), with_masks=with_masks, guide=guide,
-                                                         snapped=None if snapped is None else torch.from_numpy(snapped))
+                self._cache[key] = super().instances(score_threshold, layer, with_masks)
             return self._cache[key]
 
     def frame_scores(self, gt: np.ndarray, layer: int | str | None = None) -> dict[str, float]:
@@ -149,11 +84,10 @@ class PredictionBundle:
         with self._memo_lock:
             import cv2
 
-            key = ("stios", self._layer(layer), hashlib.blake2b(np.ascontiguousarray(gt)).hexdigest())
+            key = ("stios", self.layer_key(layer), hashlib.blake2b(np.ascontiguousarray(gt)).hexdigest())
             if key not in self._cache:
                 h, w = gt.shape
-                refined = self._refined(key[1])
-                probs = 1 / (1 + np.exp(-self._logits(key[1]))) if refined is None else refined
+                probs = self.probabilities(layer)
                 up = np.stack([cv2.resize(p, (w, h)) for p in probs]) >= 0.5
                 self._cache[key] = stios_scores(up, gt)
             return self._cache[key]
@@ -165,7 +99,7 @@ class PredictionBundle:
             import cv2
 
             inst = self.instances(score_threshold, layer)
-            key = ("shown", round(float(score_threshold), 4), self._layer(layer),
+            key = ("shown", round(float(score_threshold), 4), self.layer_key(layer),
                    hashlib.blake2b(np.ascontiguousarray(gt)).hexdigest())
             if key not in self._cache:
                 ids = inst.instances
@@ -180,7 +114,7 @@ class PredictionBundle:
             from instr.eval.fates import object_fates
 
             inst = self.instances(score_threshold, layer)
-            key = ("fates", round(float(score_threshold), 4), self._layer(layer),
+            key = ("fates", round(float(score_threshold), 4), self.layer_key(layer),
                    hashlib.blake2b(np.ascontiguousarray(gt)).hexdigest())
             if key not in self._cache:
                 self._cache[key] = object_fates(inst.instances, gt, inst.scores)
@@ -192,7 +126,7 @@ class PredictionBundle:
         frame's aspect (large: 320-px tiles as they are, for the whole view), memoised: redraws for
         opacity, maps or the query slider reuse it (~20 ms)."""
         with self._memo_lock:
-            key = ("gallery", self._layer(layer), head, active, large)
+            key = ("gallery", self.layer_key(layer), head, active, large)
             if key not in self._cache:
                 g = compose.attention_gallery(self.left, self.attention_maps(layer, head), set(active),
                                               tile_w=320 if large else 192, coverage=self.attention_coverage)
@@ -207,23 +141,11 @@ class PredictionBundle:
         from .selection import best_query
 
         with self._memo_lock:
-            key = ("query scores", self._layer(layer))
-            logits = self._logits(key[1])
+            key = ("query scores", self.layer_key(layer))
+            logits = self.layer_logits(layer)
             if key not in self._cache:
                 self._cache[key] = query_scores_from_logits(torch.from_numpy(logits)).numpy()
             return best_query(logits, self._cache[key], mask)
-
-    @property
-    def attention_coverage(self) -> tuple[float, float]:
-        """The fraction of the token grid the image covers (``postprocess.token_coverage``)."""
-        return token_coverage(self.logits.shape[-2:], self.attention.shape[-2:])
-
-    def attention_maps(self, layer: int | str | None, head: int | None) -> np.ndarray:
-        """(Q, th, tw) head mean or one head of a decoder layer (None: what masks are read from; the
-        ensemble's maps are its reference layer's, whose query order it keeps)."""
-        key = self._layer(layer)
-        a = self.attention[self.mask_layer % len(self.attention) if key in (ENSEMBLE, SIZES) else key]
-        return a.mean(0) if head is None else a[head]
 
 
 class ModelService:
@@ -296,20 +218,8 @@ class ModelService:
             self.use_input(network)
             t0 = time.perf_counter()
             p.set_stereo_pair(left, right, camera, decode="all")
-            out = p._require()
-            disparity = p.disparity()  # refined here when the read refines: part of what the user waits for
-            refined = p.half_probabilities().numpy().copy() if p.masks_refined else None  # so are the masks
-            latency_ms = (time.perf_counter() - t0) * 1000
-            return PredictionBundle(
-                left=p.left_image, right=p.right_image, camera=p.camera,
-                logits=out.logits[0].numpy().copy(),
-                attention=np.stack([a[0].numpy() for a in out.attention]),
-                disparity=disparity, depth=p.camera.disparity_to_depth(disparity), latency_ms=latency_ms,
-                guide=p.guide().numpy() if p.snap_edges else None, mask_layer=p.mask_layer, mask_read=p.mask_read,
-                sizes_logits=p.logits().copy() if p.reads_combined else None,
-                network=NetworkInput.of(p), disagreement=p.disparity_disagreement(),
-                refined=refined,
-            )
+            read = p.snapshot()  # the refined disparity and masks too: part of what the user waits for
+            return PredictionBundle.of(read, (time.perf_counter() - t0) * 1000, NetworkInput.of(p))
 
     def click_segmenter(self, left: np.ndarray, right: np.ndarray, camera: Camera):
         """An ``annotator.clicks.ClickSegmenter`` for a pair, with the default read."""

@@ -31,6 +31,7 @@ from instr.read.mask_refiner import MaskRefiner
 from instr.read.mirror import mirrored_pair, read_back
 from instr.read.pair_disparity import PairDisparity
 from instr.read.postprocess import Instances
+from instr.read.result import ReadResult
 from instr.read.settings import ReadSettings, resolve_extra_sizes, resolve_mirror, resolve_refine
 from instr.weights import load_model_and_refiner
 
@@ -363,6 +364,23 @@ class Predictor(MaskReads):
     def depth(self) -> np.ndarray:
         """(H, W) float32 depth in metres; 0 where the disparity is zero or negative."""
         return self.camera.disparity_to_depth(self.disparity())
+
+    def snapshot(self) -> ReadResult:
+        """Everything the read of the last pair produced, as one immutable ``ReadResult`` (numpy
+        copies): every decoder layer's masks and attention, the combined and refined masks of the
+        default read, the refined disparity (computed here if it was not yet) and its confidence. It
+        answers instances for any threshold and layer as ``instances`` does. Decode every layer
+        (``set_stereo_pair(..., decode="all")``) for a layer choice other than the default's."""
+        out = self._require()
+        disparity = self.disparity()
+        return ReadResult(
+            left=self.left_image, right=self.right_image, camera=self.camera,
+            logits=out.logits[0].numpy().copy(), attention=np.stack([a[0].numpy() for a in out.attention]),
+            disparity=disparity, depth=self.camera.disparity_to_depth(disparity),
+            guide=self.guide().numpy() if self.snap_edges else None, mask_layer=self.mask_layer,
+            mask_read=self.mask_read, sizes_logits=self.logits().copy() if self.reads_combined else None,
+            disagreement=self.disparity_disagreement(),
+            refined=self.half_probabilities().numpy().copy() if self.masks_refined else None)
 
     def predict(self, score_threshold: float = 0.5, min_area: int | None = None,
                 layer: int | str | None = None) -> Prediction:

@@ -94,7 +94,8 @@ def test_frame_scores_follow_the_protocol_and_are_memoised():
     logits[:, 0][:, gt == 1] = 8.0  # query 0 finds object 1; query 1 finds half of object 2
     logits[:, 1, 16:28, 24:34] = 8.0
     b = PredictionBundle(np.zeros((32, 48, 3), np.uint8), np.zeros((32, 48, 3), np.uint8), Camera.preset("zed", 48, 32),
-                         logits, np.zeros((2, 1, 3, 1, 1), np.float32), np.zeros((32, 48)), np.zeros((32, 48)), 1.0)
+                         logits, np.zeros((2, 1, 3, 1, 1), np.float32), np.zeros((32, 48)), np.zeros((32, 48)),
+                         latency_ms=1.0)
     sc = b.frame_scores(gt, -1)
     want = stios_scores(1 / (1 + np.exp(-logits[1])) >= 0.5, gt)
     assert sc["iou"] == pytest.approx(want["iou"]) and 0.5 < sc["iou"] < 1
@@ -137,7 +138,7 @@ def test_mean_of_all_layers_in_the_app_is_the_predictors_ensemble(lite_checkpoin
         got = b.instances(0.3, k)
         assert np.array_equal(got.instances, want.instances) and np.array_equal(got.query_ids, want.query_ids)
     assert np.array_equal(b.attention_maps(ENSEMBLE, None), b.attention_maps(p.mask_layer, None))
-    assert np.array_equal(b._logits(ENSEMBLE), p.logits(ENSEMBLE))  # random weights: scores, not instances
+    assert np.array_equal(b.layer_logits(ENSEMBLE), p.logits(ENSEMBLE))  # random weights: scores, not instances
 
 
 def test_weights_extra_sizes_are_the_apps_default_network_input(lite_checkpoint, stereo_pair, tmp_path):

@@ -177,3 +177,24 @@ def test_instances_are_the_same_whichever_queries_were_snapped_and_a_caller_cann
     predictor.half_probabilities()  # every query snapped
     every = predictor.instances(score_threshold=0.0)
     assert np.array_equal(again.instances, every.instances) and np.array_equal(again.scores, every.scores)
+
+
+def test_a_snapshot_answers_every_read_as_the_predictor_does(stereo_pair):
+    """``Predictor.snapshot``: the shipped read (3 inputs, mirrored pair, refinements, mask refiner) as
+    one immutable result that gives the Predictor's instances for the default read, a layer and the
+    layers' mean, without the caller knowing which inputs were combined or refined."""
+    from instr.read.layer_ensemble import ENSEMBLE
+
+    p = Predictor.load("lite")
+    p.set_stereo_pair(*stereo_pair, Camera.preset("rc_visard", 640, 480), decode="all")
+    read = p.snapshot()
+    assert read.sizes_logits is not None and read.refined is not None and read.disagreement is not None
+    assert np.array_equal(read.disparity, p.disparity())
+    for layer in (None, 0, 2):
+        got, want = read.instances(0.5, layer), p.instances(0.5, layer=layer)
+        assert np.array_equal(got.instances, want.instances) and np.array_equal(got.query_ids, want.query_ids)
+    # the weights read the layers' mean: asking for it by name gives that read, combined over the inputs
+    assert p.mask_read == ENSEMBLE and np.array_equal(read.instances(0.5, ENSEMBLE).instances,
+                                                      read.instances(0.5).instances)
+    assert read.probabilities(None).shape[-2:] == (240, 320)  # the refined masks, at half the input size
+    assert read.attention_maps(None, None).shape == read.attention_maps(p.mask_layer, None).shape
