@@ -41,6 +41,7 @@ def on_drag(ui):
 def click_at(ui, px: tuple[float, float]) -> None:
     tool, (u, v) = ui.tool.value, px
     s = ui.s
+    s.focus = (u, v)
     ui.doc  # noqa: B018 (every tool edits: a read-only tab says why nothing happens)
     if tool == "polygon":
         s.polygon.append((u, v))
@@ -122,6 +123,8 @@ def drag_at(ui, phase: str, px, start=None) -> None:
         return
     if tool not in ("brush", "eraser", "grabcut box"):
         return
+    if px is not None:
+        s.focus = px
     if phase == "start":
         s.stroke = [p for p in (start, px) if p is not None]
     elif px is not None:

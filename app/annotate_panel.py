@@ -22,8 +22,8 @@ from annotator.session import FrameLockedError, FrameSession, read_saved
 from instr import palette
 from instr.palette import PALETTE
 
-from . import annotate_actions, annotate_finetune, annotate_input
-from .image_plane import ImagePlane, aim_camera, fit_camera
+from . import annotate_actions, annotate_finetune, annotate_input, annotate_zoom
+from .image_plane import ImagePlane
 from .notify import notify_error
 from .state import AppContext
 
@@ -75,6 +75,7 @@ class AnnotateState:
     clicks: list[tuple[float, float]] = field(default_factory=list)  # GrabCut foreground clicks
     preview: np.ndarray | None = None  # a stereo fill or a clicked object waiting for Accept / Discard
     clicker: object | None = None  # annotator.clicks.ClickSegmenter of the frame (made on the first click)
+    focus: tuple[float, float] | None = None  # the last pixel clicked or drawn on (col, row): the zoom's centre
     read_only: str = ""  # why the frame cannot be edited here ("" when it can)
     readonly_doc: object | None = None
     readonly_mtime: float = 0.0  # of the gt PNG shown read-only
@@ -103,6 +104,7 @@ class AnnotateUI:
         self.hint = gui.add_markdown(f"*{TOOL_HINTS['brush']}*")
         self.size = gui.add_slider("Brush size (px)", 1, 60, 1, 8)
         self.opacity = gui.add_slider("Opacity", 0.1, 1.0, 0.05, 0.5)
+        annotate_zoom.add_zoom(self)
         self.overwrite = gui.add_checkbox("Paint over other instances", False,
                                           hint="off: tools only take unlabelled pixels and the selected instance's own")
         history = gui.add_button_group("History", ["Undo", "Redo"])
@@ -111,12 +113,13 @@ class AnnotateUI:
             buttons = {"history": history, "add": gui.add_button("Add instance"),
                        "delete": gui.add_button("Delete selected", color="red")}
             # what a new instance is called and the stacking order: set once in a while, folded away
-            with gui.add_folder("Label and order", expand_by_default=False):
+            with gui.add_folder("Labels, order, export", expand_by_default=False):
                 self.label_scheme = gui.add_dropdown("Labels", ["YCB (STIOS)", "custom"], initial_value="YCB (STIOS)")
                 self.ycb = gui.add_dropdown("YCB object", [f"{i}: {n}" for i, n in ycb_labels().items()])
                 self.custom = gui.add_text("Custom label", "object")
                 buttons["rename"] = gui.add_button("Rename selected")
                 buttons["order"] = gui.add_button_group("Z-order", ["Bring forward", "Send back"])
+                buttons["coco"] = gui.add_button("Export COCO JSON")
         self.tool_folders = {name: gui.add_folder(name) for name in TOOL_FOLDERS}
         with self.tool_folders["Polygon"]:
             buttons["close_poly"] = gui.add_button("Commit polygon")
@@ -138,7 +141,6 @@ class AnnotateUI:
             self.pre_sel = gui.add_dropdown("Predicted instance", ["-"])
             buttons["prelabel"] = gui.add_button_group("Accept", ["Selected", "All"])
         self.finetune = annotate_finetune.add_controls(self)
-        buttons["coco"] = gui.add_button("Export COCO JSON")
         self.status = gui.add_markdown("")
         annotate_actions.wire(self, buttons)
         self.tool.on_update(lambda _: self.guarded(self._tool_changed)())
@@ -195,7 +197,7 @@ class AnnotateUI:
         self._release()
         self.s = state
         self._show_read_only()
-        aim_camera(self.client, lambda: fit_camera(self.client, self.s.plane.bounds, 30.0), 30.0)
+        annotate_zoom.aim(self)
         self._predict(fr)
         self.redraw()
         self.fill_instances()
