@@ -227,3 +227,13 @@ def screen_from_world(client: viser.ClientHandle, point) -> tuple[float, float]:
     z = rel @ fwd
     f = cam.image_height / 2 / np.tan(cam.fov / 2)
     return (cam.image_width / 2 + f * (rel @ right) / z, cam.image_height / 2 - f * (rel @ true_up) / z)
+
+
+def page_from_world(client: viser.ClientHandle, point, canvas_box: dict) -> tuple[float, float]:
+    """Page (CSS px) coordinates of a world point, for a pointer: ``screen_from_world``'s canvas
+    pixels scaled from the reported canvas size, which viser's adaptive resolution makes smaller than
+    the page's while rendering is slow (seen: 1050x700 for a 1200x800 canvas), to ``canvas_box``
+    (Playwright's bounding box: x, y, width, height)."""
+    x, y = screen_from_world(client, point)
+    k = canvas_box["width"] / max(client.camera.image_width, 1)
+    return canvas_box["x"] + k * x, canvas_box["y"] + k * y

@@ -18,7 +18,7 @@ import numpy as np
 from instr.predictor import Predictor
 from instr.stios import StiosDataset, read_gt
 
-from .image_plane import screen_from_world
+from .image_plane import page_from_world
 from .inference import ModelService
 from .main import DEMO, build_server
 from .state import AppContext
@@ -132,9 +132,9 @@ def main(argv: list[str] | None = None) -> int:
         ui.tool.value = "click object"
         _settle(page)
         rows, cols = np.nonzero(gt == 3)
-        x, y = screen_from_world(ui.client, ui.s.plane.world_from_pixel(float(np.median(cols)), float(np.median(rows))))
         box = page.locator("canvas").first.bounding_box()
-        page.mouse.click(box["x"] + x, box["y"] + y)
+        page.mouse.click(*page_from_world(ui.client, ui.s.plane.world_from_pixel(float(np.median(cols)),
+                                                                                  float(np.median(rows))), box))
         _wait(lambda: ui.s.preview is not None, timeout=60.0)
         _settle(page)
         page.screenshot(path=str(args.out / "annotator_click.png"))

@@ -24,6 +24,7 @@ class SelectionControls:
         self.text = gui.add_markdown("")
         self._targets: dict[str, tuple[str, int]] = {}
         self._quiet = False  # set while the server itself changes the dropdown
+        self.last_click: tuple[str, tuple[float, float]] | None = None  # (panel, image pixel) of the last click
         self.dropdown.on_update(lambda _: None if self._quiet else self.choose(self._targets.get(self.dropdown.value)))
         ui.client.scene.on_click()(self._on_click)
 
@@ -37,6 +38,7 @@ class SelectionControls:
                 continue
             px = plane.pixel_from_ray(event.ray_origin, event.ray_direction)
             if px is not None:
+                self.last_click = (name, px)
                 self.choose(selection.pick(b.instances(s.score_threshold, s.layer), fr.gt, *px))
                 return
 

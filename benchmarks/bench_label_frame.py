@@ -37,7 +37,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 from bench_app_latency import ARGS, VIEWPORT, dismiss, port, wait  # noqa: E402
 from bench_clicks import farthest_inside, iou, next_click  # noqa: E402
 
-from app.image_plane import screen_from_world  # noqa: E402
+from app.image_plane import page_from_world  # noqa: E402
 from app.inference import ModelService  # noqa: E402
 from app.main import DEMO, build_server  # noqa: E402
 from app.state import AppContext  # noqa: E402
@@ -63,9 +63,9 @@ class Session:
         self.actions += 1
 
     def click(self, row: int, col: int) -> None:
-        x, y = screen_from_world(self.ui.client, self.ui.s.plane.world_from_pixel(float(col), float(row)))
         box = self.page.locator("canvas").first.bounding_box()
-        self.page.mouse.click(box["x"] + x, box["y"] + y)
+        self.page.mouse.click(*page_from_world(self.ui.client, self.ui.s.plane.world_from_pixel(float(col), float(row)),
+                                               box))
         self.actions += 1
 
     def saved(self) -> np.ndarray:

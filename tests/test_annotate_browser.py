@@ -48,14 +48,13 @@ def page():
 def image_center(page, ui=None):
     """Where the middle of the image is on the page: projected with the browser's reported camera
     when the tab is known, else the middle of the canvas part left of the control panel."""
-    from app.image_plane import CONTROL_PANEL_PX, screen_from_world
+    from app.image_plane import CONTROL_PANEL_PX, page_from_world
 
     box = page.locator("canvas").first.bounding_box()
     if ui is None:
         return box["x"] + (box["width"] - CONTROL_PANEL_PX) / 2, box["y"] + box["height"] / 2
     h, w = ui.s.left.shape[:2]
-    x, y = screen_from_world(ui.client, ui.s.plane.world_from_pixel((w - 1) / 2, (h - 1) / 2))
-    return box["x"] + x, box["y"] + y
+    return page_from_world(ui.client, ui.s.plane.world_from_pixel((w - 1) / 2, (h - 1) / 2), box)
 
 
 @contextmanager

@@ -6,7 +6,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from app.image_plane import screen_from_world
+from app.image_plane import page_from_world
 from instr.stios import read_gt
 
 from .pixels import dismiss_notifications, steady_screenshot
@@ -28,9 +28,8 @@ def test_a_click_on_an_object_saves_its_mask(tmp_path, browser, service):
         rows, cols = np.nonzero(target)
         r, c = float(np.median(rows)), float(np.median(cols))
         for _ in range(5):  # the first click can land before the scene is interactive, or while it re-aims
-            x, y = screen_from_world(ui.client, ui.s.plane.world_from_pixel(c, r))
             box = page.locator("canvas").first.bounding_box()
-            page.mouse.click(box["x"] + x, box["y"] + y)
+            page.mouse.click(*page_from_world(ui.client, ui.s.plane.world_from_pixel(c, r), box))
             try:
                 wait_for(lambda: ui.s.preview is not None, timeout=30, what="the clicked object previewed")
             except AssertionError:

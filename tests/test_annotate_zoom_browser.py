@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 
 from app.annotate_zoom import zoomed_bounds
-from app.image_plane import ImagePlane, screen_from_world
+from app.image_plane import ImagePlane, page_from_world
 
 from .pixels import correlation, dismiss_notifications, steady_screenshot
 from .test_annotate_browser import annotator, label_root, page  # noqa: F401  (fixtures)
@@ -27,12 +27,8 @@ def test_zoomed_bounds_frame_a_part_of_the_image_and_stay_inside_it():
 
 
 def _screen(pg, ui, col: float, row: float) -> tuple[float, float]:
-    """Page coordinates of image pixel (col, row): the reported camera's canvas pixels, which viser's
-    adaptive resolution can make fewer than the page's, scaled to the canvas box."""
-    box = pg.locator("canvas").first.bounding_box()
-    x, y = screen_from_world(ui.client, ui.s.plane.world_from_pixel(col, row))
-    k = box["width"] / ui.client.camera.image_width
-    return box["x"] + k * x, box["y"] + k * y
+    """Page coordinates of image pixel (col, row)."""
+    return page_from_world(ui.client, ui.s.plane.world_from_pixel(col, row), pg.locator("canvas").first.bounding_box())
 
 
 def test_zoom_shows_the_image_larger_where_the_user_worked_and_edits_land_there(label_root, page, lite_checkpoint):  # noqa: F811
@@ -46,6 +42,7 @@ def test_zoom_shows_the_image_larger_where_the_user_worked_and_edits_land_there(
         steady_screenshot(page)
         focus = (420.0, 150.0)  # (col, row)
         for _ in range(5):  # the first click can land before the scene is interactive
+            dismiss_notifications(page)  # a late "software WebGL" notice takes a click meant for the image
             page.mouse.click(*_screen(page, ui, *focus))
             try:
                 wait_for(lambda: ui.s.focus is not None, timeout=5, what="the click")

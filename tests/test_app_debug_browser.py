@@ -156,7 +156,7 @@ def test_the_disparity_error_map_and_the_frames_disparity_figures(shipped_app, b
 
 
 def test_a_click_selects_an_object_with_its_counterpart_and_query(shipped_app, browser):
-    from app.image_plane import screen_from_world
+    from app.image_plane import page_from_world
     from app.scene_view import panel_layout
     from app.selection import OBJECT, PREDICTION
 
@@ -175,15 +175,16 @@ def test_a_click_selects_an_object_with_its_counterpart_and_query(shipped_app, b
         steady_screenshot(page)  # the view has settled: the projection below is where the image is
         plane = panel_layout(fr.left.shape[:2])["left"]
         for _ in range(5):  # the first click can land before the scene is interactive
-            x, y = screen_from_world(ui.client, plane.world_from_pixel(float(c), float(r)))
+            dismiss_notifications(page)  # a late "software WebGL" notice over the panel takes the click
             box = page.locator("canvas").first.bounding_box()
-            page.mouse.click(box["x"] + x, box["y"] + y)
+            page.mouse.click(*page_from_world(ui.client, plane.world_from_pixel(float(c), float(r)), box))
             try:
                 wait_for(lambda: ui.state.selected is not None, timeout=10, what="the click")
                 break
             except AssertionError:
                 continue
-        assert ui.state.selected == (PREDICTION, qid), f"selected {ui.state.selected}, not query {qid}"
+        assert ui.state.selected == (PREDICTION, qid), \
+            f"selected {ui.state.selected}, not query {qid}: clicked at ({c}, {r}), landed at {ui.select.last_click}"
         wait_for(lambda: int(ui.query.value) == qid and f"#{k} (query {qid}" in ui.select.text.content,
                  what="the query's attention and the selection's line")
         gt_id = int(np.bincount(fr.gt[inst.instances == k]).argmax())
@@ -204,8 +205,9 @@ def test_a_click_selects_an_object_with_its_counterpart_and_query(shipped_app, b
                  what="the gt object selected")
         # a click on the background clears it
         bg = np.argwhere(outside)[len(np.argwhere(outside)) // 2]
-        x, y = screen_from_world(ui.client, plane.world_from_pixel(float(bg[1]), float(bg[0])))
-        page.mouse.click(box["x"] + x, box["y"] + y)
+        dismiss_notifications(page)
+        box = page.locator("canvas").first.bounding_box()
+        page.mouse.click(*page_from_world(ui.client, plane.world_from_pixel(float(bg[1]), float(bg[0])), box))
         wait_for(lambda: ui.state.selected is None and ui.select.dropdown.value == "none", what="cleared")
         wait_for(lambda: np.array_equal(ui.state.shown.get("left"), plain), what="the plain view back")
     finally:
