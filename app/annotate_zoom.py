@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from annotator.document import AnnotationError
+
 from .image_plane import ImagePlane, aim_camera, fit_camera
 
 FOV = 30.0  # degrees, as every 2-D view
@@ -41,7 +43,7 @@ def focus_of(ui) -> tuple[float, float] | None:
     try:
         iid = ui.selected()
         mask = next(i.mask for i in ui.doc.instances if i.id == iid)
-    except Exception:  # no instance selected, a read-only tab: the image centre
+    except (AnnotationError, StopIteration):  # no instance selected, a read-only tab: the image centre
         return None
     rows, cols = np.nonzero(mask)
     return (float(cols.mean()), float(rows.mean())) if len(rows) else None

@@ -21,21 +21,20 @@ class CompareControls:
             hint="Shows that read's instances in place of the right view (a query keeps its colour in every read), "
                  "red where it puts a different object than the read shown")
         self.text = gui.add_markdown("")
+        self._asked = None  # the frame whose single pass was asked for
         self.dropdown.on_update(lambda _: self.changed())
 
     def changed(self) -> None:
-        ui = self.ui
-        if self.dropdown.value == SINGLE_PASS:
-            self._fetch_single_pass()
-        ui.redraw()
-        self.refresh()
+        self.refresh()  # first: it takes the single pass from the cache, or asks for it, when it is chosen
+        self.ui.redraw()
 
     def _fetch_single_pass(self) -> None:
         ui, fr = self.ui, self.ui.state.frame
         service = ui.ctx.service
         quick = service.quick_input(ui.input_size())
-        if fr is None or quick is None or ui.state.single_pass is not None:
+        if fr is None or quick is None or ui.state.single_pass is not None or self._asked is fr:
             return
+        self._asked = fr  # one request per frame: refresh runs again before it is done
         cached = service.cached(fr.left, fr.right, fr.camera, quick)
         if cached is not None:
             ui.state.single_pass = cached

@@ -44,10 +44,14 @@ def shown_instances(inst: Instances, hidden: set[int]) -> Instances:
     return Instances(lut[inst.instances], inst.masks[idx], inst.scores[idx], inst.query_ids[idx])
 
 
+def frame_stem(label: str) -> str:
+    """A file-name stem for a frame label: "rc_visard/demo/00" -> "rc_visard_demo_00"."""
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in label.strip()) or "pair"
+
+
 def archive_name(label: str) -> str:
     """A file name for a frame label such as "rc_visard/demo/00" -> "rc_visard_demo_00_prediction.zip"."""
-    stem = "".join(c if c.isalnum() or c in "-_." else "_" for c in label.strip()) or "pair"
-    return f"{stem}_prediction.zip"
+    return f"{frame_stem(label)}_prediction.zip"
 
 
 def _png(path: Path, rgb: np.ndarray) -> None:

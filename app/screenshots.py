@@ -27,22 +27,29 @@ CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-backg
                  "--disable-component-update", "--no-first-run", "--disable-sync"]
 
 
-def _wait(cond, timeout: float = 120.0) -> None:
+def wait_until(cond, timeout: float = 120.0, what: str = "the app did not get ready", poll: float = 0.1) -> None:
+    """Poll ``cond`` until it holds; TimeoutError(``what``) after ``timeout`` s."""
     t0 = time.time()
     while not cond():
         if time.time() - t0 > timeout:
-            raise TimeoutError("the app did not get ready")
-        time.sleep(0.1)
+            raise TimeoutError(what)
+        time.sleep(poll)
+
+
+def dismiss_notifications(page, timeout_ms: int = 1000) -> None:
+    """Close viser's notifications (e.g. 'Software WebGL rendering detected') that cover the canvas."""
+    for btn in page.locator(".mantine-Notification-closeButton").all():
+        try:
+            btn.click(timeout=timeout_ms)
+        except Exception:
+            pass
+
 
 
 def _settle(page) -> None:
     """Let the scene render, close viser's notifications (the software-WebGL warning)."""
     time.sleep(2.0)
-    for btn in page.locator(".mantine-Notification-closeButton").all():
-        try:
-            btn.click(timeout=1000)
-        except Exception:
-            pass
+    dismiss_notifications(page)
     time.sleep(1.0)
 
 
@@ -63,13 +70,13 @@ def main(argv: list[str] | None = None) -> int:
         server, tabs = build_server(AppContext(service, {"demo": StiosDataset(DEMO)}), "127.0.0.1", 0)
         page = browser.new_page(viewport={"width": w, "height": h})
         page.goto(f"http://127.0.0.1:{server.get_port()}")
-        _wait(lambda: tabs and next(iter(tabs.values())).settled())
+        wait_until(lambda: tabs and next(iter(tabs.values())).settled())
         ui = next(iter(tabs.values()))
         _settle(page)
         page.screenshot(path=str(args.out / "app_2d.png"))
         page.get_by_text("3D", exact=True).first.click()
         page.get_by_role("button", name="3D").click()
-        _wait(lambda: ui.settings_mode == "3D")
+        wait_until(lambda: ui.settings_mode == "3D")
         ui.cloud_colors.value = "instances"
         _settle(page)
         page.screenshot(path=str(args.out / "app_3d.png"))
@@ -85,12 +92,12 @@ def main(argv: list[str] | None = None) -> int:
         before = set(tabs)
         page = browser.new_page(viewport={"width": w, "height": h})
         page.goto(f"http://127.0.0.1:{server.get_port()}")
-        _wait(lambda: set(tabs) - before)
+        wait_until(lambda: set(tabs) - before)
         ui = tabs[next(iter(set(tabs) - before))]
-        _wait(ui.settled)
+        wait_until(ui.settled)
         ui.sensor.value = "zed"
         ui.frame.value = "02"
-        _wait(lambda: ui.state.frame.key == "zed/demo/02" and ui.settled())
+        wait_until(lambda: ui.state.frame.key == "zed/demo/02" and ui.settled())
         ui.errors.value = True
         page.get_by_text("Display", exact=True).first.click()
         _settle(page)
@@ -110,7 +117,7 @@ def main(argv: list[str] | None = None) -> int:
         server, tabs = build_server(ctx, "127.0.0.1", 0)
         page = browser.new_page(viewport={"width": w, "height": h})
         page.goto(f"http://127.0.0.1:{server.get_port()}")
-        _wait(lambda: tabs and next(iter(tabs.values())).s.session is not None)
+        wait_until(lambda: tabs and next(iter(tabs.values())).s.session is not None)
         _settle(page)
         page.screenshot(path=str(args.out / "annotator.png"))
         for ui in tabs.values():
@@ -127,7 +134,7 @@ def main(argv: list[str] | None = None) -> int:
         server, tabs = build_server(ctx, "127.0.0.1", 0)
         page = browser.new_page(viewport={"width": w, "height": h})
         page.goto(f"http://127.0.0.1:{server.get_port()}")
-        _wait(lambda: tabs and next(iter(tabs.values())).s.session is not None)
+        wait_until(lambda: tabs and next(iter(tabs.values())).s.session is not None)
         ui = next(iter(tabs.values()))
         ui.tool.value = "click object"
         _settle(page)
@@ -135,7 +142,7 @@ def main(argv: list[str] | None = None) -> int:
         box = page.locator("canvas").first.bounding_box()
         page.mouse.click(*page_from_world(ui.client, ui.s.plane.world_from_pixel(float(np.median(cols)),
                                                                                   float(np.median(rows))), box))
-        _wait(lambda: ui.s.preview is not None, timeout=60.0)
+        wait_until(lambda: ui.s.preview is not None, timeout=60.0)
         _settle(page)
         page.screenshot(path=str(args.out / "annotator_click.png"))
         ui.close()

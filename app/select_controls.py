@@ -46,8 +46,7 @@ class SelectionControls:
         """Select ``target`` (None: clear), show its query's attention, redraw."""
         ui = self.ui
         ui.state.selected = target
-        self.refresh()
-        sel = self._resolved()
+        sel = self.refresh()
         if sel is not None and sel.query is not None and int(ui.query.value) != sel.query:
             ui.query.value = sel.query  # its on_update redraws
         else:
@@ -63,14 +62,14 @@ class SelectionControls:
         self._targets, self.text.content = {}, ""
         self._set_options([NONE], NONE)
 
-    def refresh(self) -> None:
+    def refresh(self) -> selection.Selection | None:
         """The dropdown's entries for this read and the selection's line (after a new prediction,
-        threshold or layer)."""
+        threshold or layer); returns the selection resolved."""
         ui, s = self.ui, self.ui.settings()
         b, fr = ui.state.bundle, ui.state.frame
         if b is None or fr is None:
             self.clear()
-            return
+            return None
         inst = b.instances(s.score_threshold, s.layer)
         self._targets = selection.choices(inst, b.fates(fr.gt, s.score_threshold, s.layer) if fr.gt is not None
                                           else None)
@@ -78,6 +77,7 @@ class SelectionControls:
         self._set_options([NONE, *self._targets], label)
         sel = self._resolved()
         self.text.content = f"**Selected:** {sel.text}" if sel is not None else ""
+        return sel
 
     def _set_options(self, options: list[str], value: str) -> None:
         self._quiet = True

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import viser
 
-from .download import archive_name, prediction_zip, shown_instances
+from .download import frame_stem, prediction_zip, shown_instances
 from .notify import notify_error
 from .recording import frame_recording
 
@@ -34,8 +34,7 @@ def add_share_buttons(ui) -> None:
         except Exception as exc:  # a disk or encoder failure
             notify_error(ui.client, failure, exc)
             return
-        stem = archive_name(fr.key or fr.label).removesuffix("_prediction.zip")
-        ui.client.send_file_download(name.format(stem=stem), data, save_immediately=True)
+        ui.client.send_file_download(name.format(stem=frame_stem(fr.key or fr.label)), data, save_immediately=True)
 
     def zipped(b, fr, s) -> bytes:
         return prediction_zip(b, s.score_threshold, s.layer, set(ui.state.hidden), s.max_disagreement, gt=fr.gt,

@@ -37,12 +37,12 @@ sys.path.insert(0, str(ROOT))
 
 from app.inference import ModelService  # noqa: E402
 from app.main import DEMO, build_server  # noqa: E402
+from app.screenshots import CHROMIUM_ARGS, dismiss_notifications, wait_until  # noqa: E402
 from app.state import AppContext  # noqa: E402
 from instr.predictor import Predictor  # noqa: E402
 from instr.stios import StiosDataset  # noqa: E402
 
-ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-        "--disable-component-update", "--no-first-run", "--disable-sync"]
+ARGS = CHROMIUM_ARGS
 VIEWPORT = {"width": 1400, "height": 860}
 
 
@@ -69,19 +69,11 @@ def steady(page, tol: float = 0.3) -> np.ndarray:
 
 
 def wait(cond, timeout: float = 120.0) -> None:
-    t0 = time.time()
-    while not cond():
-        if time.time() - t0 > timeout:
-            raise TimeoutError("the app did not answer")
-        time.sleep(0.05)
+    wait_until(cond, timeout, "the app did not answer", poll=0.05)
 
 
 def dismiss(page) -> None:
-    for btn in page.locator(".mantine-Notification-closeButton").all():
-        try:
-            btn.click(timeout=500)
-        except Exception:
-            pass
+    dismiss_notifications(page, timeout_ms=500)
 
 
 class References:

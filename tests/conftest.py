@@ -9,11 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from app.screenshots import CHROMIUM_ARGS
+
 ROOT = Path(__file__).resolve().parents[1]
 REFERENCE = Path(os.environ.get("INSTR_REFERENCE", ROOT.parent / "shared" / "reference"))
 CHROMIUM = Path("/usr/bin/chromium")
-ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-        "--disable-component-update", "--no-first-run", "--disable-sync"]
+ARGS = CHROMIUM_ARGS
 
 
 def reference_module(name: str):

@@ -11,6 +11,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from app import screenshots
 from instr.camera import Camera
 from instr.stios import write_camera, write_frame
 
@@ -180,10 +181,4 @@ def steady_screenshot(page, tries: int = 20, interval: float = 0.5, tol: float =
     return last
 
 
-def dismiss_notifications(page) -> None:
-    """Close viser's notifications (e.g. 'Software WebGL rendering detected') that cover the canvas."""
-    for btn in page.locator(".mantine-Notification-closeButton").all():
-        try:
-            btn.click(timeout=1000)
-        except Exception:
-            pass
+dismiss_notifications = screenshots.dismiss_notifications  # the app's screenshots close them the same way
