@@ -27,16 +27,28 @@ GUI-free: the annotator's tool, the benchmarks and the tests drive it the same w
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import cv2
 import numpy as np
 
-from . import tools
+from . import click_refiner, tools
+from .click_refiner import ClickRefiner
 
 FIRES = 0.15  # a query whose probability at a click is below this does not claim it
 EPS = 1e-3
+REFINE_FROM = 2  # the click refiner corrects from this click on (the first click's proposal is the better guess)
 FIRST_GRABCUT = 0  # GrabCut settles the boundary from this many clicks on (0: the first too)
 MERGED = 6.0  # a query's piece this many times the surface under the first click holds more than one object
+
+
+@lru_cache(maxsize=1)
+def shipped_refiner() -> ClickRefiner | None:
+    """The click refiner that ships in assets/ (None where the file is absent)."""
+    from instr.weights import ASSETS
+
+    path = ASSETS / click_refiner.WEIGHTS_NAME
+    return click_refiner.load_refiner(path) if path.is_file() else None
 
 
 @dataclass
@@ -52,6 +64,7 @@ class ClickSegmenter:
 
     predictor: object  # instr.predictor.Predictor with a pair set
     grabcut: bool = True  # after FIRST_GRABCUT clicks, GrabCut in a crop around the mask settles its boundary
+    refiner: ClickRefiner | None | str = "shipped"  # the learned click refiner ("shipped": assets/'s, when present)
     probs: np.ndarray = field(init=False)  # (Q, H, W) float32 mask probabilities at the input resolution
     clicks: list[Click] = field(default_factory=list)
 
@@ -60,7 +73,10 @@ class ClickSegmenter:
         self.probs = np.ascontiguousarray(self.predictor.probabilities().numpy(), dtype=np.float32)
         self.left = self.predictor.left_image.copy()
         self.disparity = self.predictor.disparity().copy()  # refined, when the read refines
+        self.objectness = self.probs.max(0)
         self._superpixels: np.ndarray | None = None
+        if isinstance(self.refiner, str):
+            self.refiner = shipped_refiner() if self.refiner == "shipped" else click_refiner.load_refiner(self.refiner)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -80,11 +96,25 @@ class ClickSegmenter:
         return self.mask()
 
     def mask(self) -> np.ndarray:
-        """The object's mask for the clicks so far (all False before a positive click)."""
+        """The object's mask for the clicks so far (all False before a positive click): the proposal
+        from INSTR's queries, then the click refiner on a crop around it where one is loaded."""
+        mask, q = self.proposal()
+        if self.refiner is None or len(self.clicks) < REFINE_FROM or not any(k.positive for k in self.clicks):
+            return mask
+        clicks = [(k.row, k.col, k.positive) for k in self.clicks]
+        box = click_refiner.crop_box(mask, clicks, self.shape)
+        feats = click_refiner.features(self.left, self.disparity, self.objectness,
+                                       self.probs[q] if q is not None else None, mask, clicks, box)
+        refined = click_refiner.refine(self.refiner, feats, box, mask, click_refiner.MARGIN)
+        return self._settle(refined, [k for k in self.clicks if k.positive], [k for k in self.clicks if not k.positive])
+
+    def proposal(self) -> tuple[np.ndarray, int | None]:
+        """The mask from INSTR's queries (and GrabCut) for the clicks so far, and the query it follows
+        (None where no query fires at the first positive click)."""
         pos = [k for k in self.clicks if k.positive]
         neg = [k for k in self.clicks if not k.positive]
         if not pos:
-            return np.zeros(self.shape, bool)
+            return np.zeros(self.shape, bool), None
         q = self._best_query(pos, neg)
         mask = self._query_mask(q, pos, neg) if q is not None else np.zeros(self.shape, bool)
         if mask[pos[0].row, pos[0].col]:
@@ -100,6 +130,17 @@ class ClickSegmenter:
         for k in neg:
             if mask[k.row, k.col]:
                 mask &= ~(self._cut(k, pos) & ~keep)  # never the positive clicks' own pixels
+        return _keep_clicked(mask, pos), q
+
+    @staticmethod
+    def _settle(mask: np.ndarray, pos: list[Click], neg: list[Click]) -> np.ndarray:
+        """Every click keeps its side: a positive click's pixel in, a negative one's out; only the
+        pieces that hold a positive click stay."""
+        mask = mask.copy()
+        for k in neg:
+            mask[k.row, k.col] = False
+        for k in pos:
+            mask[k.row, k.col] = True
         return _keep_clicked(mask, pos)
 
     def _split_merge(self, mask: np.ndarray, first: Click) -> np.ndarray:
@@ -188,6 +229,7 @@ class ClickSegmenter:
                 cv2.circle(gc, (k.col - x0, k.row - y0), radius, int(v), -1)
         bgr = np.ascontiguousarray(self.left[y0:y1, x0:x1, ::-1])
         bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
+        cv2.setRNGSeed(0)  # GrabCut's k-means draws from OpenCV's global RNG: the same clicks give the same mask
         try:
             cv2.grabCut(bgr, gc, None, bgd, fgd, 3, cv2.GC_INIT_WITH_MASK)
         except cv2.error:  # a crop GrabCut cannot model (one colour): keep the mask

@@ -8,56 +8,25 @@ the mean number of clicks to reach IoU 0.85 / 0.90 (20 where never reached); NoF
 objects that never reach 0.90; ms: the median time a click takes once the pair is predicted.
 
     python benchmarks/bench_clicks.py ROOT [ROOT ...] [--sensor S] [--weights lite] [--frames N]
-        [--methods instr prelabel grabcut superpixels] [--baseline-frames 6]
+        [--methods instr proposal prelabel grabcut superpixels] [--baseline-frames 6] [--click-refiner PT]
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
-import time
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from annotator import tools  # noqa: E402
+from annotator.click_protocol import noc, run_object  # noqa: E402
 from annotator.clicks import ClickSegmenter  # noqa: E402
 from instr.predictor import Predictor  # noqa: E402
 from instr.stios import StiosDataset  # noqa: E402
-
-MAX_CLICKS = 20
-
-
-def farthest_inside(region: np.ndarray) -> tuple[int, int]:
-    """(row, col) of the region's pixel farthest from its boundary (the image border counts as one)."""
-    padded = np.pad(region.astype(np.uint8), 1)
-    dist = cv2.distanceTransform(padded, cv2.DIST_L2, 5)[1:-1, 1:-1]
-    r, c = np.unravel_index(int(np.argmax(dist)), dist.shape)
-    return int(r), int(c)
-
-
-def largest_piece(mask: np.ndarray) -> np.ndarray:
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
-    if n <= 1:
-        return np.zeros_like(mask)
-    return labels == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-
-
-def next_click(pred: np.ndarray, gt: np.ndarray) -> tuple[int, int, bool]:
-    """The protocol's next click: into the larger of the largest missed and the largest extra region."""
-    missed, extra = largest_piece(gt & ~pred), largest_piece(pred & ~gt)
-    positive = missed.sum() >= extra.sum()
-    r, c = farthest_inside(missed if positive else extra)
-    return r, c, positive
-
-
-def iou(a: np.ndarray, b: np.ndarray) -> float:
-    union = (a | b).sum()
-    return float((a & b).sum() / union) if union else 1.0
 
 
 class Method:
@@ -74,9 +43,19 @@ class Method:
 
 
 class InstrClicks(Method):
+    """``ClickSegmenter`` with the click refiner (``REFINER``: the shipped one unless --click-refiner)."""
+
+    refiner: str | None = "shipped"
+
     def __init__(self, predictor: Predictor):
         super().__init__(predictor)
-        self.seg = ClickSegmenter(predictor)
+        self.seg = ClickSegmenter(predictor, refiner=self.refiner)
+
+
+class ProposalClicks(InstrClicks):
+    """``ClickSegmenter``'s proposals alone: INSTR's queries and GrabCut, no learned refiner."""
+
+    refiner = None
 
     def reset(self) -> None:
         self.seg.reset()
@@ -142,30 +121,10 @@ class SuperpixelClicks(Method):
 
 
 METHODS = {"instr": ("INSTR clicks (annotator.clicks)", InstrClicks),
+           "proposal": ("INSTR clicks, no click refiner", ProposalClicks),
            "prelabel": ("pre-label, then 6-px disks", PrelabelThenBrush),
            "grabcut": ("GrabCut from clicks", GrabCutClicks),
            "superpixels": ("SLIC superpixels", SuperpixelClicks)}
-
-
-def run_object(method: Method, gt: np.ndarray) -> tuple[list[float], list[float]]:
-    """IoU after each click and each click's time (ms), by the protocol."""
-    method.reset()
-    r, c = farthest_inside(gt)
-    positive = True
-    ious, times = [], []
-    for _ in range(MAX_CLICKS):
-        t0 = time.perf_counter()
-        pred = method.click(r, c, positive)
-        times.append(1000 * (time.perf_counter() - t0))
-        ious.append(iou(pred, gt))
-        if ious[-1] >= 0.9:
-            break
-        r, c, positive = next_click(pred, gt)
-    return ious, times
-
-
-def noc(ious: list[float], target: float) -> int:
-    return next((k + 1 for k, v in enumerate(ious) if v >= target), MAX_CLICKS)
 
 
 def main() -> None:
@@ -177,7 +136,10 @@ def main() -> None:
     ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=list(METHODS))
     ap.add_argument("--baseline-frames", type=int, default=6,
                     help="GrabCut and superpixels take seconds a click: at most this many frames for them")
+    ap.add_argument("--click-refiner", help="the click refiner's file for 'instr' (default: the shipped one)")
     args = ap.parse_args()
+    if args.click_refiner:
+        InstrClicks.refiner = args.click_refiner
     predictor = Predictor.load(args.weights, fuse=True)
     rows = []
     for root in args.roots:
@@ -193,7 +155,7 @@ def main() -> None:
                     continue
                 method = METHODS[m][1](predictor)
                 for iid in [int(v) for v in np.unique(fr.gt) if v > 0]:
-                    ious, ms = run_object(method, fr.gt == iid)
+                    ious, ms = run_object(method.reset, method.click, fr.gt == iid)
                     per[m]["ious"].append(ious)
                     per[m]["ms"] += ms
         for m in args.methods:

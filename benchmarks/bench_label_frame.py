@@ -35,8 +35,8 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from bench_app_latency import ARGS, VIEWPORT, dismiss, port, wait  # noqa: E402
-from bench_clicks import farthest_inside, iou, next_click  # noqa: E402
 
+from annotator.click_protocol import farthest_inside, iou, next_click  # noqa: E402
 from app.image_plane import page_from_world  # noqa: E402
 from app.inference import ModelService  # noqa: E402
 from app.main import DEMO, build_server  # noqa: E402
