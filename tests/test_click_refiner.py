@@ -99,7 +99,7 @@ def test_training_samples_follow_the_protocol_and_a_run_resumes(tmp_path):
     assert 1 <= len(samples) <= 5
     feats, target = samples[0]
     assert feats.shape == (CHANNELS, SIZE, SIZE) and target.shape == (SIZE, SIZE)
-    assert feats[1].max() == 1 and 0.3 < target.mean() < 1  # the first click, and the object fills its crop
+    assert feats[1].max() == 1 and 0.1 < target.mean() < 0.9  # the first click; the object and its surroundings
     x = np.stack([f for f, _ in samples])
     y = np.stack([t for _, t in samples])
     state = tmp_path / "state.pt"
