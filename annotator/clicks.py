@@ -37,7 +37,8 @@ from .click_refiner import ClickRefiner
 
 FIRES = 0.15  # a query whose probability at a click is below this does not claim it
 EPS = 1e-3
-REFINE_FROM = 2  # the click refiner corrects from this click on (the first click's proposal is the better guess)
+FIRST_BAND = 3  # px at 640 width: after one click the refiner may move the proposal's boundary this far
+REFINE_FROM = 1  # the click refiner runs from this click on (after the first, only near the boundary: FIRST_BAND)
 FIRST_GRABCUT = 0  # GrabCut settles the boundary from this many clicks on (0: the first too)
 MERGED = 6.0  # a query's piece this many times the surface under the first click holds more than one object
 
@@ -106,6 +107,11 @@ class ClickSegmenter:
         feats = click_refiner.features(self.left, self.disparity, self.objectness,
                                        self.probs[q] if q is not None else None, mask, clicks, box)
         refined = click_refiner.refine(self.refiner, feats, box, mask, click_refiner.MARGIN)
+        if len(self.clicks) == 1 and FIRST_BAND > 0:  # one click: the refiner only moves the boundary
+            band = round(FIRST_BAND * self.shape[1] / 640)
+            kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * band + 1, 2 * band + 1))
+            near = cv2.dilate(mask.astype(np.uint8), kernel).astype(bool) & ~cv2.erode(mask.astype(np.uint8), kernel).astype(bool)
+            refined = np.where(near, refined, mask)
         return self._settle(refined, [k for k in self.clicks if k.positive], [k for k in self.clicks if not k.positive])
 
     def proposal(self) -> tuple[np.ndarray, int | None]:

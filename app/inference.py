@@ -152,8 +152,9 @@ class ModelService:
     """Owns the Predictor; ``submit`` returns a Future resolved on a worker thread. Every prediction
     is kept in ``cache`` (bounded), shared by all tabs: a pair is predicted once per network input."""
 
-    def __init__(self, predictor: Predictor, cache: PredictionCache | None = None):
+    def __init__(self, predictor: Predictor, cache: PredictionCache | None = None, click_refiner: object = "shipped"):
         self.predictor = predictor
+        self.click_refiner = click_refiner  # the annotator's: "shipped", None (proposals only) or a ClickRefiner
         # what the predictor was set up with (the weights' or the command line's): the first choice
         self.default_input = NetworkInput.of(predictor)
         self.cache = cache or PredictionCache()
@@ -228,7 +229,7 @@ class ModelService:
         with self._lock:
             self.use_input(None)
             self.predictor.set_stereo_pair(left, right, camera)
-            return ClickSegmenter(self.predictor)
+            return ClickSegmenter(self.predictor, refiner=self.click_refiner)
 
     def use_input(self, network: NetworkInput | None) -> None:
         """Set the predictor's main and extra network inputs (None: ``default_input``); hold ``_lock``."""

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import viser
 
+from annotator.click_refiner import load_refiner
 from instr.checkpoint import CheckpointError
 from instr.cli import (
     EXTRA_SIZES_HELP,
@@ -109,6 +110,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--refine", action=argparse.BooleanOptionalAction, default=None, help=REFINE_HELP)
     ap.add_argument("--eval-json", metavar="FILE", help="an `instr eval --json` result: frames listed worst first")
     ap.add_argument("--annotate", metavar="ROOT", help="open the annotator on a STIOS-layout folder")
+    ap.add_argument("--click-refiner", metavar="FILE.pt",
+                    help="the annotator's click refiner (default: the shipped one; annotator/click_training.py "
+                    "trains one)")
     ap.add_argument("--rerun", metavar="FILE.rrd", help="record the session to this file")
     ap.add_argument("--rerun-serve", action="store_true", help="stream to a rerun viewer on 127.0.0.1")
     ap.add_argument("--sessions", default="sessions", help="folder for the default per-session recordings")
@@ -124,10 +128,11 @@ def main(argv: list[str] | None = None) -> int:
             datasets[Path(args.data).name or "data"] = StiosDataset(args.data)
         if args.annotate:
             datasets = {Path(args.annotate).name or "annotate": StiosDataset(args.annotate)}
+        click_refiner = load_refiner(args.click_refiner) if args.click_refiner else "shipped"
     except (CheckpointError, StiosError, ValueError, OSError) as exc:
         print(f"instr-app: error: {str(exc).splitlines()[0]}", file=sys.stderr)
         return 2
-    ctx = AppContext(ModelService(predictor), datasets,
+    ctx = AppContext(ModelService(predictor, click_refiner=click_refiner), datasets,
                      annotate_root=Path(args.annotate) if args.annotate else None)
     if args.eval_json:
         try:

@@ -43,7 +43,7 @@ class Method:
 
 
 class InstrClicks(Method):
-    """``ClickSegmenter`` with the click refiner (``REFINER``: the shipped one unless --click-refiner)."""
+    """``ClickSegmenter`` with the click refiner (the shipped one unless --click-refiner)."""
 
     refiner: str | None = "shipped"
 
@@ -51,17 +51,17 @@ class InstrClicks(Method):
         super().__init__(predictor)
         self.seg = ClickSegmenter(predictor, refiner=self.refiner)
 
-
-class ProposalClicks(InstrClicks):
-    """``ClickSegmenter``'s proposals alone: INSTR's queries and GrabCut, no learned refiner."""
-
-    refiner = None
-
     def reset(self) -> None:
         self.seg.reset()
 
     def click(self, row, col, positive):
         return self.seg.click(row, col, positive)
+
+
+class ProposalClicks(InstrClicks):
+    """``ClickSegmenter``'s proposals alone: INSTR's queries and GrabCut, no learned refiner."""
+
+    refiner = None
 
 
 class PrelabelThenBrush(Method):

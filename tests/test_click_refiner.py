@@ -107,3 +107,12 @@ def test_training_samples_follow_the_protocol_and_a_run_resumes(tmp_path):
     assert state.is_file()
     model = train(x, y, steps=3, state_path=state, batch=2)  # resumes at step 2, runs one more
     assert isinstance(model, ClickRefiner) and not model.training
+
+
+def test_the_app_refuses_a_file_that_is_not_a_click_refiner_in_one_line(tmp_path, capsys):
+    from app.main import main
+
+    torch.save({"weights": 1}, tmp_path / "other.pt")
+    assert main(["--click-refiner", str(tmp_path / "other.pt"), "--port", "0"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not a click refiner" in err[0], err
