@@ -5,7 +5,7 @@ is saved at IoU >= 0.9 against the frame's own gt.
 
 For frame 00 of each demo sensor, a copy of the demo without its gt is opened in the annotator in
 headless Debian Chromium (1400x860); the true gt stays outside, and only says where the next click goes
-(the interactive-segmentation protocol of ``bench_clicks.py``: the first click at the object's most
+(the interactive-segmentation protocol of ``annotator/click_protocol.py``: the first click at the object's most
 interior point, each next one into the largest error region, positive or negative). Two routes:
 
 - clicks: the "click object" tool from nothing: per object, clicks until its preview reaches IoU 0.9
@@ -74,6 +74,12 @@ class Session:
     def revision(self) -> int:
         return self.ui.doc.revision
 
+    def wait_saved(self, before: int) -> None:
+        """Until an edit after revision ``before`` is on disk: the status line names its revision once
+        it is saved (the revision itself moves before the file is written)."""
+        wait(lambda: self.revision() > before and self.ui.status.content.endswith(f"revision {self.revision()}"),
+             timeout=60)
+
     def label_with_clicks(self, obj: np.ndarray, max_clicks: int) -> None:
         """The click tool on one object until its preview reaches the target, then Accept object."""
         ui = self.ui
@@ -84,15 +90,17 @@ class Session:
             self.choose(ui.click_sign, "object" if positive else "background")
             clicks = len(ui.s.clicker.clicks) if ui.s.clicker is not None else 0
             self.click(r, c)
-            wait(lambda clicks=clicks: ui.s.clicker is not None and len(ui.s.clicker.clicks) > clicks, timeout=60)
-            wait(lambda p=positive: ui.s.preview is not None or not p, timeout=30)
+            # the status line names the click count once the click's mask is previewed (the click
+            # itself is counted before its mask is computed)
+            done = f"click object: {clicks + 1} click"
+            wait(lambda done=done: ui.status.content.startswith(done), timeout=60)
             pred = ui.s.preview if ui.s.preview is not None else np.zeros_like(obj)
             if iou(pred, obj) >= TARGET:
                 break
             r, c, positive = next_click(pred, obj)
         before = self.revision()
         self.button("Accept object")
-        wait(lambda: self.revision() > before, timeout=60)
+        self.wait_saved(before)
 
 
 def object_ious(saved: np.ndarray, truth: np.ndarray) -> list[float]:
@@ -130,7 +138,7 @@ def run_route(browser, service, sensor: str, route: str, max_clicks: int) -> dic
         if route == "pre-labels, then clicks":
             before = s.revision()
             s.button("All")
-            wait(lambda: s.revision() > before, timeout=60)
+            s.wait_saved(before)
         for g, score in zip(objects, object_ious(s.saved(), truth)):
             if score >= TARGET:
                 continue
@@ -160,8 +168,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sensors", nargs="+", default=["rc_visard", "zed"])
     ap.add_argument("--max-clicks", type=int, default=6, help="clicks per object at the most")
+    ap.add_argument("--no-click-refiner", action="store_true", help="the click tool's proposals alone")
     args = ap.parse_args()
-    service = ModelService(Predictor.load("lite", fuse=True))
+    service = ModelService(Predictor.load("lite", fuse=True), click_refiner=None if args.no_click_refiner else "shipped")
     rows = []
     with sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path="/usr/bin/chromium", args=ARGS)
