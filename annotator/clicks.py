@@ -37,7 +37,7 @@ from .click_refiner import ClickRefiner
 
 FIRES = 0.15  # a query whose probability at a click is below this does not claim it
 EPS = 1e-3
-FIRST_BAND = 3  # px at 640 width: after one click the refiner may move the proposal's boundary this far
+FIRST_BAND = 6  # px at 640 width: after one click the refiner may move the proposal's boundary this far
 REFINE_FROM = 1  # the click refiner runs from this click on (after the first, only near the boundary: FIRST_BAND)
 FIRST_GRABCUT = 0  # GrabCut settles the boundary from this many clicks on (0: the first too)
 MERGED = 6.0  # a query's piece this many times the surface under the first click holds more than one object
