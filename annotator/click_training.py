@@ -46,14 +46,11 @@ def object_samples(seg: ClickSegmenter, gt: np.ndarray) -> list[tuple[np.ndarray
     for _ in range(STEPS_PER_OBJECT):
         seg.clicks.append(Click(r, c, positive))
         proposal, q = seg.proposal()
-        clicks = [(k.row, k.col, k.positive) for k in seg.clicks]
-        box = click_refiner.crop_box(proposal, clicks, seg.shape)
-        feats = click_refiner.features(seg.left, seg.disparity, seg.objectness,
-                                       seg.probs[q] if q is not None else None, proposal, clicks, box)
+        feats, box = seg.refiner_input(proposal, q)
         target = cv2.resize(gt[box.y0:box.y1, box.x0:box.x1].astype(np.float32), (SIZE, SIZE),
                             interpolation=cv2.INTER_AREA)
         samples.append((feats.astype(np.float16), target.astype(np.float16)))
-        shown = seg.mask() if seg.refiner is not None else proposal  # where the next click falls
+        shown = seg.refined(proposal, feats, box) if seg.refiner is not None else proposal  # where the next click falls
         if iou(shown, gt) >= 0.9:
             break
         r, c, positive = next_click(shown, gt)
@@ -140,7 +137,6 @@ def main() -> None:
     ap.add_argument("--init", help="start from this refiner's weights")
     ap.add_argument("--lr", type=float, default=2e-3)
     args = ap.parse_args()
-    torch.set_num_threads(max(1, torch.get_num_threads()))
     cache = Path(args.cache).expanduser()
     cache.mkdir(parents=True, exist_ok=True)
     key = hashlib.sha1(repr((sorted(args.data), args.weights, args.clicks_from, STEPS_PER_OBJECT, SIZE,

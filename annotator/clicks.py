@@ -38,7 +38,6 @@ from .click_refiner import ClickRefiner
 FIRES = 0.15  # a query whose probability at a click is below this does not claim it
 EPS = 1e-3
 FIRST_BAND = 6  # px at 640 width: after one click the refiner may move the proposal's boundary this far
-REFINE_FROM = 1  # the click refiner runs from this click on (after the first, only near the boundary: FIRST_BAND)
 FIRST_GRABCUT = 0  # GrabCut settles the boundary from this many clicks on (0: the first too)
 MERGED = 6.0  # a query's piece this many times the surface under the first click holds more than one object
 
@@ -100,14 +99,23 @@ class ClickSegmenter:
         """The object's mask for the clicks so far (all False before a positive click): the proposal
         from INSTR's queries, then the click refiner on a crop around it where one is loaded."""
         mask, q = self.proposal()
-        if self.refiner is None or len(self.clicks) < REFINE_FROM or not any(k.positive for k in self.clicks):
+        if self.refiner is None or not any(k.positive for k in self.clicks):
             return mask
+        return self.refined(mask, *self.refiner_input(mask, q))
+
+    def refiner_input(self, mask: np.ndarray, q: int | None) -> tuple[np.ndarray, click_refiner.Box]:
+        """The click refiner's features of the crop around a proposal (query ``q``) and the clicks."""
         clicks = [(k.row, k.col, k.positive) for k in self.clicks]
         box = click_refiner.crop_box(mask, clicks, self.shape)
         feats = click_refiner.features(self.left, self.disparity, self.objectness,
                                        self.probs[q] if q is not None else None, mask, clicks, box)
+        return feats, box
+
+    def refined(self, mask: np.ndarray, feats: np.ndarray, box: click_refiner.Box) -> np.ndarray:
+        """The refiner's mask from a proposal and its ``refiner_input``: after one click only near the
+        proposal's boundary; every click keeps its side."""
         refined = click_refiner.refine(self.refiner, feats, box, mask, click_refiner.MARGIN)
-        if len(self.clicks) == 1 and FIRST_BAND > 0:  # one click: the refiner only moves the boundary
+        if len(self.clicks) == 1:  # one click: the refiner only moves the boundary
             band = round(FIRST_BAND * self.shape[1] / 640)
             kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * band + 1, 2 * band + 1))
             near = cv2.dilate(mask.astype(np.uint8), kernel).astype(bool) & ~cv2.erode(mask.astype(np.uint8), kernel).astype(bool)
