@@ -24,6 +24,7 @@ sys.path.insert(0, str(ROOT))
 
 from annotator import tools  # noqa: E402
 from annotator.click_protocol import noc, run_object  # noqa: E402
+from annotator.click_refiner import load_refiner  # noqa: E402
 from annotator.clicks import ClickSegmenter  # noqa: E402
 from instr.predictor import Predictor  # noqa: E402
 from instr.stios import StiosDataset  # noqa: E402
@@ -45,7 +46,7 @@ class Method:
 class InstrClicks(Method):
     """``ClickSegmenter`` with the click refiner (the shipped one unless --click-refiner)."""
 
-    refiner: str | None = "shipped"
+    refiner: object = "shipped"  # "shipped", None or a loaded ClickRefiner
 
     def __init__(self, predictor: Predictor):
         super().__init__(predictor)
@@ -139,7 +140,7 @@ def main() -> None:
     ap.add_argument("--click-refiner", help="the click refiner's file for 'instr' (default: the shipped one)")
     args = ap.parse_args()
     if args.click_refiner:
-        InstrClicks.refiner = args.click_refiner
+        InstrClicks.refiner = load_refiner(args.click_refiner)  # once, not per frame
     predictor = Predictor.load(args.weights, fuse=True)
     rows = []
     for root in args.roots:
