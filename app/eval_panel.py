@@ -206,7 +206,7 @@ class EvalPanel:
                 return
             self.fill()
 
-        service._pool.submit(job).add_done_callback(done)
+        service.run_job(job).add_done_callback(done)
 
     def fill(self) -> None:
         """The summary and frame list of this dataset/sensor's evaluation, or why there is none."""

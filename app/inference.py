@@ -152,14 +152,18 @@ class ModelService:
     """Owns the Predictor; ``submit`` returns a Future resolved on a worker thread. Every prediction
     is kept in ``cache`` (bounded), shared by all tabs: a pair is predicted once per network input."""
 
-    def __init__(self, predictor: Predictor, cache: PredictionCache | None = None, click_refiner: object = "shipped"):
+    def __init__(self, predictor: Predictor, cache: PredictionCache | None = None, click_refiner: object = "shipped",
+                 prefetch: bool = True):
         self.predictor = predictor
+        self.prefetching = prefetch  # predict the frame a tab's Next opens while the model is idle
         self.click_refiner = click_refiner  # the annotator's: "shipped", None (proposals only) or a ClickRefiner
         # what the predictor was set up with (the weights' or the command line's): the first choice
         self.default_input = NetworkInput.of(predictor)
         self.cache = cache or PredictionCache()
         self._lock = threading.Lock()
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="instr-infer")
+        self._queued = 0  # jobs submitted to the pool and not finished
+        self._queued_lock = threading.Lock()
 
     def quick_input(self, network: NetworkInput | None = None) -> NetworkInput | None:
         """The single-pass read of ``network`` (its main input alone: no extra sizes, no mirrored pair,
@@ -171,6 +175,10 @@ class ModelService:
     def key(self, left: np.ndarray, right: np.ndarray, camera: Camera, network: NetworkInput | None = None) -> str:
         """The cache key of a prediction (``prediction_cache.pair_key``)."""
         return pair_key(left, right, camera, (self.default_input if network is None else network).label)
+
+    def running(self, left: np.ndarray, right: np.ndarray, camera: Camera, network: NetworkInput | None = None) -> bool:
+        """Whether this pair with this input is being predicted now (a prefetch or another tab's)."""
+        return self.cache.running(self.key(left, right, camera, network))
 
     def cached(self, left: np.ndarray, right: np.ndarray, camera: Camera,
                network: NetworkInput | None = None) -> PredictionBundle | None:
@@ -254,4 +262,39 @@ class ModelService:
             fut.set_exception(exc)
             return fut
         key = self.key(left, right, camera, network)
-        return self.cache.fetch(key, lambda: self._pool.submit(self._predict, left, right, camera, network))
+        return self.cache.fetch(key, lambda: self.run_job(self._predict, left, right, camera, network))
+
+    def run_job(self, fn, *args) -> Future:
+        """``fn(*args)`` on the model's worker thread, after what is queued there (counted for ``idle``)."""
+        with self._queued_lock:
+            self._queued += 1
+        fut = self._pool.submit(fn, *args)
+        fut.add_done_callback(lambda _: self._finished())
+        return fut
+
+    def _finished(self) -> None:
+        with self._queued_lock:
+            self._queued -= 1
+
+    @property
+    def idle(self) -> bool:
+        """Nothing is running or queued on the model's worker thread."""
+        with self._queued_lock:
+            return self._queued == 0
+
+    def prefetch(self, left: np.ndarray, right: np.ndarray, camera: Camera,
+                 network: NetworkInput | None = None) -> bool:
+        """Predict a pair a tab is likely to open next (the frame its Next button opens), only while the
+        model is idle, so that the full read is there when it is asked for; False where nothing was
+        started (prefetching off, the model busy, or the pair cached or running)."""
+        if not self.prefetching or not self.idle:
+            return False
+        try:
+            _check_size(left)
+        except ValueError:
+            return False  # refused when the user opens it, with its notice
+        key = self.key(left, right, camera, network)
+        if self.cache.get(key) is not None or self.cache.running(key):
+            return False
+        self.submit(left, right, camera, network)
+        return True

@@ -113,6 +113,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--click-refiner", metavar="FILE.pt",
                     help="the annotator's click refiner (default: the shipped one; annotator/click_training.py "
                     "trains one)")
+    ap.add_argument("--no-prefetch", action="store_true",
+                    help="do not predict the frame Next opens while the model is idle")
     ap.add_argument("--rerun", metavar="FILE.rrd", help="record the session to this file")
     ap.add_argument("--rerun-serve", action="store_true", help="stream to a rerun viewer on 127.0.0.1")
     ap.add_argument("--sessions", default="sessions", help="folder for the default per-session recordings")
@@ -132,7 +134,7 @@ def main(argv: list[str] | None = None) -> int:
     except (CheckpointError, StiosError, ValueError, OSError) as exc:
         print(f"instr-app: error: {str(exc).splitlines()[0]}", file=sys.stderr)
         return 2
-    ctx = AppContext(ModelService(predictor, click_refiner=click_refiner), datasets,
+    ctx = AppContext(ModelService(predictor, click_refiner=click_refiner, prefetch=not args.no_prefetch), datasets,
                      annotate_root=Path(args.annotate) if args.annotate else None)
     if args.eval_json:
         try:

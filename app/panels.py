@@ -39,6 +39,7 @@ from .share_controls import add_share_buttons
 from .state import AppContext, ClientState, FrameInput
 from .tab_text import disparity_lines, instance_label, refine_note, upload_status
 
+PREFETCH_AFTER_S = 1.0  # how long a frame is looked at before the frame Next opens is predicted
 UPLOADED = "(uploaded pair)"  # the Frame dropdown's entry while an uploaded pair is shown
 
 
@@ -328,6 +329,8 @@ class TabUI:
             quick, note = None, None  # the answer is there: no notice, no first answer
         else:
             note = self.client.add_notification("Running INSTR", fr.label, loading=True, with_close_button=False)
+            if service.running(fr.left, fr.right, fr.camera, chosen):
+                quick = None  # prefetched or another tab's, already running: its end comes before a first answer would
         if quick is not None:
             service.submit(fr.left, fr.right, fr.camera, quick).add_done_callback(
                 lambda f: self._draw(self._show_prediction, fr, f, False))
@@ -368,6 +371,34 @@ class TabUI:
         self.state.drawn = bundle
         if final and self.ctx.recorder is not None:
             self.ctx.recorder.log_bundle(self.state)
+        if final:
+            self._prefetch_next(fr)
+
+    def _prefetch_next(self, fr: FrameInput) -> None:
+        """Once the user has looked at this frame for ``PREFETCH_AFTER_S``, the frame Next opens is
+        predicted with this tab's read (``ModelService.prefetch``: only while the model is idle), so
+        that Next shows its full read at once. Not sooner: the browser is still drawing this frame,
+        and a prediction beside it on a 2-core laptop slows that drawing down."""
+        if fr.key is None or not self.ctx.service.prefetching:
+            return  # an uploaded pair has no next frame
+
+        def start() -> None:
+            if self.state.frame is not fr:
+                return  # the user has moved on
+            sensor, surface, name = fr.key.split("/")
+            opts = self._frame_names()
+            if name not in opts or len(opts) < 2 or (sensor, surface) != (self.sensor.value, self.surface.value):
+                return
+            key = f"{sensor}/{surface}/{opts[(opts.index(name) + 1) % len(opts)]}"
+            try:
+                nxt = self._ds().load(self._ds().find(key))
+            except Exception:
+                return  # a broken file is reported when the user opens it
+            self.ctx.service.prefetch(nxt.left, nxt.right, nxt.camera, self.input_size())
+
+        timer = threading.Timer(PREFETCH_AFTER_S, start)
+        timer.daemon = True
+        timer.start()
 
     def _needs_sgbm(self) -> bool:
         """SGBM is the reference panel's map when the frame has no gt depth, and the cloud's on request."""

@@ -69,6 +69,11 @@ class PredictionCache:
             self._done.move_to_end(key)
             return hit[0]
 
+    def running(self, key: str) -> bool:
+        """Whether the bundle for ``key`` is being computed now (asking for it joins that run)."""
+        with self._lock:
+            return key in self._running
+
     def put(self, key: str, bundle: object) -> None:
         with self._lock:
             self._store(key, bundle)

@@ -5,11 +5,14 @@
 A headless Debian Chromium (1400x860) opens the app on the demo frames. For each demo frame used,
 three reference screenshots are taken once the view is steady: with no masks (score threshold 1),
 with the single-pass read's masks, and with the full read's. Then, with the server's prediction cache
-emptied before each run (a warm server that has not seen the frame):
+emptied before each run (a warm server that has not seen the frame), the prefetch off:
 
 - page load: a new page is opened and screenshotted until its masks are on screen;
 - Next: the Next button is clicked and the page screenshotted until the first masks are on screen,
   then until the full read is;
+- Next, prefetched: the same, with the app's prefetch on (the frame Next opens is predicted while the
+  model is idle after the open frame's full read) and the prefetch finished before the click, as it is
+  for a user who looks at a frame for longer than one prediction;
 - 3D and Compare with: the 3-D cloud, and layer 0 beside the read shown, from the click until the
   screen shows them (``view_switch``).
 
@@ -206,7 +209,7 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=5, help="measured runs of each kind")
     ap.add_argument("--weights", default="lite", help="weights the app serves")
     args = ap.parse_args()
-    ctx = AppContext(ModelService(Predictor.load(args.weights)), {"demo": StiosDataset(DEMO)})
+    ctx = AppContext(ModelService(Predictor.load(args.weights), prefetch=False), {"demo": StiosDataset(DEMO)})
     p = port()
     server, tabs = build_server(ctx, "127.0.0.1", p)
     url = f"http://127.0.0.1:{p}"
@@ -267,6 +270,26 @@ def main() -> None:
             shots += times
         rows += [("Next -> first masks", next_first), ("  the server had drawn them", server_first),
                  ("Next -> full read", next_full), ("  the server had drawn it", server_full)]
+
+        pre_full: list[float] = []
+        server_pre: list[float] = []
+        ctx.service.prefetching = True
+        nxt = ctx.datasets["demo"].load(ctx.datasets["demo"].find(ui.state.frame.key))  # the frame Next opens
+        for _ in range(args.runs):
+            ctx.service.cache.clear()
+            ui.frame.value = first_frame
+            wait(lambda: ui.state.frame.key.endswith(first_frame) and ui.settled())
+            wait(lambda: ctx.service.idle and ctx.service.cached(nxt.left, nxt.right, nxt.camera) is not None)
+            steady(page)
+            t0 = time.perf_counter()
+            clock = ServerClock(t0, lambda: ui, next_frame)
+            page.get_by_role("button", name="Next").first.click()
+            _, full, times = watch(page, refs[next_frame], t0)
+            pre_full.append(full)
+            server_pre.append(clock.join()[1])
+            shots += times
+        ctx.service.prefetching = False
+        rows += [("Next, prefetched -> full", pre_full), ("  the server had drawn it", server_pre)]
         rows += [("3D -> the cloud", view_switch(page, ui, args.runs, "3D", "2D", shots)),
                  ("Compare with -> layer 0", view_switch(page, ui, args.runs, "layer 0", "none", shots))]
         browser.close()

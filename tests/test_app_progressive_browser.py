@@ -1,7 +1,8 @@
 """The app answers at once and keeps its layout: with the shipped weights a new frame first shows the
 single-pass read, marked as such, then the full read replaces it; a frame another tab has predicted
 comes from the server's cache (no prediction, no notice), and so does a frame a tab has seen before;
-the grid keeps its size from frame to frame."""
+while the user looks at a frame, the one Next opens is predicted in the background, so Next shows its
+full read at once; the grid keeps its size from frame to frame."""
 
 from __future__ import annotations
 
@@ -19,11 +20,13 @@ from .test_app import free_port, open_tab, wait_for
 @pytest.fixture(scope="module")
 def shipped_app(service):
     service.cache.clear()
+    service.prefetching = False  # these tests count predictions; the prefetch test turns it on
     ctx = AppContext(service, {"demo": StiosDataset(DEMO)})
     port = free_port()
     server, tabs = build_server(ctx, "127.0.0.1", port)
     yield service, tabs, f"http://127.0.0.1:{port}"
     server.stop()
+    service.prefetching = True
 
 
 def record_answers(ui) -> list[tuple[bool, str, str]]:
@@ -78,6 +81,31 @@ def test_a_second_tab_on_a_predicted_frame_gets_it_from_the_cache(shipped_app, b
     assert service.cache.misses == misses and service.cache.hits > hits
     for p in (page, other):
         p.close()
+
+
+def test_the_frame_next_opens_is_predicted_while_the_user_looks_at_this_one(shipped_app, browser):
+    service, tabs, url = shipped_app
+    service.cache.clear()
+    service.prefetching = True
+    try:
+        page, ui = open_tab(browser, tabs, url, viewport={"width": 1400, "height": 860})
+        chosen = ui.input_size()
+        nxt = StiosDataset(DEMO).load(StiosDataset(DEMO).find("rc_visard/demo/01"))
+        wait_for(lambda: service.cached(nxt.left, nxt.right, nxt.camera, chosen) is not None,
+                 what="the prefetch of the frame Next opens")  # predicted before Next is clicked
+        assert service.cached(nxt.left, nxt.right, nxt.camera, service.quick_input(chosen)) is None  # only the full read
+        answers = record_answers(ui)
+        misses = service.cache.misses
+        dismiss_notifications(page)
+        page.get_by_role("button", name="Next").first.click()
+        wait_for(lambda: ui.state.frame.key == "rc_visard/demo/01" and ui.settled(), what="the prefetched frame")
+        assert [a[:2] for a in answers] == [(True, chosen.label)], answers  # the full read, no first answer
+        assert page.get_by_text("Running INSTR").count() == 0
+        wait_for(lambda: service.cache.misses == misses + 1 and service.idle, what="the next prefetch")
+        assert service.cache.hits > 0  # frame 01 came from the cache; frame 02 was prefetched
+        page.close()
+    finally:
+        service.prefetching = False
 
 
 def grid_span(shot, panel_left: float) -> tuple[int, int]:
