@@ -24,23 +24,31 @@ def stios_scores(pred: np.ndarray, gt: np.ndarray) -> dict[str, float]:
     Hungarian matching on dice, TP/FP/FN pooled over matched pairs, queries matched to nothing
     count all their pixels as FP. Returns iou, f1, precision, recall (fractions, not percent).
     """
-    pred = pred.reshape(pred.shape[0], gt.size).astype(np.float64)  # Q may be 0: nothing predicted
-    tm = gt_masks(gt).reshape(-1, gt.size).astype(np.float64)
+    q = pred.shape[0]  # may be 0: nothing predicted
+    pred = pred.reshape(q, gt.size).astype(bool, copy=False)
+    labels = np.ascontiguousarray(gt, dtype=np.intp).ravel()
+    m = int(labels.max()) + 1 if labels.size else 1
+    counts = np.bincount(labels, minlength=m)
+    objs = np.nonzero(counts[1:])[0] + 1  # the present non-zero ids, ascending (as gt_masks)
+    area = pred.sum(1).astype(np.float64)
     tp = fp = fn = 0.0
-    matched = np.zeros(pred.shape[0], bool)
-    if len(tm):
-        if len(tm) > len(pred):  # more objects than queries: pad queries with empty masks
-            pred = np.concatenate([pred, np.zeros((len(tm) - len(pred), pred.shape[1]))])
-            matched = np.zeros(pred.shape[0], bool)
-        inter = pred @ tm.T
-        denom = pred.sum(1)[:, None] + tm.sum(1)[None]
+    matched = np.zeros(q, bool)
+    if len(objs):
+        # each query's overlap with every gt object: one bincount of the ids under its mask
+        inter = np.zeros((max(q, len(objs)), len(objs)))  # more objects than queries: empty masks pad
+        for i in range(q):
+            inter[i] = np.bincount(labels[pred[i]], minlength=m)[objs]
+        sizes = np.concatenate([area, np.zeros(len(inter) - q)])
+        tsum = counts[objs].astype(np.float64)
+        denom = sizes[:, None] + tsum[None]
         cost = -2 * inter / np.where(denom == 0, 1e-10, denom)
         qi, ti = linear_sum_assignment(cost)
+        qi, ti = qi[qi < q], ti[qi < q]  # a padding mask adds nothing
         matched[qi] = True
         tp = float(inter[qi, ti].sum())
-        fp = float(pred[qi].sum(1).sum() - tp)
-        fn = float(tm[ti].sum() - tp)
-    fp += float(pred[~matched].sum())
+        fp = float(area[qi].sum() - tp)
+        fn = float(tsum.sum() - tp)
+    fp += float(area[~matched].sum())
     iou = tp / (tp + fp + fn + 1e-10)
     p = tp / (tp + fp + 1e-10)
     r = tp / (tp + fn + 1e-10)
