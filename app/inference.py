@@ -9,6 +9,7 @@ from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
+import torch
 
 from instr.camera import Camera
 from instr.eval.metrics import gt_masks, stios_scores
@@ -148,6 +149,21 @@ class PredictionBundle(ReadResult):
             return best_query(logits, self._cache[key], mask)
 
 
+@dataclass(frozen=True)
+class CachedPair:
+    """What ``ClickSegmenter`` reads of a Predictor whose pair is set, from a cached read instead."""
+
+    left_image: np.ndarray
+    probs: torch.Tensor  # (Q, H, W) the default read's mask probabilities at the input size
+    disp: np.ndarray  # (H, W) px
+
+    def probabilities(self) -> torch.Tensor:
+        return self.probs
+
+    def disparity(self) -> np.ndarray:
+        return self.disp
+
+
 class ModelService:
     """Owns the Predictor; ``submit`` returns a Future resolved on a worker thread. Every prediction
     is kept in ``cache`` (bounded), shared by all tabs: a pair is predicted once per network input."""
@@ -231,10 +247,15 @@ class ModelService:
             return PredictionBundle.of(read, (time.perf_counter() - t0) * 1000, NetworkInput.of(p))
 
     def click_segmenter(self, left: np.ndarray, right: np.ndarray, camera: Camera):
-        """An ``annotator.clicks.ClickSegmenter`` for a pair, with the default read."""
+        """An ``annotator.clicks.ClickSegmenter`` for a pair, with the default read: from the cached
+        prediction (the pre-labels'), predicted once and cached where there is none yet."""
         from annotator.clicks import ClickSegmenter
 
-        with self._lock:
+        read = self.predict(left, right, camera)
+        probs = read.input_probabilities()
+        if probs is not None:
+            return ClickSegmenter(CachedPair(read.left, probs, read.disparity), refiner=self.click_refiner)
+        with self._lock:  # a read that did not refine its masks keeps no input-size probabilities
             self.use_input(None)
             self.predictor.set_stereo_pair(left, right, camera)
             return ClickSegmenter(self.predictor, refiner=self.click_refiner)

@@ -74,3 +74,25 @@ def test_a_click_outside_the_image_is_an_error(frame_and_segmenter):
     _, seg = frame_and_segmenter
     with pytest.raises(ValueError, match="outside"):
         seg.click(-1, 5)
+
+
+def test_the_app_segments_clicks_from_its_cached_read_without_predicting_again(frame_and_segmenter, service,
+                                                                             monkeypatch):
+    """The annotator's click tool reads the prediction its pre-labels made (no second prediction of
+    the pair) and gives the masks a Predictor with the pair set gives."""
+    fr, seg = frame_and_segmenter
+    service.predict(fr.left, fr.right, fr.camera)  # the pre-labels' prediction
+
+    def predict_again(*args):
+        raise AssertionError("the pair was predicted again")
+
+    monkeypatch.setattr(service, "_predict", predict_again)
+    monkeypatch.setattr(service.predictor, "set_stereo_pair", predict_again)
+    cached = service.click_segmenter(fr.left, fr.right, fr.camera)
+    assert np.abs(cached.probs - seg.probs).max() < 1e-5
+    assert np.array_equal(cached.disparity, seg.disparity) and np.array_equal(cached.left, seg.left)
+    for iid in [int(v) for v in np.unique(fr.gt) if v > 0][:3]:
+        r, c = interior(fr.gt == iid)
+        seg.reset()
+        cached.reset()
+        assert np.array_equal(cached.click(r, c, True), seg.click(r, c, True))

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 from instr.camera import Camera
 from instr.read.layer_ensemble import ENSEMBLE, ensemble_logits
@@ -82,6 +83,15 @@ class ReadResult:
         they exist (half the input size), else the sigmoid of the network's logits."""
         refined = self.refined_probabilities(layer)
         return 1 / (1 + np.exp(-self.layer_logits(layer))) if refined is None else refined
+
+    def input_probabilities(self) -> torch.Tensor | None:
+        """(Q, H, W) the default read's probabilities at the input size, as ``Predictor.probabilities``
+        gives them, where the read refined its masks (None otherwise: the edge-snapped half-size
+        probabilities of an unrefined read are not kept)."""
+        if self.refined is None:
+            return None
+        half = torch.from_numpy(self.refined)[None]
+        return F.interpolate(half, size=self.left.shape[:2], mode="bilinear", align_corners=False)[0]
 
     def instances(self, score_threshold: float, layer: int | str | None = None, with_masks: bool = False) -> Instances:
         """The instances of a layer choice at the input size, as ``Predictor.instances`` gives them."""
