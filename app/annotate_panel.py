@@ -202,8 +202,26 @@ class AnnotateUI:
         self.redraw()
         self.fill_instances()
         self.status.content = f"opened {'/'.join(key)}" + (" (read-only)" if state.read_only else "")
+        self._prefetch_next(state)
         if state.read_only:
             threading.Thread(target=self._watch, args=(state,), daemon=True, name="annotate-watch").start()
+
+    def _prefetch_next(self, state: AnnotateState) -> None:
+        """The next frame of the surface, predicted while the user labels this one
+        (``ModelService.prefetch_later``): its pre-labels and clicks are then there when it opens."""
+
+        def pair():
+            sensor, surface, name = state.key
+            names = self.frame_names(sensor, surface)
+            if self.s is not state or self._gone or name not in names or len(names) < 2:
+                return None
+            try:
+                fr = self.ds.load(self.ds.find(f"{sensor}/{surface}/{names[(names.index(name) + 1) % len(names)]}"))
+            except Exception:  # a broken file is reported when the user opens it
+                return None
+            return fr.left, fr.right, fr.camera
+
+        self.service.prefetch_later(pair)
 
     def _session(self, ref, shape: tuple[int, int]) -> FrameSession:
         return FrameSession(*saved_at(ref), shape, who=f"tab {self.client.client_id}",

@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import threading
 import time
+from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field, fields, replace
 
@@ -22,6 +23,7 @@ from instr.read.result import ReadResult
 from . import compose
 from .prediction_cache import PredictionCache, pair_key
 
+PREFETCH_AFTER_S = 1.0  # how long a frame is looked at before the one after it is predicted
 MAX_SIDE = 4096  # larger uploads are refused with a notification
 
 
@@ -232,6 +234,8 @@ class ModelService:
         key = self.key(left, right, camera, network)
         hit = self.cache.get(key)
         if hit is None:
+            if self.cache.running(key):  # a prefetch or another tab's: wait for it, not a second run
+                return self.submit(left, right, camera, network).result()
             hit = self._predict(left, right, camera, network)
             self.cache.put(key, hit)
         return hit
@@ -319,3 +323,20 @@ class ModelService:
             return False
         self.submit(left, right, camera, network)
         return True
+
+    def prefetch_later(self, pair: Callable[[], tuple[np.ndarray, np.ndarray, Camera] | None],
+                       network: NetworkInput | None = None, after_s: float = PREFETCH_AFTER_S) -> None:
+        """``prefetch`` the pair ``pair()`` gives (None: nothing, e.g. the user has moved on) once
+        ``after_s`` have passed: a frame just opened is still being drawn in the browser, and a
+        prediction beside it on 2 cores slows that drawing down."""
+        if not self.prefetching:
+            return
+
+        def start() -> None:
+            got = pair()
+            if got is not None:
+                self.prefetch(*got, network)
+
+        timer = threading.Timer(after_s, start)
+        timer.daemon = True
+        timer.start()

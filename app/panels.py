@@ -39,7 +39,6 @@ from .share_controls import add_share_buttons
 from .state import AppContext, ClientState, FrameInput
 from .tab_text import disparity_lines, instance_label, refine_note, upload_status
 
-PREFETCH_AFTER_S = 1.0  # how long a frame is looked at before the frame Next opens is predicted
 UPLOADED = "(uploaded pair)"  # the Frame dropdown's entry while an uploaded pair is shown
 
 
@@ -375,30 +374,24 @@ class TabUI:
             self._prefetch_next(fr)
 
     def _prefetch_next(self, fr: FrameInput) -> None:
-        """Once the user has looked at this frame for ``PREFETCH_AFTER_S``, the frame Next opens is
-        predicted with this tab's read (``ModelService.prefetch``: only while the model is idle), so
-        that Next shows its full read at once. Not sooner: the browser is still drawing this frame,
-        and a prediction beside it on a 2-core laptop slows that drawing down."""
-        if fr.key is None or not self.ctx.service.prefetching:
+        """The frame Next opens, predicted with this tab's read while the user looks at this one
+        (``ModelService.prefetch_later``), so that Next shows its full read at once."""
+        if fr.key is None:
             return  # an uploaded pair has no next frame
 
-        def start() -> None:
-            if self.state.frame is not fr:
-                return  # the user has moved on
+        def pair():
             sensor, surface, name = fr.key.split("/")
             opts = self._frame_names()
-            if name not in opts or len(opts) < 2 or (sensor, surface) != (self.sensor.value, self.surface.value):
-                return
-            key = f"{sensor}/{surface}/{opts[(opts.index(name) + 1) % len(opts)]}"
+            if self.state.frame is not fr or name not in opts or len(opts) < 2 or \
+                    (sensor, surface) != (self.sensor.value, self.surface.value):
+                return None  # the user has moved on
             try:
-                nxt = self._ds().load(self._ds().find(key))
+                nxt = self._ds().load(self._ds().find(f"{sensor}/{surface}/{opts[(opts.index(name) + 1) % len(opts)]}"))
             except Exception:
-                return  # a broken file is reported when the user opens it
-            self.ctx.service.prefetch(nxt.left, nxt.right, nxt.camera, self.input_size())
+                return None  # a broken file is reported when the user opens it
+            return nxt.left, nxt.right, nxt.camera
 
-        timer = threading.Timer(PREFETCH_AFTER_S, start)
-        timer.daemon = True
-        timer.start()
+        self.ctx.service.prefetch_later(pair, self.input_size())
 
     def _needs_sgbm(self) -> bool:
         """SGBM is the reference panel's map when the frame has no gt depth, and the cloud's on request."""

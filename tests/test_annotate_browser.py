@@ -263,3 +263,20 @@ def test_each_tool_shows_its_own_controls_and_the_panel_fits_the_page(label_root
             assert bottom <= 860, f"with {tool} the panel runs {bottom - 860:.0f} px past the page"
             status = page.get_by_text("opened rc_visard/demo/00").first.bounding_box()
             assert status is not None and status["y"] + status["height"] <= 860
+
+
+def test_the_next_frame_is_predicted_while_the_user_labels_this_one(label_root, page, lite_checkpoint):
+    """A second after a frame opens, the next frame of its surface is predicted in the background;
+    opening it then takes its pre-labels from the cache (no second prediction)."""
+    with annotator(label_root, lite_checkpoint, page) as (ui, _):
+        wait_for(lambda: ui.s.session is not None and ui.s.prelabels is not None, what="frame opened")
+        ds = StiosDataset(label_root)
+        nxt = ds.load(ds.find("rc_visard/demo/01"))
+        wait_for(lambda: ui.service.cached(nxt.left, nxt.right, nxt.camera) is not None and ui.service.idle,
+                 what="the next frame's prefetch")
+        predicted = []
+        original = ui.service._predict
+        ui.service._predict = lambda *a: predicted.append(a) or original(*a)
+        ui.frame.value = "01"
+        wait_for(lambda: ui.s.key == ("rc_visard", "demo", "01") and ui.s.prelabels is not None, what="frame 01")
+        assert not predicted  # its pre-labels came from the prefetch

@@ -417,3 +417,39 @@ def test_an_uploaded_pair_is_named_in_the_status_and_the_frame_dropdown(app_serv
     ui.frame.value = "02"
     wait_for(lambda: ui.state.frame.key == "rc_visard/demo/02" and ui.settled(), what="back to the dataset")
     page.close()
+
+
+def test_a_prefetched_pair_is_predicted_once_and_only_while_the_model_is_idle(lite_checkpoint, stereo_pair):
+    """``prefetch_later`` predicts a pair in the background; asking for it while that runs waits for
+    it (no second prediction); a busy model, a cached pair or a pair no longer wanted starts nothing."""
+    import threading
+
+    service = ModelService(Predictor.load(lite_checkpoint))
+    cam = Camera.preset("rc_visard", 640, 480)
+    runs, release = [], threading.Event()
+    original = service._predict
+
+    def slow(*a):
+        runs.append(a)
+        release.wait(10)
+        return original(*a)
+
+    service._predict = slow
+    service.prefetch_later(lambda: (*stereo_pair, cam), after_s=0.0)
+    wait_for(lambda: runs, what="the prefetch")
+    assert not service.idle and not service.prefetch(stereo_pair[1], stereo_pair[0], cam)  # busy: nothing more
+    got: list = []
+    asked = threading.Thread(target=lambda: got.append(service.predict(*stereo_pair, cam)))
+    asked.start()
+    time.sleep(0.3)
+    release.set()
+    asked.join(30)
+    assert len(runs) == 1 and got and got[0] is service.cached(*stereo_pair, cam)  # joined, not run again
+    assert not service.prefetch(*stereo_pair, cam)  # cached
+    service.prefetch_later(lambda: None, after_s=0.0)  # the user has moved on
+    time.sleep(0.3)
+    assert len(runs) == 1 and service.idle
+    service.prefetching = False
+    service.prefetch_later(lambda: (stereo_pair[1], stereo_pair[0], cam), after_s=0.0)
+    time.sleep(0.3)
+    assert len(runs) == 1
