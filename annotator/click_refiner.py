@@ -14,6 +14,9 @@ stride-4 masks blur. The refiner sees, in a crop around the proposal and the cli
                       disparity at the positive clicks
     7 objectness      the strongest query's probability at each pixel
     8 query           the proposal's query's probability (0 where the proposal has none)
+    9 previous        the mask shown before this click (0 at an object's first click), so a click
+                      can correct what the user sees instead of a new proposal (as RITM feeds back
+                      its previous mask); refiners saved with 9 channels read channels 0-8
 
 and predicts a residual on the proposal's logit, so with a zero last layer it returns the proposal.
 Trained on rendered training-split frames by ``annotator/click_training.py``.
@@ -31,7 +34,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 SIZE = 128  # the crop's side, in refiner cells
-CHANNELS = 9
+CHANNELS = 10
 GROW = 0.4  # the crop: the proposal's and the clicks' box grown by this share of its side on each side
 MIN_SIDE = 48  # px at 640 width: the crop is never smaller (a click on a tiny object sees its context)
 DISK = 3  # click disks' radius in refiner cells
@@ -78,11 +81,12 @@ def _resize(a: np.ndarray, interpolation: int = cv2.INTER_LINEAR) -> np.ndarray:
 
 
 def features(left: np.ndarray, disparity: np.ndarray, objectness: np.ndarray, query: np.ndarray | None,
-             proposal: np.ndarray, clicks: list[tuple[int, int, bool]], box: Box) -> np.ndarray:
+             proposal: np.ndarray, clicks: list[tuple[int, int, bool]], box: Box,
+             previous: np.ndarray | None = None) -> np.ndarray:
     """(CHANNELS, SIZE, SIZE) float32 features of one crop (see the module docstring).
 
-    left (H, W, 3) uint8; disparity, objectness, query (H, W) float; proposal (H, W) bool; clicks
-    (row, col, positive) in image pixels."""
+    left (H, W, 3) uint8; disparity, objectness, query (H, W) float; proposal, previous (H, W) bool;
+    clicks (row, col, positive) in image pixels."""
     ys, xs = slice(box.y0, box.y1), slice(box.x0, box.x1)
     out = np.zeros((CHANNELS, SIZE, SIZE), np.float32)
     out[0] = _resize(proposal[ys, xs].astype(np.float32))
@@ -102,6 +106,8 @@ def features(left: np.ndarray, disparity: np.ndarray, objectness: np.ndarray, qu
     out[7] = _resize(objectness[ys, xs].astype(np.float32))
     if query is not None:
         out[8] = _resize(query[ys, xs].astype(np.float32))
+    if previous is not None:
+        out[9] = _resize(previous[ys, xs].astype(np.float32))
     return out
 
 
@@ -114,11 +120,12 @@ class ClickRefiner(nn.Module):
     """(B, CHANNELS, SIZE, SIZE) features -> (B, 1, SIZE, SIZE) mask logits: the proposal's logit plus a
     residual from a four-level U-Net (receptive field about the whole crop)."""
 
-    def __init__(self, widths: tuple[int, ...] = (16, 24, 32, 48)) -> None:
+    def __init__(self, widths: tuple[int, ...] = (16, 24, 32, 48), channels: int = CHANNELS) -> None:
         super().__init__()
-        self.config = {"widths": list(widths)}
+        self.config = {"widths": list(widths), "channels": channels}
+        self.channels = channels  # the first ``channels`` features (older refiners read fewer)
         w = widths
-        self.enc = nn.ModuleList([_block(CHANNELS, w[0])] + [_block(w[i - 1], w[i]) for i in range(1, len(w) - 1)])
+        self.enc = nn.ModuleList([_block(channels, w[0])] + [_block(w[i - 1], w[i]) for i in range(1, len(w) - 1)])
         self.bottom = _block(w[-2], w[-1], dilation=2)
         self.dec = nn.ModuleList([_block(w[i + 1] + w[i], w[i]) for i in reversed(range(len(w) - 1))])
         self.out = nn.Conv2d(w[0], 1, 1)
@@ -142,12 +149,24 @@ def refine(model: ClickRefiner, feats: np.ndarray, box: Box, proposal: np.ndarra
     """The refined (H, W) bool mask: the refiner's logits on the crop, resized back. Where the logit is
     within ``margin`` of 0 the proposal (at the image's own resolution) stays; outside the crop, False."""
     with torch.inference_mode():
-        logits = model(torch.from_numpy(feats)[None])[0, 0].numpy()
+        logits = model(torch.from_numpy(feats[: model.channels])[None])[0, 0].numpy()
     crop = cv2.resize(logits, (box.x1 - box.x0, box.y1 - box.y0), interpolation=cv2.INTER_LINEAR)
     keep = proposal[box.y0:box.y1, box.x0:box.x1]
     out = np.zeros(proposal.shape, bool)
     out[box.y0:box.y1, box.x0:box.x1] = np.where(np.abs(crop) < margin, keep, crop > 0)
     return out
+
+
+def widened(model: ClickRefiner, channels: int = CHANNELS) -> ClickRefiner:
+    """A refiner reading ``channels`` features that computes what ``model`` does: the new inputs'
+    first-layer weights are zero (training then learns what they add)."""
+    out = ClickRefiner(tuple(model.config["widths"]), channels)
+    state = model.state_dict()
+    first = "enc.0.0.weight"
+    w = torch.zeros_like(out.state_dict()[first])
+    w[:, : model.channels] = state[first]
+    out.load_state_dict({**state, first: w})
+    return out.eval()
 
 
 def save_refiner(model: ClickRefiner, path: str | Path, meta: dict | None = None) -> None:
@@ -163,7 +182,7 @@ def load_refiner(path: str | Path) -> ClickRefiner:
     payload = safe_torch_load(Path(path))
     if not isinstance(payload, dict) or "state_dict" not in payload or "config" not in payload:
         raise ValueError(f"{path} is not a click refiner (no config / state_dict)")
-    model = ClickRefiner(tuple(payload["config"]["widths"]))
+    model = ClickRefiner(tuple(payload["config"]["widths"]), int(payload["config"].get("channels", 9)))
     try:
         model.load_state_dict(payload["state_dict"])
     except RuntimeError as e:

@@ -45,15 +45,16 @@ def object_samples(seg: ClickSegmenter, gt: np.ndarray) -> list[tuple[np.ndarray
     samples = []
     for _ in range(STEPS_PER_OBJECT):
         seg.clicks.append(Click(r, c, positive))
+        seg.previous = seg.shown
         proposal, q = seg.proposal()
         feats, box = seg.refiner_input(proposal, q)
         target = cv2.resize(gt[box.y0:box.y1, box.x0:box.x1].astype(np.float32), (SIZE, SIZE),
                             interpolation=cv2.INTER_AREA)
         samples.append((feats.astype(np.float16), target.astype(np.float16)))
-        shown = seg.refined(proposal, feats, box) if seg.refiner is not None else proposal  # where the next click falls
-        if iou(shown, gt) >= 0.9:
+        seg.shown = seg.refined(proposal, feats, box) if seg.refiner is not None else proposal  # where the next click falls
+        if iou(seg.shown, gt) >= 0.9:
             break
-        r, c, positive = next_click(shown, gt)
+        r, c, positive = next_click(seg.shown, gt)
     return samples
 
 
@@ -90,7 +91,7 @@ def train(feats: np.ndarray, targets: np.ndarray, steps: int, state_path: Path, 
     torch.manual_seed(seed)
     model = ClickRefiner()
     if init is not None:
-        model.load_state_dict(init.state_dict())
+        model.load_state_dict(click_refiner.widened(init).state_dict())  # an older refiner reads fewer features
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
     step = 0
     if state_path.is_file():

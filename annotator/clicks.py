@@ -67,6 +67,8 @@ class ClickSegmenter:
     refiner: ClickRefiner | None | str = "shipped"  # the learned click refiner ("shipped": assets/'s, when present)
     probs: np.ndarray = field(init=False)  # (Q, H, W) float32 mask probabilities at the input resolution
     clicks: list[Click] = field(default_factory=list)
+    previous: np.ndarray | None = field(default=None, init=False)  # the mask shown before the last click
+    shown: np.ndarray | None = field(default=None, init=False)  # the mask the last click returned
 
     def __post_init__(self) -> None:
         # what the clicks read, copied now: the predictor may take another pair afterwards
@@ -85,6 +87,7 @@ class ClickSegmenter:
     def reset(self) -> None:
         """Forget the clicks: the next click starts the next object."""
         self.clicks = []
+        self.previous = self.shown = None
 
     def click(self, row: float, col: float, positive: bool = True) -> np.ndarray:
         """Add a click at image pixel (row, col); returns the object's (H, W) bool mask after it."""
@@ -93,7 +96,9 @@ class ClickSegmenter:
         if not (0 <= r < h and 0 <= c < w):
             raise ValueError(f"click at ({row:.0f}, {col:.0f}) is outside the {w}x{h} image")
         self.clicks.append(Click(r, c, bool(positive)))
-        return self.mask()
+        self.previous = self.shown
+        self.shown = self.mask()
+        return self.shown
 
     def mask(self) -> np.ndarray:
         """The object's mask for the clicks so far (all False before a positive click): the proposal
@@ -104,11 +109,12 @@ class ClickSegmenter:
         return self.refined(mask, *self.refiner_input(mask, q))
 
     def refiner_input(self, mask: np.ndarray, q: int | None) -> tuple[np.ndarray, click_refiner.Box]:
-        """The click refiner's features of the crop around a proposal (query ``q``) and the clicks."""
+        """The click refiner's features of the crop around a proposal (query ``q``), the clicks and the
+        mask shown before the last click (``previous``)."""
         clicks = [(k.row, k.col, k.positive) for k in self.clicks]
         box = click_refiner.crop_box(mask, clicks, self.shape)
         feats = click_refiner.features(self.left, self.disparity, self.objectness,
-                                       self.probs[q] if q is not None else None, mask, clicks, box)
+                                       self.probs[q] if q is not None else None, mask, clicks, box, self.previous)
         return feats, box
 
     def refined(self, mask: np.ndarray, feats: np.ndarray, box: click_refiner.Box) -> np.ndarray:

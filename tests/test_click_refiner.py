@@ -116,3 +116,39 @@ def test_the_app_refuses_a_file_that_is_not_a_click_refiner_in_one_line(tmp_path
     assert main(["--click-refiner", str(tmp_path / "other.pt"), "--port", "0"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "not a click refiner" in err[0], err
+
+
+def test_a_nine_channel_refiner_still_loads_and_widening_it_keeps_its_answers(tmp_path):
+    """Refiners saved before the "previous mask" channel read the first 9 features; ``widened``
+    gives a 10-channel refiner that answers as the 9-channel one did until training moves it."""
+    torch.manual_seed(0)
+    old = ClickRefiner(channels=9)
+    for p in old.parameters():
+        torch.nn.init.normal_(p, std=0.05)
+    click_refiner.save_refiner(old, tmp_path / "old.pt")
+    loaded = click_refiner.load_refiner(tmp_path / "old.pt")
+    assert loaded.channels == 9
+    x = torch.randn(2, CHANNELS, SIZE, SIZE)
+    wide = click_refiner.widened(loaded)
+    assert wide.channels == CHANNELS
+    with torch.inference_mode():
+        assert torch.allclose(wide(x), old.eval()(x[:, :9]), atol=1e-5)
+    mask = np.zeros((200, 200), bool)
+    mask[60:140, 60:140] = True
+    box = click_refiner.crop_box(mask, [(100, 100, True)], mask.shape)
+    feats = x[0].numpy()
+    assert np.array_equal(click_refiner.refine(loaded, feats, box, mask), click_refiner.refine(wide, feats, box, mask))
+
+
+def test_the_previous_channel_holds_the_mask_shown_before_the_click():
+    h, w = 120, 160
+    mask = np.zeros((h, w), bool)
+    mask[40:80, 40:80] = True
+    before = np.zeros((h, w), bool)
+    before[40:80, 40:60] = True
+    box = click_refiner.crop_box(mask, [(60, 70, True)], (h, w))
+    args = (np.zeros((h, w, 3), np.uint8), np.ones((h, w), np.float32), np.zeros((h, w)), None, mask,
+            [(60, 70, True)], box)
+    assert click_refiner.features(*args)[9].max() == 0  # the first click: nothing shown before
+    f = click_refiner.features(*args, previous=before)
+    assert f[9].max() == 1 and 0.2 < f[9].mean() / f[0].mean() < 0.8
