@@ -9,7 +9,9 @@ reference where it answers. Per pair and pooled over the pairs: the median relat
 difference |d - d_sgbm| / d_sgbm and the Spearman rank correlation, for the read's disparity and the
 network's own (before the refinement). Then where the order is lost: the same figures split by SGBM's
 disparity (depth), by the image band (the left border a right view cannot match, the edges outside the
-rectified image's valid region), by texture (gradient magnitude) and by labelled objects against the rest.
+rectified image's valid region), by texture (gradient magnitude), by labelled objects against the rest, by whether the photometric
+search found the match, and, in the farthest quarter, by whether the network's disparity lay within
+the search's reach of SGBM's.
 """
 
 from __future__ import annotations
@@ -54,12 +56,15 @@ def pair_pixels(predictor: Predictor, frame, max_disparity: int) -> dict[str, np
     band[cols < border] = "left border (no right match possible)"
     band[(rows < VALID[0] * h) | (cols > VALID[1] * w)] = "outside the valid rectangle"
     objects = frame.gt > 0 if frame.gt is not None else np.zeros((h, w), bool)
+    matched = predictor.matched_pixels()
+    matched = np.zeros((h, w), bool) if matched is None else matched
     return {"read": predictor.disparity()[ok], "network": predictor.network_disparity()[ok], "sgbm": sg[ok],
-            "grad": cv2.GaussianBlur(grad, (7, 7), 0)[ok], "band": band[ok], "object": objects[ok]}
+            "grad": cv2.GaussianBlur(grad, (7, 7), 0)[ok], "band": band[ok], "object": objects[ok],
+            "matched": matched[ok]}
 
 
-def split_rows(px: dict[str, np.ndarray]) -> list[tuple[str, np.ndarray]]:
-    """(name, pixel mask) for every split of the pooled pixels."""
+def split_rows(px: dict[str, np.ndarray], radius: int) -> list[tuple[str, np.ndarray]]:
+    """(name, pixel mask) for every split of the pooled pixels; radius: the photometric search's (px)."""
     out = [("all SGBM-confident pixels", np.ones(len(px["sgbm"]), bool))]
     edges = np.quantile(px["sgbm"], [0, 0.25, 0.5, 0.75, 1.0])
     for lo, hi in zip(edges[:-1], edges[1:]):
@@ -70,6 +75,12 @@ def split_rows(px: dict[str, np.ndarray]) -> list[tuple[str, np.ndarray]]:
     out += [("texture: weakest third", px["grad"] < g[0]), ("texture: middle third", (px["grad"] >= g[0]) & (px["grad"] < g[1])),
             ("texture: strongest third", px["grad"] >= g[1])]
     out += [("labelled objects", px["object"]), ("the rest", ~px["object"])]
+    out += [("the photometric search found the match", px["matched"]),
+            ("the search found none: the planes or the network fill them", ~px["matched"])]
+    far = px["sgbm"] < edges[1]  # the farthest quarter
+    off = np.abs(px["network"] - px["sgbm"])
+    out += [(f"farthest quarter, the network within {radius} px of SGBM", far & (off <= radius)),
+            (f"farthest quarter, the network more than {radius} px off (beyond the search)", far & (off > radius))]
     return out
 
 
@@ -103,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
     px = {k: np.concatenate(v) for k, v in pooled.items()}
     print("\nPooled over the pairs, split by where the pixel is:\n")
     print("| pixels | share | read: median rel. diff | read: Spearman | network: Spearman |\n|---|---|---|---|---|")
-    for name, m in split_rows(px):
+    for name, m in split_rows(px, predictor.refine.radius if predictor.refine is not None else 0):
         rel, rho, n = figures(px["read"][m], px["sgbm"][m])
         _, nrho, _ = figures(px["network"][m], px["sgbm"][m])
         print(f"| {name} | {100 * n / len(m):.0f}% | {rel:.3f} | {rho:.3f} | {nrho:.3f} |")

@@ -340,6 +340,13 @@ class Predictor(MaskReads):
         assert self._disparities is not None
         return self._disparities.read()
 
+    def matched_pixels(self) -> np.ndarray | None:
+        """(H, W) bool: the pixels whose photometric search around the network's disparity found an
+        accepted match (``instr/read/photometric.py``); None without the refinement."""
+        self._require()
+        assert self._disparities is not None
+        return self._disparities.matched()
+
     def planar_pixels(self) -> np.ndarray | None:
         """(H, W) bool: the pixels whose ``disparity`` the background planes set
         (``instr/read/background_planes.py``); None without the refinement."""

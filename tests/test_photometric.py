@@ -95,6 +95,7 @@ def test_a_predictor_refines_when_its_weights_or_the_caller_say_so(lite_checkpoi
     expected, planar = complete_background(gl, gr, net, found, refined.unclaimed_pixels())
     assert np.array_equal(d, expected) and not np.array_equal(d, net)
     assert np.array_equal(refined.planar_pixels(), planar)
+    assert np.array_equal(refined.matched_pixels(), found.accepted) and plain.matched_pixels() is None
     assert np.array_equal(refined.network_disparity(), net)  # the map before the refinement
     assert np.array_equal(plain.network_disparity(), net)
     d[:] = 0  # callers get a copy of the cached map

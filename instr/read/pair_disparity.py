@@ -86,6 +86,15 @@ class PairDisparity:
             self._found, self._background, self._gray = found, background, (left, right)
         return self._cache["read"].copy(), self._cache["planar_read"].copy()
 
+    def matched(self) -> np.ndarray | None:
+        """(H, W) bool: the pixels whose own photometric search around the network's disparity was
+        accepted (``photometric.search_disparity``); None without the refinement."""
+        if self.refine is None:
+            return None
+        self.read()
+        assert self._found is not None
+        return self._found.accepted.copy()
+
     def disparity(self) -> np.ndarray:
         """(H, W) float32 px, refined when ``refine`` says so (a copy: callers may write to it)."""
         if self.refine is None:
