@@ -51,6 +51,7 @@ class TabUI:
         # Predictions are drawn here, in order, not on the inference thread that finished them: the
         # first answer's drawing (100-300 ms) would otherwise hold back the full read behind it.
         self._draws = ThreadPoolExecutor(max_workers=1, thread_name_prefix="instr-draw")
+        self.closed = False  # the tab's page is gone
         gui = client.gui
         tabs = gui.add_tab_group()
         n_layers = ctx.service.num_layers
@@ -350,6 +351,7 @@ class TabUI:
 
     def close(self) -> None:
         """The tab's browser page is gone: its drawing thread ends once idle."""
+        self.closed = True  # a prefetch it scheduled finds it gone
         self._draws.shutdown(wait=False, cancel_futures=True)
 
     def _show_prediction(self, fr: FrameInput, f, final: bool) -> None:
@@ -382,7 +384,7 @@ class TabUI:
         def pair():
             sensor, surface, name = fr.key.split("/")
             opts = self._frame_names()
-            if self.state.frame is not fr or name not in opts or len(opts) < 2 or \
+            if self.closed or self.state.frame is not fr or name not in opts or len(opts) < 2 or \
                     (sensor, surface) != (self.sensor.value, self.surface.value):
                 return None  # the user has moved on
             try:
