@@ -303,9 +303,10 @@ class ModelService:
 
     @property
     def idle(self) -> bool:
-        """Nothing is running or queued on the model's worker thread."""
+        """Nothing is running or queued on the model's worker thread, and no caller is predicting on
+        its own thread (``predict``, ``click_segmenter``)."""
         with self._queued_lock:
-            return self._queued == 0
+            return self._queued == 0 and not self._lock.locked()
 
     def prefetch(self, left: np.ndarray, right: np.ndarray, camera: Camera,
                  network: NetworkInput | None = None) -> bool:
