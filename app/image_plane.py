@@ -13,6 +13,7 @@ image plane, so the mapping holds for any image size, viewport size, zoom or pan
 
 from __future__ import annotations
 
+import hashlib
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -76,11 +77,38 @@ class ImagePlane:
         return self.pixel_from_ray(o, p - o, clip)
 
     def show(self, scene: viser.SceneApi, name: str, image: np.ndarray, *, z: float = 0.0,
-             jpeg_quality: int | None = 85, visible: bool = True) -> viser.ImageHandle:
-        """Draw ``image`` (h, w, 3 uint8, as on disk) on this plane."""
+             jpeg_quality: int | None = 85, visible: bool = True, resend: bool = True) -> viser.ImageHandle:
+        """Draw ``image`` (h, w, 3 uint8, as on disk) on this plane. resend False: where this plane
+        drew these very pixels under ``name`` last and nothing has replaced the name since
+        (``forget``), nothing is sent: the browser decodes and uploads no texture it already shows."""
+        key = (self.center, self.width, self.shape, z, jpeg_quality, visible, _digest(image))
+        sent = _sent(scene)
+        if not resend and name in sent and sent[name][0] == key:
+            return sent[name][1]
         fmt = "png" if jpeg_quality is None else "jpeg"
-        return scene.add_image(name, image, self.width, self.height, format=fmt, jpeg_quality=jpeg_quality,
-                               wxyz=PLANE_WXYZ, position=(*self.center, z), visible=visible)
+        handle = scene.add_image(name, image, self.width, self.height, format=fmt, jpeg_quality=jpeg_quality,
+                                 wxyz=PLANE_WXYZ, position=(*self.center, z), visible=visible)
+        sent[name] = (key, handle)
+        return handle
+
+
+def _digest(image: np.ndarray) -> str:
+    a = np.ascontiguousarray(image)
+    return hashlib.blake2b(a.data, digest_size=16).hexdigest() + repr((a.shape, a.dtype.str))
+
+
+def _sent(scene: viser.SceneApi) -> dict[str, tuple[tuple, viser.ImageHandle]]:
+    """What ``ImagePlane.show`` last drew under each name of this scene (one client's)."""
+    if not hasattr(scene, "_instr_images_sent"):
+        scene._instr_images_sent = {}
+    return scene._instr_images_sent
+
+
+def forget(scene: viser.SceneApi, prefix: str = "/") -> None:
+    """The names under ``prefix`` were replaced (a frame, a parent node): the next ``show`` sends them."""
+    sent = _sent(scene)
+    for name in [n for n in sent if n == prefix or n.startswith(prefix.rstrip("/") + "/")]:
+        del sent[name]
 
 
 CONTROL_PANEL_PX = 340  # viser's floating control panel covers this much of the canvas on the right

@@ -25,7 +25,7 @@ import viser
 from instr.palette import REFERENCE_COLOR, colorize, instance_colors
 from instr.read.layer_ensemble import ENSEMBLE
 
-from . import compare_view, compose, fate_view, selection
+from . import compare_view, compose, fate_view, image_plane, selection
 from .image_plane import ImagePlane, aim_camera, fit_camera
 from .state import ClientState
 
@@ -189,7 +189,13 @@ def _strip(client: viser.ClientHandle, name: str, image: np.ndarray, left: float
     """A legend or colour bar image, ``width`` world units wide, its top-left corner at (left, top)."""
     height = width * image.shape[0] / image.shape[1]
     ImagePlane((left + width / 2, top - height / 2), width, image.shape[:2]).show(client.scene, name, image,
-                                                                                jpeg_quality=None)
+                                                                                jpeg_quality=None, resend=False)
+
+
+def _hide(client: viser.ClientHandle, name: str) -> None:
+    """An empty, hidden node in place of what ``name`` showed."""
+    client.scene.add_frame(name, show_axes=False, visible=False)
+    image_plane.forget(client.scene, name)
 
 
 def show_images(client: viser.ClientHandle, state: ClientState, s: DisplaySettings) -> dict[str, np.ndarray]:
@@ -235,7 +241,7 @@ def show_images(client: viser.ClientHandle, state: ClientState, s: DisplaySettin
         if name in shown:
             _strip(client, f"/images/colorbars/{name}", bars[name], pl.bounds[0], pl.bounds[2] - 0.012, pl.width)
         else:
-            client.scene.add_frame(f"/images/colorbars/{name}", show_axes=False, visible=False)
+            _hide(client, f"/images/colorbars/{name}")
     shown["left"] = left
     if b is not None and s.compare != "none":  # another read beside the one shown, the difference marked
         other = compare_view.other_read(s.compare, b, state.single_pass, s.score_threshold)
@@ -252,22 +258,22 @@ def show_images(client: viser.ClientHandle, state: ClientState, s: DisplaySettin
     if s.large_gallery and b is not None:  # every query's map at a readable size, the panels hidden
         g = b.gallery(s.layer, s.head, frozenset(int(x) for x in inst.query_ids), large=True)
         plane = large_gallery_plane(fr.left.shape[:2], g.shape[:2])
-        plane.show(client.scene, "/images/large_gallery", g, jpeg_quality=JPEG_Q)
+        plane.show(client.scene, "/images/large_gallery", g, jpeg_quality=JPEG_Q, resend=False)
         _title(client, "large_gallery", plane, f"all queries' attention ({layer_text(s, b.mask_layer)}, "
                f"{head_label(s.head)}; framed: found an object)")
         for name in planes:
-            client.scene.add_frame(f"/images/{name}", show_axes=False, visible=False)
-            client.scene.add_frame(f"/images/titles/{name}", show_axes=False, visible=False)
+            _hide(client, f"/images/{name}")
+            _hide(client, f"/images/titles/{name}")
         for name in ("disparity", "reference"):
-            client.scene.add_frame(f"/images/colorbars/{name}", show_axes=False, visible=False)
+            _hide(client, f"/images/colorbars/{name}")
         return {"large_gallery": g}
-    client.scene.add_frame("/images/large_gallery", show_axes=False, visible=False)
-    client.scene.add_frame("/images/titles/large_gallery", show_axes=False, visible=False)
+    _hide(client, "/images/large_gallery")
+    _hide(client, "/images/titles/large_gallery")
     for name, plane in planes.items():
-        if name in shown:
-            plane.show(client.scene, f"/images/{name}", shown[name], jpeg_quality=JPEG_Q)
+        if name in shown:  # a panel whose pixels did not change (the right view, the gt) is not sent again
+            plane.show(client.scene, f"/images/{name}", shown[name], jpeg_quality=JPEG_Q, resend=False)
         else:
-            client.scene.add_frame(f"/images/{name}", show_axes=False, visible=False)
+            _hide(client, f"/images/{name}")
     for name, text in titles.items():
         _title(client, name, planes[name], text)
     return shown
@@ -375,6 +381,7 @@ def view_3d(name: str, centre: np.ndarray, normal: np.ndarray, front: float = 0.
 def show_mode(client: viser.ClientHandle, mode: str, shape: tuple[int, int]) -> None:
     """Switch between the 2-D image grid and the 3-D point cloud, moving the viewer's camera."""
     client.scene.add_frame("/images", show_axes=False, visible=mode == "2D")
+    image_plane.forget(client.scene, "/images")  # its panels are sent again with the next redraw
     client.scene.add_frame("/cloud", show_axes=False, visible=mode == "3D")
     if mode == "2D":
         aim_camera(client, lambda: fit_camera(client, layout_bounds(shape), FOV_2D), FOV_2D)
