@@ -453,3 +453,31 @@ def test_a_prefetched_pair_is_predicted_once_and_only_while_the_model_is_idle(li
     service.prefetch_later(lambda: (stereo_pair[1], stereo_pair[0], cam), after_s=0.0)
     time.sleep(0.3)
     assert len(runs) == 1
+
+
+def test_a_panel_is_not_sent_again_while_its_pixels_and_place_stay_the_same():
+    """``ImagePlane.show(resend=False)`` sends an image once while the same pixels stay on the same
+    plane; new pixels, another plane or ``forget`` (a frame or a mode switch replaced the name) send it."""
+    from app.image_plane import ImagePlane, forget
+
+    class Scene:
+        def __init__(self):
+            self.sent = []
+
+        def add_image(self, name, image, *args, **kwargs):
+            self.sent.append(name)
+            return object()
+
+    scene, plane = Scene(), ImagePlane((0.0, 0.0), 1.0, (4, 6))
+    img = np.zeros((4, 6, 3), np.uint8)
+    first = plane.show(scene, "/images/right", img, resend=False)
+    assert plane.show(scene, "/images/right", img.copy(), resend=False) is first and scene.sent == ["/images/right"]
+    img[0, 0] = 1
+    plane.show(scene, "/images/right", img, resend=False)
+    ImagePlane((0.5, 0.0), 1.0, (4, 6)).show(scene, "/images/right", img, resend=False)
+    assert len(scene.sent) == 3
+    forget(scene, "/images")
+    ImagePlane((0.5, 0.0), 1.0, (4, 6)).show(scene, "/images/right", img, resend=False)
+    plane.show(scene, "/other", img)
+    plane.show(scene, "/other", img)  # resend True (the default): always sent
+    assert len(scene.sent) == 6
