@@ -24,6 +24,7 @@ from instr.palette import PALETTE
 
 from . import annotate_actions, annotate_finetune, annotate_input, annotate_zoom
 from .image_plane import ImagePlane
+from .inference import next_pair
 from .notify import notify_error
 from .state import AppContext
 
@@ -211,15 +212,9 @@ class AnnotateUI:
         (``ModelService.prefetch_later``): its pre-labels and clicks are then there when it opens."""
 
         def pair():
-            sensor, surface, name = state.key
-            names = self.frame_names(sensor, surface)
-            if self.s is not state or self._gone or name not in names or len(names) < 2:
-                return None
-            try:
-                fr = self.ds.load(self.ds.find(f"{sensor}/{surface}/{names[(names.index(name) + 1) % len(names)]}"))
-            except Exception:  # a broken file is reported when the user opens it
-                return None
-            return fr.left, fr.right, fr.camera
+            if self.s is not state or self._gone:
+                return None  # the user has moved on
+            return next_pair(self.ds, "/".join(state.key))
 
         self.service.prefetch_later(pair)
 

@@ -166,6 +166,21 @@ class CachedPair:
         return self.disp
 
 
+def next_pair(dataset, key: str) -> tuple[np.ndarray, np.ndarray, Camera] | None:
+    """The pair of the frame after ``key`` ("sensor/surface/name") in its surface, wrapping as the
+    Next button does; None where the surface has no other frame or it cannot be read (its error is
+    shown when the user opens it). dataset: an ``instr.stios.StiosDataset``."""
+    sensor, surface, name = key.split("/")
+    names = [f.name for f in dataset.frames if f.sensor == sensor and f.surface == surface]
+    if name not in names or len(names) < 2:
+        return None
+    try:
+        fr = dataset.load(dataset.find(f"{sensor}/{surface}/{names[(names.index(name) + 1) % len(names)]}"))
+    except Exception:
+        return None
+    return fr.left, fr.right, fr.camera
+
+
 class ModelService:
     """Owns the Predictor; ``submit`` returns a Future resolved on a worker thread. Every prediction
     is kept in ``cache`` (bounded), shared by all tabs: a pair is predicted once per network input."""

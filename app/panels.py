@@ -18,7 +18,7 @@ from . import compose, fate_view
 from .compare_controls import CompareControls
 from .eval_panel import EvalPanel
 from .image_plane import aim_camera
-from .inference import NetworkInput
+from .inference import NetworkInput, next_pair
 from .notify import notify_error
 from .scene_view import (
     ERROR_MAP,
@@ -382,16 +382,10 @@ class TabUI:
             return  # an uploaded pair has no next frame
 
         def pair():
-            sensor, surface, name = fr.key.split("/")
-            opts = self._frame_names()
-            if self.closed or self.state.frame is not fr or name not in opts or len(opts) < 2 or \
-                    (sensor, surface) != (self.sensor.value, self.surface.value):
+            sensor, surface, _ = fr.key.split("/")
+            if self.closed or self.state.frame is not fr or (sensor, surface) != (self.sensor.value, self.surface.value):
                 return None  # the user has moved on
-            try:
-                nxt = self._ds().load(self._ds().find(f"{sensor}/{surface}/{opts[(opts.index(name) + 1) % len(opts)]}"))
-            except Exception:
-                return None  # a broken file is reported when the user opens it
-            return nxt.left, nxt.right, nxt.camera
+            return next_pair(self._ds(), fr.key)
 
         self.ctx.service.prefetch_later(pair, self.input_size())
 
