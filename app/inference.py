@@ -209,10 +209,6 @@ class ModelService:
         """The cache key of a prediction (``prediction_cache.pair_key``)."""
         return pair_key(left, right, camera, (self.default_input if network is None else network).label)
 
-    def running(self, left: np.ndarray, right: np.ndarray, camera: Camera, network: NetworkInput | None = None) -> bool:
-        """Whether this pair with this input is being predicted now (a prefetch or another tab's)."""
-        return self.cache.running(self.key(left, right, camera, network))
-
     def cached(self, left: np.ndarray, right: np.ndarray, camera: Camera,
                network: NetworkInput | None = None) -> PredictionBundle | None:
         """The finished prediction of this pair with this input, if any tab asked for it before."""
@@ -301,7 +297,11 @@ class ModelService:
             fut: Future = Future()
             fut.set_exception(exc)
             return fut
-        key = self.key(left, right, camera, network)
+        return self._fetch(self.key(left, right, camera, network), left, right, camera, network)
+
+    def _fetch(self, key: str, left: np.ndarray, right: np.ndarray, camera: Camera,
+               network: NetworkInput | None) -> Future:
+        """``submit`` for a pair whose key is known: the cached, the running or a new prediction."""
         return self.cache.fetch(key, lambda: self.run_job(self._predict, left, right, camera, network))
 
     def run_job(self, fn, *args) -> Future:
@@ -337,7 +337,7 @@ class ModelService:
         key = self.key(left, right, camera, network)
         if self.cache.get(key) is not None or self.cache.running(key):
             return False
-        self.submit(left, right, camera, network)
+        self._fetch(key, left, right, camera, network)
         return True
 
     def prefetch_later(self, pair: Callable[[], tuple[np.ndarray, np.ndarray, Camera] | None],

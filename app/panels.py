@@ -325,11 +325,12 @@ class TabUI:
             return
         service, chosen = self.ctx.service, self.input_size()
         quick = service.quick_input(chosen)
-        if service.cached(fr.left, fr.right, fr.camera, chosen) is not None:
+        key = service.key(fr.left, fr.right, fr.camera, chosen)  # the pixels hashed once for both questions
+        if service.cache.get(key) is not None:
             quick, note = None, None  # the answer is there: no notice, no first answer
         else:
             note = self.client.add_notification("Running INSTR", fr.label, loading=True, with_close_button=False)
-            if service.running(fr.left, fr.right, fr.camera, chosen):
+            if service.cache.running(key):
                 quick = None  # prefetched or another tab's, already running: its end comes before a first answer would
         if quick is not None:
             service.submit(fr.left, fr.right, fr.camera, quick).add_done_callback(
