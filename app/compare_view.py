@@ -13,6 +13,7 @@ Pure numpy/OpenCV: the app draws it, the tests check it.
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import cv2
@@ -48,19 +49,22 @@ def _iou(a: np.ndarray, na: int, b: np.ndarray, nb: int) -> np.ndarray:
 
 
 _RECENT: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, Difference]] = {}  # the last few, by the maps' identity
+_RECENT_LOCK = threading.Lock()
 
 
 def difference(shown: np.ndarray, other: np.ndarray) -> Difference:
     """Where two (H, W) id maps (0 background, k instance #k) put a different object. The maps come
     memoised from their reads, so the redraw and the comparison's summary ask for the same pair:
     computed once (``_RECENT``)."""
-    hit = _RECENT.get((id(shown), id(other)))
-    if hit is not None and hit[0] is shown and hit[1] is other:
-        return hit[2]
+    with _RECENT_LOCK:  # tabs draw on threads of their own
+        hit = _RECENT.get((id(shown), id(other)))
+        if hit is not None and hit[0] is shown and hit[1] is other:
+            return hit[2]
     d = _difference(shown, other)
-    if len(_RECENT) >= 8:
-        _RECENT.pop(next(iter(_RECENT)), None)
-    _RECENT[(id(shown), id(other))] = (shown, other, d)
+    with _RECENT_LOCK:
+        if len(_RECENT) >= 8:
+            _RECENT.pop(next(iter(_RECENT)), None)
+        _RECENT[(id(shown), id(other))] = (shown, other, d)
     return d
 
 

@@ -81,14 +81,17 @@ class ImagePlane:
         """Draw ``image`` (h, w, 3 uint8, as on disk) on this plane. resend False: where this plane
         drew these very pixels under ``name`` last and nothing has replaced the name since
         (``forget``), nothing is sent: the browser decodes and uploads no texture it already shows."""
-        key = (self.center, self.width, self.shape, z, jpeg_quality, visible, _digest(image))
         sent = _sent(scene)
-        if not resend and name in sent and sent[name][0] == key:
+        key = None if resend else (self.center, self.width, self.shape, z, jpeg_quality, visible, _digest(image))
+        if key is not None and name in sent and sent[name][0] == key:
             return sent[name][1]
         fmt = "png" if jpeg_quality is None else "jpeg"
         handle = scene.add_image(name, image, self.width, self.height, format=fmt, jpeg_quality=jpeg_quality,
                                  wxyz=PLANE_WXYZ, position=(*self.center, z), visible=visible)
-        sent[name] = (key, handle)
+        if key is None:  # the caller may change this node's image itself: what it shows is not known here
+            sent.pop(name, None)
+        else:
+            sent[name] = (key, handle)
         return handle
 
 
