@@ -157,7 +157,7 @@ class AnnotateUI:
         return self.sensor.value, self.surface.value, self.frame.value
 
     def frame_names(self, sensor: str, surface: str) -> list[str]:
-        return [f.name for f in self.ds.frames if f.sensor == sensor and f.surface == surface]
+        return self.ds.frame_names(sensor, surface)
 
     def fill_frames(self) -> None:
         if self._restoring:

@@ -171,7 +171,7 @@ def next_pair(dataset, key: str) -> tuple[np.ndarray, np.ndarray, Camera] | None
     Next button does; None where the surface has no other frame or it cannot be read (its error is
     shown when the user opens it). dataset: an ``instr.stios.StiosDataset``."""
     sensor, surface, name = key.split("/")
-    names = [f.name for f in dataset.frames if f.sensor == sensor and f.surface == surface]
+    names = dataset.frame_names(sensor, surface)
     if name not in names or len(names) < 2:
         return None
     try:

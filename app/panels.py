@@ -280,7 +280,7 @@ class TabUI:
         self.eval.fill()
 
     def _frame_names(self) -> list[str]:
-        return [f.name for f in self._ds().frames if f.sensor == self.sensor.value and f.surface == self.surface.value]
+        return self._ds().frame_names(self.sensor.value, self.surface.value)
 
     def _fill_frames(self) -> None:
         names = self._frame_names()

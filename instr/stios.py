@@ -127,6 +127,10 @@ class StiosDataset:
     def surfaces(self, sensor: str) -> list[str]:
         return sorted({f.surface for f in self.frames if f.sensor == sensor})
 
+    def frame_names(self, sensor: str, surface: str) -> list[str]:
+        """The frames of one surface, in the order they are browsed."""
+        return [f.name for f in self.frames if f.sensor == sensor and f.surface == surface]
+
     def find(self, key: str) -> FrameRef:
         for f in self.frames:
             if f.key == key:
