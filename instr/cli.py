@@ -149,9 +149,10 @@ def build_parser() -> argparse.ArgumentParser:
     rd.add_argument("--seed", type=int, default=0, help="the scenes' seed (the same seed renders the same frames)")
     rd.add_argument("--width", type=positive_int, default=640, help="image width in pixels")
     rd.add_argument("--height", type=positive_int, default=480, help="image height in pixels")
-    rd.add_argument("--split", default="train", choices=["train", "val", "domain2", "train2"],
+    rd.add_argument("--split", default="train", choices=["train", "val", "domain2", "train2", "train3"],
                     help="val draws held-out families; domain2 is the second held-out domain; train2 is "
-                    "train with more shape and texture variety (docs/data.md)")
+                    "train with more shape and texture variety; train3 is train2 under domain2's scene "
+                    "conditions half the time (docs/data.md)")
     rd.add_argument("--workers", type=positive_int, default=2, help="rendering processes")
     rd.add_argument("--resume", action="store_true", help="keep the frames an interrupted render completed")
     rd.add_argument("--random-cameras", type=count_arg, default=0, metavar="N",

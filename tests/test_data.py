@@ -173,3 +173,31 @@ def test_new_shape_families_are_closed_meshes_resting_on_the_table():
             edges = np.sort(np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]]), axis=1)
             _, counts = np.unique(edges, axis=0, return_counts=True)
             assert (counts == 2).all()
+
+
+def test_scene_conditions_apart_from_the_objects():
+    """The second domain's scene conditions can be set apart from its shapes and textures: under
+    "lights" or "camera" a validation scene keeps its very objects; "train3" draws domain 2's
+    conditions on about half its scenes and never its shapes or textures."""
+    from instr.synth import shapes
+    from instr.synth.scene import CONDITIONS, make_scene
+
+    def scene(seed, split, conditions=None):
+        return make_scene(np.random.default_rng(seed), "simple", split, conditions=conditions)
+
+    for seed in range(5):
+        plain = scene(seed, "val")
+        assert plain.meta == scene(seed, "val", ()).meta  # no condition: validation's own scene
+        for condition in ("lights", "camera"):
+            moved = scene(seed, "val", (condition,))
+            assert [o.family for o in moved.objects] == [o.family for o in plain.objects]
+            assert all(np.array_equal(a.translation, b.translation) for a, b in zip(moved.objects, plain.objects))
+        assert scene(seed, "val", ("camera",)).meta["elevation_deg"] <= 40
+        assert "ambient" in scene(seed, "val", ("lights",)).meta and "ambient" not in plain.meta
+        assert scene(seed, "domain2").meta == scene(seed, "domain2", CONDITIONS).meta
+    low = [scene(seed, "train3").meta["elevation_deg"] <= 40 for seed in range(60)]
+    assert 0.3 < np.mean(low) < 0.9  # camera on half the scenes; a 30-89 draw is <= 40 a sixth of the time
+    families = {o.family for seed in range(40) for o in scene(seed, "train3").objects}
+    assert not families & (set(shapes.DOMAIN2_SHAPES) | set(shapes.HELD_OUT_SHAPES))
+    with pytest.raises(ValueError, match="unknown scene condition"):
+        scene(0, "val", ("fog",))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import multiprocessing as mp
+from collections.abc import Collection
 from pathlib import Path
 
 import numpy as np
@@ -49,24 +50,27 @@ def training_camera(seed: tuple[int, int], width: int, height: int, near_sensors
     return random_camera(rng, width, height)
 
 
-def render_frame(seed: int, camera: Camera, split: str = "train", kind: str | None = None) -> StereoFrame:
-    """One deterministic stereo frame for a seed; kind None alternates simple/difficult by seed."""
+def render_frame(seed: int, camera: Camera, split: str = "train", kind: str | None = None,
+                 conditions: Collection[str] | None = None) -> StereoFrame:
+    """One deterministic stereo frame for a seed; kind None alternates simple/difficult by seed;
+    conditions: the scene conditions (``scene.CONDITIONS``; None: the split's own)."""
     rng = np.random.default_rng(seed)
     kind = kind or ("difficult" if seed % 2 else "simple")
-    scene = make_scene(rng, kind, split)
+    scene = make_scene(rng, kind, split, conditions=conditions)
     return StereoRenderer(scene).render(camera, rng)
 
 
 def _render_job(args: tuple) -> tuple:
-    root, sensor, surface, name, seed, camera, split = args
-    frame = render_frame(seed, camera, split)
+    root, sensor, surface, name, seed, camera, split, conditions = args
+    frame = render_frame(seed, camera, split, conditions=conditions)
     write_frame(Path(root), sensor, surface, name, frame.left, frame.right, frame.gt, frame.depth)
     return name
 
 
 def render_dataset(root: Path, camera: Camera, sensor: str, surfaces: int, frames_per_surface: int,
                    seed: int, split: str = "train", workers: int = 2, progress: bool = True,
-                   start_method: str = "spawn", resume: bool = False) -> int:
+                   start_method: str = "spawn", resume: bool = False,
+                   conditions: Collection[str] | None = None) -> int:
     """Render surfaces x frames into ROOT/<sensor>/surface_KK/..., writing camera.yaml; returns count.
 
     resume: skip frames already complete (their depth map, written last and atomically, exists),
@@ -75,7 +79,7 @@ def render_dataset(root: Path, camera: Camera, sensor: str, surfaces: int, frame
     Frame seeds are seed * 1_000_003 + index, so sets with different seeds never share a scene, and
     the output does not depend on the number of workers. start_method "fork" saves each worker the
     ~2 s of imports, but only a process that has not ray-cast yet may fork (open3d's TBB threads do
-    not survive a fork); `instr render` is such a process.
+    not survive a fork); `instr render` is such a process. conditions: as in ``render_frame``.
     """
     write_camera(root, sensor, camera)
     jobs = []
@@ -85,7 +89,8 @@ def render_dataset(root: Path, camera: Camera, sensor: str, surfaces: int, frame
             surface, name = f"surface_{s:02d}", f"{f:02d}"
             if resume and (Path(root) / sensor / surface / "depth" / f"{name}.npy").is_file():
                 continue
-            jobs.append((str(root), sensor, surface, name, seed * 1_000_003 + index, camera, split))
+            jobs.append((str(root), sensor, surface, name, seed * 1_000_003 + index, camera, split,
+                         None if conditions is None else frozenset(conditions)))
     bar = tqdm(total=len(jobs), desc=f"render {sensor}", unit="pair", disable=not progress)
     if workers > 1:
         with mp.get_context(start_method).Pool(workers) as pool:

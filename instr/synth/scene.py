@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Collection
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -55,11 +56,22 @@ def look_at(eye: np.ndarray, target: np.ndarray, roll: float) -> np.ndarray:
     return r @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
 
 
-SPLITS = ("train", "val", "domain2", "train2")
+SPLITS = ("train", "val", "domain2", "train2", "train3")
+# The scene conditions in which the second held-out domain differs from the others, besides its
+# shapes and textures: "clutter" (8-16 objects instead of 4-12), "lights" (one to three low, raking
+# lights with less ambient light instead of two overhead ones), "camera" (elevation 15-40 degrees
+# instead of 30-89, roll up to 60 degrees instead of 45).
+CONDITIONS = ("clutter", "lights", "camera")
+# "train3" is train2's families and textures, each scene under each of those conditions with
+# probability 0.5: domain 2's scene conditions, never its shapes or textures.
 # "train2" is the training split with more variety: the families and textures of TRAIN2_SHAPES /
 # TRAIN2_TEXTURES on top of the training ones, and a random taper / twist / lean on half the objects.
 # It consumes random numbers differently, so it is a split of its own: "train" renders what it always
 # rendered (phases 1-5), and the validation and domain-2 sets are untouched.
+
+
+def _more_variety(split: str) -> bool:
+    return split in ("train2", "train3")
 
 
 def _texture(rng: np.random.Generator, split: str) -> np.ndarray:
@@ -68,7 +80,7 @@ def _texture(rng: np.random.Generator, split: str) -> np.ndarray:
         return textures.make_texture(rng, str(rng.choice(names)))
     names = [n for n in textures.FAMILIES if n not in textures.DOMAIN2_TEXTURES
              and (split == "val" or n not in textures.HELD_OUT_TEXTURES)
-             and (split == "train2" or n not in textures.TRAIN2_TEXTURES)]
+             and (_more_variety(split) or n not in textures.TRAIN2_TEXTURES)]
     if split == "val" and rng.random() < 0.5:
         names = list(textures.HELD_OUT_TEXTURES)
     return textures.make_texture(rng, str(rng.choice(names)))
@@ -80,7 +92,7 @@ def _shape_family(rng: np.random.Generator, split: str) -> str:
         names = shapes.DOMAIN2_SHAPES if r < 0.6 else shapes.HELD_OUT_SHAPES if r < 0.75 else ("box", "cylinder", "bottle")
         return str(rng.choice(names))
     names = [n for n in shapes.FAMILIES if n not in shapes.HELD_OUT_SHAPES and n not in shapes.DOMAIN2_SHAPES
-             and (split == "train2" or n not in shapes.TRAIN2_SHAPES)]
+             and (_more_variety(split) or n not in shapes.TRAIN2_SHAPES)]
     if split == "val" and rng.random() < 0.4:
         names = list(shapes.HELD_OUT_SHAPES)
     return str(rng.choice(names))
@@ -93,18 +105,34 @@ def _slab(size: tuple[float, float], z: float, texture: np.ndarray, scale: float
     return SceneObject(v, t, np.eye(3), np.array([0.0, 0.0, z]), texture, scale, "slab")
 
 
+def split_conditions(rng: np.random.Generator, split: str) -> frozenset[str]:
+    """The ``CONDITIONS`` a scene of ``split`` is rendered under: all for "domain2", each with
+    probability 0.5 for "train3" (drawn from ``rng``), none for the others."""
+    if split == "domain2":
+        return frozenset(CONDITIONS)
+    if split == "train3":
+        return frozenset(c for c in CONDITIONS if rng.random() < 0.5)
+    return frozenset()
+
+
 def make_scene(rng: np.random.Generator, kind: str = "simple", split: str = "train",
-               n_objects: tuple[int, int] | None = None) -> Scene:
+               n_objects: tuple[int, int] | None = None, conditions: Collection[str] | None = None) -> Scene:
     """kind: "simple" (objects apart) or "difficult" (touching and stacked), as in STIOS.
 
     split "domain2" is the second held-out domain: unseen shape families and photographs, more
     clutter (8-16 objects), one to three lights with less ambient light, and a lower, more tilted
     camera (elevation 15-40 degrees instead of 30-89, roll up to 60 degrees instead of 45).
+    conditions: which of those scene ``CONDITIONS`` apply, whatever the split's shapes and textures
+    (None: the split's own, ``split_conditions``); how the domain gap is taken apart
+    (``benchmarks/domain_gap.py``).
     """
     if split not in SPLITS:
         raise ValueError(f"unknown split {split!r}; choose one of {', '.join(SPLITS)}")
-    shifted = split == "domain2"
-    n_objects = n_objects or ((8, 16) if shifted else (4, 12))
+    unknown = set(conditions or ()) - set(CONDITIONS)
+    if unknown:
+        raise ValueError(f"unknown scene condition {sorted(unknown)[0]!r}; choose from {', '.join(CONDITIONS)}")
+    shifted = split_conditions(rng, split) if conditions is None else frozenset(conditions)
+    n_objects = n_objects or ((8, 16) if "clutter" in shifted else (4, 12))
     n = int(rng.integers(n_objects[0], n_objects[1] + 1))
     spread = rng.uniform(0.15, 0.4)
     placed: list[tuple[np.ndarray, float, float]] = []  # (xy, radius, top z)
@@ -112,7 +140,7 @@ def make_scene(rng: np.random.Generator, kind: str = "simple", split: str = "tra
     for _ in range(n):
         family = _shape_family(rng, split)
         v, t = shapes.FAMILIES[family](rng)
-        if split == "train2" and rng.random() < 0.5:
+        if _more_variety(split) and rng.random() < 0.5:
             v, t = shapes.deform((v, t), rng)
         rot = rot_z(rng.uniform(0, 2 * np.pi))
         radius = float(np.linalg.norm(v[:, :2], axis=1).max())
@@ -140,7 +168,7 @@ def make_scene(rng: np.random.Generator, kind: str = "simple", split: str = "tra
                                    rng.uniform(0.05, 0.4), family))
     table = _slab((rng.uniform(0.6, 1.2), rng.uniform(0.6, 1.2)), 0.0, _texture(rng, split), rng.uniform(0.1, 1.0))
     floor = _slab((6.0, 6.0), -rng.uniform(0.6, 0.9), _texture(rng, split), rng.uniform(0.3, 2.0))
-    if shifted:  # low, raking lights: long shadows and dark sides
+    if "lights" in shifted:  # low, raking lights: long shadows and dark sides
         lights = [(np.array([rng.uniform(-1.5, 1.5), rng.uniform(-1.5, 1.5), rng.uniform(0.3, 1.2)]),
                    rng.uniform(0.4, 2.0)) for _ in range(int(rng.integers(1, 4)))]
     else:
@@ -148,11 +176,11 @@ def make_scene(rng: np.random.Generator, kind: str = "simple", split: str = "tra
                   for _ in range(2)]
     target = (placed[int(rng.integers(len(placed)))][0] if placed else np.zeros(2)) + rng.normal(0, 0.05, 2)
     target = np.array([target[0], target[1], 0.02])
-    elev_deg, roll = ((15, 40), 1.05) if shifted else ((30, 89), 0.785)
+    elev_deg, roll = ((15, 40), 1.05) if "camera" in shifted else ((30, 89), 0.785)
     dist, elev, azim = rng.uniform(0.3, 1.5), np.deg2rad(rng.uniform(*elev_deg)), rng.uniform(0, 2 * np.pi)
     eye = target + dist * np.array([np.cos(elev) * np.cos(azim), np.cos(elev) * np.sin(azim), np.sin(elev)])
     rot = look_at(eye, target, rng.uniform(-roll, roll))
     meta = {"distance": float(dist), "elevation_deg": float(np.rad2deg(elev))}
-    if shifted:
+    if "lights" in shifted:
         meta["ambient"] = (0.05, 0.2)
     return Scene(objects, table, [floor], lights, rot, eye, kind, meta)

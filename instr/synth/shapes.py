@@ -198,6 +198,6 @@ FAMILIES: dict[str, Callable[[np.random.Generator], Mesh]] = {
 HELD_OUT_SHAPES = ("torus", "bowl")
 # Families only the second held-out domain (split "domain2") draws: neither training nor validation.
 DOMAIN2_SHAPES = ("capsule", "prism", "mug")
-# Families only the broader training generator (split "train2") draws; added after the validation and
+# Families only the broader training generators (splits "train2", "train3") draw; added after the validation and
 # domain-2 sets were fixed, so neither of those draws them.
 TRAIN2_SHAPES = ("superquadric", "extrusion")

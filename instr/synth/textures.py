@@ -135,7 +135,7 @@ FAMILIES: dict[str, Callable[[np.random.Generator], np.ndarray]] = {
 }
 HELD_OUT_TEXTURES = ("checker", "photo_val")
 DOMAIN2_TEXTURES = ("photo_domain2",)
-# Only the broader training generator (split "train2") draws these (see shapes.TRAIN2_SHAPES).
+# Only the broader training generators (splits "train2", "train3") draw these (see shapes.TRAIN2_SHAPES).
 TRAIN2_TEXTURES = ("voronoi", "marble", "gradient", "polygons")
 
 
