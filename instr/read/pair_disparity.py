@@ -72,6 +72,12 @@ class PairDisparity:
         the mask refiner reads; ``disparity`` is the same until the final masks complete it."""
         if self.refine is None:
             return self.network(), None
+        self._read()
+        return self._cache["read"].copy(), self._cache["planar_read"].copy()
+
+    def _read(self) -> None:
+        """Computes ``read``'s outputs into the cache once (refinement on)."""
+        assert self.refine is not None
         if "read" not in self._cache:
             left, right, network = to_gray(self.left), to_gray(self.right), self.network()
             found = search_disparity(left, right, network, self.refine.radius, self.refine)
@@ -84,14 +90,13 @@ class PairDisparity:
                 disparity, _ = complete_objects(disparity, found.accepted, self.objects(), self.refine, (left, right))
             self._cache["read"], self._cache["planar_read"] = disparity, planar
             self._found, self._background, self._gray = found, background, (left, right)
-        return self._cache["read"].copy(), self._cache["planar_read"].copy()
 
     def matched(self) -> np.ndarray | None:
         """(H, W) bool: the pixels whose own photometric search around the network's disparity was
         accepted (``photometric.search_disparity``); None without the refinement."""
         if self.refine is None:
             return None
-        self.read()
+        self._read()
         assert self._found is not None
         return self._found.accepted.copy()
 
