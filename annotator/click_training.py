@@ -28,7 +28,7 @@ import torch.nn.functional as F
 from annotator import click_refiner
 from annotator.click_protocol import farthest_inside, iou, next_click
 from annotator.click_refiner import SIZE, ClickRefiner
-from annotator.clicks import Click, ClickSegmenter
+from annotator.clicks import ClickSegmenter
 from instr.checkpoint import atomic_torch_save, safe_torch_load
 from instr.predictor import Predictor
 from instr.stios import StiosDataset
@@ -44,17 +44,15 @@ def object_samples(seg: ClickSegmenter, gt: np.ndarray) -> list[tuple[np.ndarray
     positive = True
     samples = []
     for _ in range(STEPS_PER_OBJECT):
-        seg.clicks.append(Click(r, c, positive))
-        seg.previous = seg.shown
-        proposal, q = seg.proposal()
-        feats, box = seg.refiner_input(proposal, q)
+        step = seg.step(r, c, positive, features=True)
+        assert step.features is not None and step.box is not None  # every object starts with a positive click
+        box = step.box
         target = cv2.resize(gt[box.y0:box.y1, box.x0:box.x1].astype(np.float32), (SIZE, SIZE),
                             interpolation=cv2.INTER_AREA)
-        samples.append((feats.astype(np.float16), target.astype(np.float16)))
-        seg.shown = seg.refined(proposal, feats, box) if seg.refiner is not None else proposal  # where the next click falls
-        if iou(seg.shown, gt) >= 0.9:
+        samples.append((step.features.astype(np.float16), target.astype(np.float16)))
+        if iou(step.mask, gt) >= 0.9:  # the mask shown decides where the next click falls
             break
-        r, c, positive = next_click(seg.shown, gt)
+        r, c, positive = next_click(step.mask, gt)
     return samples
 
 

@@ -58,6 +58,16 @@ class Click:
     positive: bool
 
 
+@dataclass(frozen=True)
+class ClickStep:
+    """One click's answer: mask (H, W) bool the object's mask after it; features
+    (CHANNELS, SIZE, SIZE) the click refiner's input for the crop ``box`` (None where it did not run)."""
+
+    mask: np.ndarray
+    features: np.ndarray | None
+    box: click_refiner.Box | None
+
+
 @dataclass
 class ClickSegmenter:
     """One object at a time over a predictor's current pair (see the module docstring)."""
@@ -91,14 +101,25 @@ class ClickSegmenter:
 
     def click(self, row: float, col: float, positive: bool = True) -> np.ndarray:
         """Add a click at image pixel (row, col); returns the object's (H, W) bool mask after it."""
+        return self.step(row, col, positive).mask
+
+    def step(self, row: float, col: float, positive: bool = True, features: bool = False) -> ClickStep:
+        """``click``, with what the click refiner read for it; features: compute that input even
+        without a refiner (what its training records)."""
         h, w = self.shape
         r, c = int(round(row)), int(round(col))
         if not (0 <= r < h and 0 <= c < w):
             raise ValueError(f"click at ({row:.0f}, {col:.0f}) is outside the {w}x{h} image")
         self.clicks.append(Click(r, c, bool(positive)))
         self.previous = self.shown
-        self.shown = self.mask()
-        return self.shown
+        mask, q = self.proposal()
+        feats = box = None
+        if any(k.positive for k in self.clicks) and (self.refiner is not None or features):
+            feats, box = self.refiner_input(mask, q)
+            if self.refiner is not None:
+                mask = self.refined(mask, feats, box)
+        self.shown = mask
+        return ClickStep(mask, feats, box)
 
     def mask(self) -> np.ndarray:
         """The object's mask for the clicks so far (all False before a positive click): the proposal

@@ -3,8 +3,6 @@ clicks correct it, and no click takes long once the pair is predicted."""
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 
@@ -34,21 +32,19 @@ def frame_and_segmenter():
     return fr, ClickSegmenter(p)
 
 
-def test_one_click_segments_the_demo_objects_and_each_click_is_fast(frame_and_segmenter):
+def test_one_click_segments_the_demo_objects(frame_and_segmenter):
+    """(The time a click takes is benchmarks/bench_clicks.py's ms column, not a test's.)"""
     fr, seg = frame_and_segmenter
-    ious, times = [], []
+    ious = []
     for iid in [int(v) for v in np.unique(fr.gt) if v > 0]:
         gt = fr.gt == iid
         seg.reset()
         assert not seg.mask().any()  # no object before a positive click
         r, c = interior(gt)
-        t0 = time.perf_counter()
         mask = seg.click(r, c, positive=True)
-        times.append(time.perf_counter() - t0)
         assert mask[r, c]
         ious.append(iou(mask, gt))
     assert np.median(ious) >= 0.85, ious
-    assert np.median(times) < 0.15, times
 
 
 def test_a_negative_click_takes_a_spill_out_and_never_the_positive(frame_and_segmenter):
