@@ -28,9 +28,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import lru_cache
+from typing import Protocol
 
 import cv2
 import numpy as np
+import torch
 
 from . import click_refiner, tools
 from .click_refiner import ClickRefiner
@@ -58,6 +60,18 @@ class Click:
     positive: bool
 
 
+class PairSource(Protocol):
+    """What a ``ClickSegmenter`` reads of its pair: an ``instr.predictor.Predictor`` with a pair set,
+    or a prediction kept elsewhere (the app's cache: ``app.inference.CachedPair``)."""
+
+    @property
+    def left_image(self) -> np.ndarray: ...  # (H, W, 3) uint8
+
+    def probabilities(self) -> torch.Tensor: ...  # (Q, H, W) the default read's mask probabilities
+
+    def disparity(self) -> np.ndarray: ...  # (H, W) px, refined where the read refines
+
+
 @dataclass(frozen=True)
 class ClickStep:
     """One click's answer: mask (H, W) bool the object's mask after it; features
@@ -72,7 +86,7 @@ class ClickStep:
 class ClickSegmenter:
     """One object at a time over a predictor's current pair (see the module docstring)."""
 
-    predictor: object  # instr.predictor.Predictor with a pair set
+    predictor: PairSource  # a Predictor with a pair set
     grabcut: bool = True  # after FIRST_GRABCUT clicks, GrabCut in a crop around the mask settles its boundary
     refiner: ClickRefiner | None | str = "shipped"  # the learned click refiner ("shipped": assets/'s, when present)
     probs: np.ndarray = field(init=False)  # (Q, H, W) float32 mask probabilities at the input resolution

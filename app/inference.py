@@ -153,7 +153,7 @@ class PredictionBundle(ReadResult):
 
 @dataclass(frozen=True)
 class CachedPair:
-    """What ``ClickSegmenter`` reads of a Predictor whose pair is set, from a cached read instead."""
+    """A cached read as the pair a ``ClickSegmenter`` reads (``annotator.clicks.PairSource``)."""
 
     left_image: np.ndarray
     probs: torch.Tensor  # (Q, H, W) the default read's mask probabilities at the input size
