@@ -208,13 +208,13 @@ class AnnotateUI:
             threading.Thread(target=self._watch, args=(state,), daemon=True, name="annotate-watch").start()
 
     def _prefetch_next(self, state: AnnotateState) -> None:
-        """The next frame of the surface, predicted while the user labels this one
-        (``ModelService.prefetch_later``): its pre-labels and clicks are then there when it opens."""
+        """The next frames of the surface, predicted while the user labels this one
+        (``ModelService.prefetch_later``): their pre-labels and clicks are then there when they open."""
 
-        def pair():
+        def pair(ahead: int):
             if self.s is not state or self._gone:
                 return None  # the user has moved on
-            return next_pair(self.ds, "/".join(state.key))
+            return next_pair(self.ds, "/".join(state.key), ahead)
 
         self.service.prefetch_later(pair)
 

@@ -24,6 +24,10 @@ from . import compose
 from .prediction_cache import PredictionCache, pair_key
 
 PREFETCH_AFTER_S = 1.0  # how long a frame is looked at before the one after it is predicted
+# Frames predicted ahead of the one looked at: the second is predicted once the first is, while the
+# model is still idle, so that Next clicked twice in quick succession finds both. Once browsing, each
+# Next adds one prediction (the frame two ahead), as one frame ahead would.
+PREFETCH_AHEAD = 2
 MAX_SIDE = 4096  # larger uploads are refused with a notification
 
 
@@ -166,16 +170,17 @@ class CachedPair:
         return self.disp
 
 
-def next_pair(dataset, key: str) -> tuple[np.ndarray, np.ndarray, Camera] | None:
-    """The pair of the frame after ``key`` ("sensor/surface/name") in its surface, wrapping as the
-    Next button does; None where the surface has no other frame or it cannot be read (its error is
-    shown when the user opens it). dataset: an ``instr.stios.StiosDataset``."""
+def next_pair(dataset, key: str, ahead: int = 1) -> tuple[np.ndarray, np.ndarray, Camera] | None:
+    """The pair of the frame ``ahead`` Next clicks after ``key`` ("sensor/surface/name") in its
+    surface, wrapping as the Next button does; None where that is ``key`` itself (the surface has
+    too few frames) or it cannot be read (its error is shown when the user opens it). dataset: an
+    ``instr.stios.StiosDataset``."""
     sensor, surface, name = key.split("/")
     names = dataset.frame_names(sensor, surface)
-    if name not in names or len(names) < 2:
+    if name not in names or ahead % len(names) == 0:
         return None
     try:
-        fr = dataset.load(dataset.find(f"{sensor}/{surface}/{names[(names.index(name) + 1) % len(names)]}"))
+        fr = dataset.load(dataset.find(f"{sensor}/{surface}/{names[(names.index(name) + ahead) % len(names)]}"))
     except Exception:
         return None
     return fr.left, fr.right, fr.camera
@@ -324,34 +329,43 @@ class ModelService:
             return self._queued == 0 and not self._lock.locked()
 
     def prefetch(self, left: np.ndarray, right: np.ndarray, camera: Camera,
-                 network: NetworkInput | None = None) -> bool:
+                 network: NetworkInput | None = None) -> Future | None:
         """Predict a pair a tab is likely to open next (the frame its Next button opens), only while the
-        model is idle, so that the full read is there when it is asked for; False where nothing was
-        started (prefetching off, the model busy, or the pair cached or running)."""
+        model is idle, so that the full read is there when it is asked for; its Future, or None where
+        nothing was started (prefetching off, the model busy, or the pair cached or running)."""
         if not self.prefetching or not self.idle:
-            return False
+            return None
         try:
             _check_size(left)
         except ValueError:
-            return False  # refused when the user opens it, with its notice
+            return None  # refused when the user opens it, with its notice
         key = self.key(left, right, camera, network)
         if self.cache.get(key) is not None or self.cache.running(key):
-            return False
-        self._fetch(key, left, right, camera, network)
-        return True
+            return None
+        return self._fetch(key, left, right, camera, network)
 
-    def prefetch_later(self, pair: Callable[[], tuple[np.ndarray, np.ndarray, Camera] | None],
-                       network: NetworkInput | None = None, after_s: float = PREFETCH_AFTER_S) -> None:
-        """``prefetch`` the pair ``pair()`` gives (None: nothing, e.g. the user has moved on) once
-        ``after_s`` have passed: a frame just opened is still being drawn in the browser, and a
-        prediction beside it on 2 cores slows that drawing down."""
+    def prefetch_later(self, pair: Callable[[int], tuple[np.ndarray, np.ndarray, Camera] | None],
+                       network: NetworkInput | None = None, after_s: float = PREFETCH_AFTER_S,
+                       ahead: int = PREFETCH_AHEAD) -> None:
+        """``prefetch`` the pairs ``pair(1)``, ... ``pair(ahead)`` give (the frames 1, 2, ... ahead;
+        None: stop, e.g. the user has moved on), one after another while the model stays idle, from
+        ``after_s`` on: a frame just opened is still being drawn in the browser, and a prediction
+        beside it on 2 cores slows that drawing down."""
         if not self.prefetching:
             return
 
-        def start() -> None:
-            got = pair()
-            if got is not None:
-                self.prefetch(*got, network)
+        def start(k: int = 1) -> None:
+            while k <= ahead:
+                got = pair(k)
+                if got is None:
+                    return
+                fut = self.prefetch(*got, network)
+                if fut is not None:  # the next one once this one is done, on a thread of its own
+                    fut.add_done_callback(lambda _, k=k: threading.Thread(target=start, args=(k + 1,), daemon=True).start())
+                    return
+                if not self.idle:
+                    return  # the model is busy: the user's own requests come first
+                k += 1  # cached already
 
         timer = threading.Timer(after_s, start)
         timer.daemon = True

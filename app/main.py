@@ -114,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="the annotator's click refiner (default: the shipped one; annotator/click_training.py "
                     "trains one)")
     ap.add_argument("--no-prefetch", action="store_true",
-                    help="do not predict the frame Next opens while the model is idle")
+                    help="do not predict the frames Next opens while the model is idle")
     ap.add_argument("--rerun", metavar="FILE.rrd", help="record the session to this file")
     ap.add_argument("--rerun-serve", action="store_true", help="stream to a rerun viewer on 127.0.0.1")
     ap.add_argument("--sessions", default="sessions", help="folder for the default per-session recordings")

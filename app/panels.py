@@ -377,16 +377,16 @@ class TabUI:
             self._prefetch_next(fr)
 
     def _prefetch_next(self, fr: FrameInput) -> None:
-        """The frame Next opens, predicted with this tab's read while the user looks at this one
+        """The frames Next opens, predicted with this tab's read while the user looks at this one
         (``ModelService.prefetch_later``), so that Next shows its full read at once."""
         if fr.key is None:
             return  # an uploaded pair has no next frame
 
-        def pair():
+        def pair(ahead: int):
             sensor, surface, _ = fr.key.split("/")
             if self.closed or self.state.frame is not fr or (sensor, surface) != (self.sensor.value, self.surface.value):
                 return None  # the user has moved on
-            return next_pair(self._ds(), fr.key)
+            return next_pair(self._ds(), fr.key, ahead)
 
         self.ctx.service.prefetch_later(pair, self.input_size())
 

@@ -435,7 +435,7 @@ def test_a_prefetched_pair_is_predicted_once_and_only_while_the_model_is_idle(li
         return original(*a)
 
     service._predict = slow
-    service.prefetch_later(lambda: (*stereo_pair, cam), after_s=0.0)
+    service.prefetch_later(lambda ahead: (*stereo_pair, cam), after_s=0.0)
     wait_for(lambda: runs, what="the prefetch")
     assert not service.idle and not service.prefetch(stereo_pair[1], stereo_pair[0], cam)  # busy: nothing more
     got: list = []
@@ -446,13 +446,31 @@ def test_a_prefetched_pair_is_predicted_once_and_only_while_the_model_is_idle(li
     asked.join(30)
     assert len(runs) == 1 and got and got[0] is service.cached(*stereo_pair, cam)  # joined, not run again
     assert not service.prefetch(*stereo_pair, cam)  # cached
-    service.prefetch_later(lambda: None, after_s=0.0)  # the user has moved on
+    service.prefetch_later(lambda ahead: None, after_s=0.0)  # the user has moved on
     time.sleep(0.3)
     assert len(runs) == 1 and service.idle
     service.prefetching = False
-    service.prefetch_later(lambda: (stereo_pair[1], stereo_pair[0], cam), after_s=0.0)
+    service.prefetch_later(lambda ahead: (stereo_pair[1], stereo_pair[0], cam), after_s=0.0)
     time.sleep(0.3)
     assert len(runs) == 1
+
+
+def test_prefetch_goes_frames_ahead_one_after_another(lite_checkpoint, stereo_pair):
+    """``prefetch_later`` predicts the frame one ahead, then, once that is done and the model is still
+    idle, the frame two ahead; a frame already cached is passed over."""
+    service = ModelService(Predictor.load(lite_checkpoint))
+    cam = Camera.preset("rc_visard", 640, 480)
+    pairs = {1: (*stereo_pair, cam), 2: (stereo_pair[1], stereo_pair[0], cam)}
+    order, asked = [], []
+    original = service._predict
+    service._predict = lambda *a: order.append(a[0] is stereo_pair[0]) or original(*a)
+    service.prefetch_later(lambda ahead: asked.append(ahead) or pairs[ahead], after_s=0.0)
+    wait_for(lambda: len(order) == 2 and service.idle, what="both prefetches")
+    assert order == [True, False] and asked == [1, 2]
+    assert all(service.cached(*p) is not None for p in pairs.values())
+    service.prefetch_later(lambda ahead: asked.append(ahead) or pairs[ahead], after_s=0.0)
+    time.sleep(0.3)
+    assert len(order) == 2 and asked == [1, 2, 1, 2]  # both cached: nothing predicted
 
 
 def test_a_panel_is_not_sent_again_while_its_pixels_and_place_stay_the_same():

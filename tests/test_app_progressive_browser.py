@@ -6,6 +6,8 @@ full read at once; the grid keeps its size from frame to frame."""
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
@@ -83,26 +85,33 @@ def test_a_second_tab_on_a_predicted_frame_gets_it_from_the_cache(shipped_app, b
         p.close()
 
 
-def test_the_frame_next_opens_is_predicted_while_the_user_looks_at_this_one(shipped_app, browser):
+def test_the_frames_next_opens_are_predicted_while_the_user_looks_at_this_one(shipped_app, browser):
+    """The two frames Next opens are predicted (full read only) while the user looks at this one, so
+    that Next clicked twice in quick succession shows both full reads with no first answer and no
+    prediction."""
     service, tabs, url = shipped_app
     service.cache.clear()
     service.prefetching = True
     try:
         page, ui = open_tab(browser, tabs, url, viewport={"width": 1400, "height": 860})
         chosen = ui.input_size()
-        nxt = StiosDataset(DEMO).load(StiosDataset(DEMO).find("rc_visard/demo/01"))
-        wait_for(lambda: service.cached(nxt.left, nxt.right, nxt.camera, chosen) is not None,
-                 what="the prefetch of the frame Next opens")  # predicted before Next is clicked
-        assert service.cached(nxt.left, nxt.right, nxt.camera, service.quick_input(chosen)) is None  # only the full read
+        ds = StiosDataset(DEMO)
+        ahead = [ds.load(ds.find(f"rc_visard/demo/{name}")) for name in ("01", "02")]
+        wait_for(lambda: all(service.cached(f.left, f.right, f.camera, chosen) is not None for f in ahead)
+                 and service.idle, what="the prefetch of the two frames Next opens")  # before Next is clicked
+        quick = service.quick_input(chosen)
+        assert all(service.cached(f.left, f.right, f.camera, quick) is None for f in ahead)  # only the full read
         answers = record_answers(ui)
         misses = service.cache.misses
         dismiss_notifications(page)
-        page.get_by_role("button", name="Next").first.click()
-        wait_for(lambda: ui.state.frame.key == "rc_visard/demo/01" and ui.settled(), what="the prefetched frame")
-        assert [a[:2] for a in answers] == [(True, chosen.label)], answers  # the full read, no first answer
+        for name in ("01", "02"):  # Next twice, each as soon as its frame is drawn
+            page.get_by_role("button", name="Next").first.click()
+            wait_for(lambda name=name: ui.state.frame.key == f"rc_visard/demo/{name}" and ui.settled(),
+                     what=f"the prefetched frame {name}")
+        assert [a[:2] for a in answers] == [(True, chosen.label)] * 2, answers  # the full reads, no first answers
         assert page.get_by_text("Running INSTR").count() == 0
-        wait_for(lambda: service.cache.misses == misses + 1 and service.idle, what="the next prefetch")
-        assert service.cache.hits > 0  # frame 01 came from the cache; frame 02 was prefetched
+        time.sleep(0.5)
+        assert service.cache.misses == misses and service.idle  # nothing predicted again: 00 is cached too
         page.close()
     finally:
         service.prefetching = False
