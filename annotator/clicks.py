@@ -126,22 +126,25 @@ class ClickSegmenter:
             raise ValueError(f"click at ({row:.0f}, {col:.0f}) is outside the {w}x{h} image")
         self.clicks.append(Click(r, c, bool(positive)))
         self.previous = self.shown
-        mask, q = self.proposal()
-        feats = box = None
-        if any(k.positive for k in self.clicks) and (self.refiner is not None or features):
-            feats, box = self.refiner_input(mask, q)
-            if self.refiner is not None:
-                mask = self.refined(mask, feats, box)
-        self.shown = mask
-        return ClickStep(mask, feats, box)
+        answer = self._answer(features)
+        self.shown = answer.mask
+        return answer
 
     def mask(self) -> np.ndarray:
         """The object's mask for the clicks so far (all False before a positive click): the proposal
         from INSTR's queries, then the click refiner on a crop around it where one is loaded."""
+        return self._answer(False).mask
+
+    def _answer(self, features: bool) -> ClickStep:
+        """The mask for the clicks so far, with the refiner input where the refiner ran (or
+        ``features`` asks for it after a positive click)."""
         mask, q = self.proposal()
-        if self.refiner is None or not any(k.positive for k in self.clicks):
-            return mask
-        return self.refined(mask, *self.refiner_input(mask, q))
+        if not any(k.positive for k in self.clicks) or (self.refiner is None and not features):
+            return ClickStep(mask, None, None)
+        feats, box = self.refiner_input(mask, q)
+        if self.refiner is not None:
+            mask = self.refined(mask, feats, box)
+        return ClickStep(mask, feats, box)
 
     def refiner_input(self, mask: np.ndarray, q: int | None) -> tuple[np.ndarray, click_refiner.Box]:
         """The click refiner's features of the crop around a proposal (query ``q``), the clicks and the
