@@ -10,6 +10,7 @@ from instr.camera import CameraError
 from instr.checkpoint import CheckpointError
 from instr.image_io import ImageError
 from instr.stios import StiosError
+from instr.synth.splits import SPLITS
 
 USER_ERRORS = (ImageError, CameraError, CheckpointError, StiosError, FileNotFoundError, IsADirectoryError,
                NotADirectoryError, PermissionError, ValueError)
@@ -149,7 +150,7 @@ def build_parser() -> argparse.ArgumentParser:
     rd.add_argument("--seed", type=int, default=0, help="the scenes' seed (the same seed renders the same frames)")
     rd.add_argument("--width", type=positive_int, default=640, help="image width in pixels")
     rd.add_argument("--height", type=positive_int, default=480, help="image height in pixels")
-    rd.add_argument("--split", default="train", choices=["train", "val", "domain2", "train2", "train3"],
+    rd.add_argument("--split", default="train", choices=SPLITS,
                     help="val draws held-out families; domain2 is the second held-out domain; train2 is "
                     "train with more shape and texture variety; train3 is train2 under domain2's scene "
                     "conditions half the time (docs/data.md)")

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import shapes, textures
+from .splits import CONDITIONS, SPLITS
 
 
 @dataclass
@@ -54,20 +55,6 @@ def look_at(eye: np.ndarray, target: np.ndarray, roll: float) -> np.ndarray:
     r = np.stack([x, y, z], axis=1)
     c, s = np.cos(roll), np.sin(roll)
     return r @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
-
-
-SPLITS = ("train", "val", "domain2", "train2", "train3")
-# The scene conditions in which the second held-out domain differs from the others, besides its
-# shapes and textures: "clutter" (8-16 objects instead of 4-12), "lights" (one to three low, raking
-# lights with less ambient light instead of two overhead ones), "camera" (elevation 15-40 degrees
-# instead of 30-89, roll up to 60 degrees instead of 45).
-CONDITIONS = ("clutter", "lights", "camera")
-# "train3" is train2's families and textures, each scene under each of those conditions with
-# probability 0.5: domain 2's scene conditions, never its shapes or textures.
-# "train2" is the training split with more variety: the families and textures of TRAIN2_SHAPES /
-# TRAIN2_TEXTURES on top of the training ones, and a random taper / twist / lean on half the objects.
-# It consumes random numbers differently, so it is a split of its own: "train" renders what it always
-# rendered (phases 1-5), and the validation and domain-2 sets are untouched.
 
 
 def _more_variety(split: str) -> bool:
