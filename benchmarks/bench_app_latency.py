@@ -17,11 +17,13 @@ emptied before each run (a warm server that has not seen the frame), the prefetc
   screen shows them (``view_switch``).
 
 The watched screenshots are clipped to the box of the pixels the tests read; a time is when the
-first screenshot showing the state came back (an upper bound, by one screenshot's time, printed).
+first screenshot showing the state came back (an upper bound), and the row under it when that
+screenshot began (a lower bound: the state appeared in between).
 "Masks on screen": at least half of the pixels the masks change (final reference against the one
 without masks, > 40 grey levels in a channel) differ from the maskless view. "Full read on screen":
-98% of the pixels where the single-pass and the full read look different (> 40) are within 12 of the
-full read's reference. """
+98% of the pixels where the single-pass and the full read look different (> 40) are nearer the full
+read's reference than the single pass's (a pixel-wise choice between the two looks, so a reference a
+few grey levels off the live page, as antialiasing or blending can leave it, still tells them apart). """
 
 from __future__ import annotations
 
@@ -47,6 +49,7 @@ from instr.stios import StiosDataset  # noqa: E402
 
 ARGS = CHROMIUM_ARGS
 VIEWPORT = {"width": 1400, "height": 860}
+BEGAN = "  its screenshot had begun"  # the state appeared between this and the row above
 
 
 def port() -> int:
@@ -92,7 +95,8 @@ class References:
             (0, 0, full.shape[1], full.shape[0])
         self.clip = {"x": x0, "y": y0, "width": x1 - x0, "height": y1 - y0}
         crop = (slice(y0, y1), slice(x0, x1))
-        self.bare, self.full, self.masks, self.differs = bare[crop], full[crop], masks[crop], differs[crop]
+        self.bare, self.quick, self.full = bare[crop], quick[crop], full[crop]
+        self.masks, self.differs = masks[crop], differs[crop]
 
     def masks_shown(self, s: np.ndarray) -> bool:
         return bool(self.masks.any()) and float((np.abs(s - self.bare).max(-1) > 40)[self.masks].mean()) >= 0.5
@@ -100,7 +104,8 @@ class References:
     def full_shown(self, s: np.ndarray) -> bool:
         if not self.differs.any():
             return self.masks_shown(s)
-        return float((np.abs(s - self.full).max(-1) <= 12)[self.differs].mean()) >= 0.98
+        nearer = np.abs(s - self.full).max(-1) < np.abs(s - self.quick).max(-1)
+        return float(nearer[self.differs].mean()) >= 0.98
 
 
 def references(page, ui) -> References:
@@ -151,21 +156,27 @@ class ServerClock:
         return self.first, self.full
 
 
-def watch(page, refs: References, t0: float, timeout: float = 20.0) -> tuple[float, float, list[float]]:
-    """Screenshot until the full read is on screen: (first masks s, full read s, screenshot times)."""
-    first = full = float("nan")
+Seen = tuple[float, float]  # (s when the screenshot began, s when it came back)
+
+
+def watch(page, refs: References, t0: float, timeout: float = 20.0) -> tuple[Seen, Seen, list[float]]:
+    """Screenshot until the full read is on screen: the first masks and the full read, each as (s when
+    the first screenshot showing it began, s when it came back: the state appeared in between), and
+    the screenshot times."""
+    nan = float("nan")
+    first = full = (nan, nan)
     times = []
     while time.perf_counter() - t0 < timeout:
         a = time.perf_counter()
         s = shot(page, refs.clip)
         times.append(time.perf_counter() - a)
-        t = time.perf_counter() - t0
-        if np.isnan(first) and refs.masks_shown(s):
-            first = t
+        seen = (a - t0, time.perf_counter() - t0)
+        if np.isnan(first[1]) and refs.masks_shown(s):
+            first = seen
         if refs.full_shown(s):
-            full = t
-            if np.isnan(first):
-                first = t
+            full = seen
+            if np.isnan(first[1]):
+                first = seen
             break
     return first, full, times
 
@@ -232,6 +243,7 @@ def main() -> None:
         refs[next_frame] = references(page, ui)
 
         load_first: list[float] = []
+        load_began: list[float] = []
         server_load: list[float] = []
         for _ in range(args.runs):  # page load on a warm server, frame not cached
             ctx.service.cache.clear()
@@ -242,15 +254,19 @@ def main() -> None:
                                 first_frame)
             other.goto(url)
             first, _, times = watch(other, refs[first_frame], t0)
-            load_first.append(first)
+            load_began.append(first[0])
+            load_first.append(first[1])
             server_load.append(clock.join()[0])
             shots += times
             other.close()
             time.sleep(1.0)
-        rows += [("page load -> first masks", load_first), ("  the server had drawn them", server_load)]
+        rows += [("page load -> first masks", load_first), (BEGAN, load_began),
+                 ("  the server had drawn them", server_load)]
 
         next_first: list[float] = []
         next_full: list[float] = []
+        first_began: list[float] = []
+        full_began: list[float] = []
         server_first: list[float] = []
         server_full: list[float] = []
         for _ in range(args.runs):
@@ -262,16 +278,19 @@ def main() -> None:
             clock = ServerClock(t0, lambda: ui, next_frame)
             page.get_by_role("button", name="Next").first.click()
             first, full, times = watch(page, refs[next_frame], t0)
-            next_first.append(first)
-            next_full.append(full)
+            first_began.append(first[0])
+            next_first.append(first[1])
+            full_began.append(full[0])
+            next_full.append(full[1])
             a, b = clock.join()
             server_first.append(a)
             server_full.append(b)
             shots += times
-        rows += [("Next -> first masks", next_first), ("  the server had drawn them", server_first),
-                 ("Next -> full read", next_full), ("  the server had drawn it", server_full)]
+        rows += [("Next -> first masks", next_first), (BEGAN, first_began), ("  the server had drawn them", server_first),
+                 ("Next -> full read", next_full), (BEGAN, full_began), ("  the server had drawn it", server_full)]
 
         pre_full: list[float] = []
+        pre_began: list[float] = []
         server_pre: list[float] = []
         ctx.service.prefetching = True
         nxt = ctx.datasets["demo"].load(ctx.datasets["demo"].find(ui.state.frame.key))  # the frame Next opens
@@ -285,11 +304,12 @@ def main() -> None:
             clock = ServerClock(t0, lambda: ui, next_frame)
             page.get_by_role("button", name="Next").first.click()
             _, full, times = watch(page, refs[next_frame], t0)
-            pre_full.append(full)
+            pre_began.append(full[0])
+            pre_full.append(full[1])
             server_pre.append(clock.join()[1])
             shots += times
         ctx.service.prefetching = False
-        rows += [("Next, prefetched -> full", pre_full), ("  the server had drawn it", server_pre)]
+        rows += [("Next, prefetched -> full", pre_full), (BEGAN, pre_began), ("  the server had drawn it", server_pre)]
         rows += [("3D -> the cloud", view_switch(page, ui, args.runs, "3D", "2D", shots)),
                  ("Compare with -> layer 0", view_switch(page, ui, args.runs, "layer 0", "none", shots))]
         browser.close()
