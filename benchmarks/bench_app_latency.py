@@ -21,9 +21,10 @@ first screenshot showing the state came back (an upper bound), and the row under
 screenshot began (a lower bound: the state appeared in between).
 "Masks on screen": at least half of the pixels the masks change (final reference against the one
 without masks, > 40 grey levels in a channel) differ from the maskless view. "Full read on screen":
-98% of the pixels where the single-pass and the full read look different (> 40) are nearer the full
-read's reference than the single pass's (a pixel-wise choice between the two looks, so a reference a
-few grey levels off the live page, as antialiasing or blending can leave it, still tells them apart). """
+98% of the pixels inside the regions where the single-pass and the full read look different (> 40;
+eroded by one pixel, so panel edges and digits a pixel off do not count) are nearer the full read's
+reference than the single pass's (a pixel-wise choice between the two looks). Only the image panels
+are read, never the control panel (its text changes from run to run). """
 
 from __future__ import annotations
 
@@ -85,9 +86,11 @@ def dismiss(page) -> None:
 class References:
     """The three looks of one frame and the pixel tests against them."""
 
-    def __init__(self, bare: np.ndarray, quick: np.ndarray, full: np.ndarray):
+    def __init__(self, bare: np.ndarray, quick: np.ndarray, full: np.ndarray, panel_left: int):
         masks = np.abs(full - bare).max(-1) > 40
         differs = np.abs(full - quick).max(-1) > 40
+        # the image panels only: the control panel's text (a read's time in ms) changes from run to run
+        masks[:, panel_left:] = differs[:, panel_left:] = False
         # the watched screenshots cover only the pixels the tests read (the masks' box): a whole-page
         # screenshot takes 250-850 ms here, a clip of the left panel about 80 ms
         ys, xs = np.nonzero(masks | differs)
@@ -96,7 +99,9 @@ class References:
         self.clip = {"x": x0, "y": y0, "width": x1 - x0, "height": y1 - y0}
         crop = (slice(y0, y1), slice(x0, x1))
         self.bare, self.quick, self.full = bare[crop], quick[crop], full[crop]
-        self.masks, self.differs = masks[crop], differs[crop]
+        # the full read is told from the single pass by the inside of the regions they differ in: a
+        # panel's edge or a colour bar's digits can land a pixel off between two drawings of one look
+        self.masks, self.differs = masks[crop], cv2.erode(differs[crop].astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
 
     def masks_shown(self, s: np.ndarray) -> bool:
         return bool(self.masks.any()) and float((np.abs(s - self.bare).max(-1) > 40)[self.masks].mean()) >= 0.5
@@ -126,7 +131,8 @@ def references(page, ui) -> References:
         ui.net_size.value = chosen
         wait(ui.settled)
         steady(page)
-    return References(bare, quick, full)
+    panel_left = int(page.get_by_text("Dataset", exact=True).first.bounding_box()["x"]) - 12
+    return References(bare, quick, full, panel_left)
 
 
 class ServerClock:
@@ -159,6 +165,9 @@ class ServerClock:
 Seen = tuple[float, float]  # (s when the screenshot began, s when it came back)
 
 
+DUMP: Path | None = None  # --dump: where a watch that never saw the full read leaves its images
+
+
 def watch(page, refs: References, t0: float, timeout: float = 20.0) -> tuple[Seen, Seen, list[float]]:
     """Screenshot until the full read is on screen: the first masks and the full read, each as (s when
     the first screenshot showing it began, s when it came back: the state appeared in between), and
@@ -178,6 +187,12 @@ def watch(page, refs: References, t0: float, timeout: float = 20.0) -> tuple[See
             if np.isnan(first[1]):
                 first = seen
             break
+    else:
+        if DUMP is not None:  # what the page showed beside what the test looked for
+            DUMP.mkdir(parents=True, exist_ok=True)
+            for name, img in (("last", s), ("full", refs.full), ("quick", refs.quick), ("bare", refs.bare)):
+                cv2.imwrite(str(DUMP / f"{name}.png"), img.astype(np.uint8))
+            cv2.imwrite(str(DUMP / "differs.png"), refs.differs.astype(np.uint8) * 255)
     return first, full, times
 
 
@@ -219,7 +234,10 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=5, help="measured runs of each kind")
     ap.add_argument("--weights", default="lite", help="weights the app serves")
+    ap.add_argument("--dump", type=Path, help="where a run that never saw the full read writes its screenshots")
     args = ap.parse_args()
+    global DUMP
+    DUMP = args.dump
     ctx = AppContext(ModelService(Predictor.load(args.weights), prefetch=False), {"demo": StiosDataset(DEMO)})
     p = port()
     server, tabs = build_server(ctx, "127.0.0.1", p)
