@@ -313,8 +313,8 @@ class TabUI:
             self.cam_preset.value = "frame"  # a frame opened with its own calibration
         self._camera_to_fields(frame.camera)
         show_mode(self.client, self.settings_mode, frame.left.shape[:2])
+        self.run()  # queued first: the network starts while the new images are drawn
         self.redraw()  # the new images at once; the prediction's panels follow when it is done
-        self.run()
 
     def run(self) -> None:
         """Predict the frame: the single-pass read first when the chosen read takes more (shown as soon as
