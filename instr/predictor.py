@@ -52,19 +52,6 @@ class Prediction:
     latency_ms: float
 
 
-@dataclass(frozen=True)
-class _MainPass:
-    """One run's main network pass (batch 1) and what it was run on: a later run over the same
-    pixels, camera and input size (the full read after the app's single-pass first answer) reuses it."""
-
-    left: np.ndarray
-    right: np.ndarray
-    camera: Camera
-    size: tuple[int, int]
-    layers: str | list[int]
-    out: INSTROutput
-
-
 class _ReadField:
     """A field of the predictor's ``read``, read and set through the predictor."""
 
@@ -133,7 +120,6 @@ class Predictor(MaskReads):
         self._sizes_read: torch.Tensor | None = None
         self._mirror_disparity: torch.Tensor | None = None  # the mirrored pass's, at the left pixels' matches
         self._disparities: PairDisparity | None = None  # this pair's disparity outputs
-        self._main_pass: _MainPass | None = None  # the last run's main pass, reused for the same pair
         self.latency_ms = 0.0
         if self.precision == "bf16":
             self.model = self.model.to(memory_format=torch.channels_last)
@@ -245,23 +231,14 @@ class Predictor(MaskReads):
             # stages run when first asked for (PairDisparity, MaskReads)
             self.model.adapt_to_intrinsics(self._camera.focal_640, self._camera.baseline)
             single = decode == "mask" and self.mask_read != ENSEMBLE
-            layers: str | list[int] = [self.mask_layer] if single else "all"
             left, right = self._pair
             mirror_now = extra_too and self.mirror
-            out = self._last_main_pass(layers)  # the app's first answer ran it: not a second time
             if mirror_now:  # the mirrored pair rides in the main pass's batch (same size and camera)
                 assert self._left is not None and self._right is not None
                 ml, mr = (preprocess(v, self.input_size) for v in mirrored_pair(self._left, self._right))
-                if out is None:
-                    both = self._network(torch.cat([left, ml]), torch.cat([right, mr]), decode=layers)
-                    out, mirrored = both.item(0), both.item(1)
-                else:
-                    mirrored = self._network(ml, mr, decode=layers)
-            elif out is None:
-                out = self._network(left, right, decode=layers)
-            if self._main_pass is None or self._main_pass.out is not out:  # copies: a caller may write
-                self._main_pass = _MainPass(self._left.copy(), self._right.copy(),  # its next frame into these
-                                            self._camera, self.input_size, layers, out)
+                left, right = torch.cat([left, ml]), torch.cat([right, mr])
+            both = self._network(left, right, decode=[self.mask_layer] if single else "all")
+            out = both.item(0)
             reads, mirror_disparity = self._size_reads, self._mirror_disparity
             if extra_too:
                 main = tuple(out.logits.shape[-2:])
@@ -270,7 +247,7 @@ class Predictor(MaskReads):
                          for size in self.extra_sizes]
                 mirror_disparity = None
                 if mirror_now:
-                    read, mirror_disparity = self._mirrored_read(main, out.disparity.float(), mirrored)
+                    read, mirror_disparity = self._mirrored_read(main, out.disparity.float(), both.item(1))
                     reads.append(read)
         disparity = out.disparity.float()
         if mirror_disparity is not None:  # the two views' estimates of the same left-view pixel
@@ -284,18 +261,6 @@ class Predictor(MaskReads):
         self._probs_cache, self._half_cache, self._instances_cache = {}, {}, {}
         self._ensemble = None
         self.latency_ms = (time.perf_counter() - t0) * 1000
-
-    def _last_main_pass(self, layers: str | list[int]) -> INSTROutput | None:
-        """The main pass the last run made, where it was over this pair (the same pixels), camera and
-        input size and decoded these ``layers`` (or all); else None."""
-        last = self._main_pass
-        if last is None or last.camera != self._camera or last.size != self.input_size:
-            return None
-        if last.layers != "all" and last.layers != layers:
-            return None
-        same = all(a.shape == b.shape and np.array_equal(a, b)
-                   for a, b in ((last.left, self._left), (last.right, self._right)))
-        return last.out if same else None
 
     def _network(self, left: torch.Tensor, right: torch.Tensor, decode: str | list[int]) -> INSTROutput:
         """One pass over preprocessed (B, 3, h, w) views, in the layout this precision runs in."""

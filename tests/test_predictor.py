@@ -198,35 +198,3 @@ def test_a_snapshot_answers_every_read_as_the_predictor_does(stereo_pair):
                                                       read.instances(0.5).instances)
     assert read.probabilities(None).shape[-2:] == (240, 320)  # the refined masks, at half the input size
     assert read.attention_maps(None, None).shape == read.attention_maps(p.mask_layer, None).shape
-
-
-def test_a_read_after_the_single_pass_of_the_same_pair_reuses_its_pass(lite_checkpoint, stereo_pair):
-    """The app's first answer (one input, no mirror) then its full read: the full read runs the network
-    on the mirrored pair alone and reads what a predictor that never saw the pair reads; other pixels,
-    even written into the same arrays, or another camera, run the main pass again."""
-    left, right = stereo_pair
-    p = Predictor.load(lite_checkpoint, mirror=True, extra_sizes=[], refine=False)
-    batches: list[int] = []
-    p.model.register_forward_pre_hook(lambda _m, args, kwargs: batches.append(args[0].shape[0]), with_kwargs=True)
-
-    p.set_mirror(False)
-    p.set_stereo_pair(left, right, decode="all")
-    p.set_mirror(True)
-    batches.clear()
-    p.set_stereo_pair(left.copy(), right.copy(), decode="all")  # the same pixels, new arrays
-    assert batches == [1]  # the mirrored pair only, not the main pass again
-    fresh = Predictor.load(lite_checkpoint, mirror=True, extra_sizes=[], refine=False)
-    fresh.set_stereo_pair(left, right, decode="all")
-    assert np.allclose(p.logits(), fresh.logits(), atol=1e-3)
-    assert np.allclose(p.disparity(), fresh.disparity(), atol=1e-2)
-
-    frame = left.copy()
-    p.set_mirror(False)
-    p.set_stereo_pair(frame, right, decode="all")
-    frame[:, :, 0] = 255 - frame[:, :, 0]  # the caller's next frame, written into the same array
-    batches.clear()
-    p.set_stereo_pair(frame, right, decode="all")
-    assert batches == [1]  # run again: not the previous pixels' pass
-    batches.clear()
-    p.set_stereo_pair(frame, right, Camera.preset("zed", 640, 480), decode="all")  # the same pixels
-    assert batches == [1]
