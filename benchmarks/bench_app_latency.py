@@ -1,6 +1,6 @@
 """How soon the app's answers are on screen, measured in a real browser from its pixels.
 
-    python benchmarks/bench_app_latency.py [--runs 5] [--weights lite]
+    python benchmarks/bench_app_latency.py [--runs 5] [--weights lite] [--dump DIR]
 
 A headless Debian Chromium (1400x860) opens the app on the demo frames. For each demo frame used,
 three reference screenshots are taken once the view is steady: with no masks (score threshold 1),
