@@ -46,6 +46,12 @@ def dismiss_notifications(page, timeout_ms: int = 1000) -> None:
 
 
 
+def control_panel_left(page) -> float:
+    """The page's x (CSS px) left of which viser's control panel covers nothing: the image panels
+    lie there (the panel's "Dataset" label, less its 12-px padding)."""
+    return page.get_by_text("Dataset", exact=True).first.bounding_box()["x"] - 12
+
+
 def _settle(page) -> None:
     """Let the scene render, close viser's notifications (the software-WebGL warning)."""
     time.sleep(2.0)

@@ -43,7 +43,7 @@ sys.path.insert(0, str(ROOT))
 
 from app.inference import ModelService  # noqa: E402
 from app.main import DEMO, build_server  # noqa: E402
-from app.screenshots import CHROMIUM_ARGS, dismiss_notifications, wait_until  # noqa: E402
+from app.screenshots import CHROMIUM_ARGS, control_panel_left, dismiss_notifications, wait_until  # noqa: E402
 from app.state import AppContext  # noqa: E402
 from instr.predictor import Predictor  # noqa: E402
 from instr.stios import StiosDataset  # noqa: E402
@@ -131,7 +131,7 @@ def references(page, ui) -> References:
         ui.net_size.value = chosen
         wait(ui.settled)
         steady(page)
-    panel_left = int(page.get_by_text("Dataset", exact=True).first.bounding_box()["x"]) - 12
+    panel_left = int(control_panel_left(page))
     return References(bare, quick, full, panel_left)
 
 

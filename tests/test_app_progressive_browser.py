@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from app.main import DEMO, build_server
+from app.screenshots import control_panel_left
 from app.state import AppContext
 from instr.stios import StiosDataset
 
@@ -130,7 +131,7 @@ def test_the_grid_keeps_its_size_across_frames_and_clear_of_the_control_panel(sh
     service, tabs, url = shipped_app
     page, ui = open_tab(browser, tabs, url, viewport={"width": 1400, "height": 860})
     dismiss_notifications(page)
-    panel_left = page.get_by_text("Dataset", exact=True).first.bounding_box()["x"] - 12
+    panel_left = control_panel_left(page)
     first = grid_span(steady_screenshot(page), panel_left)
     page.get_by_role("button", name="Next").first.click()
     wait_for(lambda: ui.state.frame.key == "rc_visard/demo/01" and ui.settled(), what="the next frame")

@@ -12,6 +12,7 @@ import pytest
 from app.inference import ModelService
 from app.main import build_server
 from app.scene_view import large_gallery_plane, panel_layout
+from app.screenshots import control_panel_left
 from app.state import AppContext
 from instr.image_io import read_image
 from instr.predictor import Predictor
@@ -83,7 +84,7 @@ def test_every_panel_is_upright_and_in_view(pattern_app, browser, viewport, shap
         time.sleep(1.0)
         shot = steady_screenshot(page)
         box = page.locator("canvas").first.bounding_box()
-        panel_left = page.get_by_text("Dataset", exact=True).first.bounding_box()["x"] - 12
+        panel_left = control_panel_left(page)
         planes = panel_layout(shape)
 
         # left and right panels: found from their corner marks alone, compared with the files
