@@ -165,13 +165,16 @@ class ServerClock:
 Seen = tuple[float, float]  # (s when the screenshot began, s when it came back)
 
 
-DUMP: Path | None = None  # --dump: where a watch that never saw the full read leaves its images
+def seen_rows(name: str, seen: list[Seen]) -> list[tuple[str, list[float]]]:
+    """A screen time's two table rows: when the screenshot showing it came back, and when it began."""
+    return [(name, [s[1] for s in seen]), (BEGAN, [s[0] for s in seen])]
 
 
-def watch(page, refs: References, t0: float, timeout: float = 20.0) -> tuple[Seen, Seen, list[float]]:
+def watch(page, refs: References, t0: float, timeout: float = 20.0,
+          dump: Path | None = None) -> tuple[Seen, Seen, list[float]]:
     """Screenshot until the full read is on screen: the first masks and the full read, each as (s when
     the first screenshot showing it began, s when it came back: the state appeared in between), and
-    the screenshot times."""
+    the screenshot times. dump: where a watch that never saw the full read leaves its images."""
     nan = float("nan")
     first = full = (nan, nan)
     times = []
@@ -188,11 +191,11 @@ def watch(page, refs: References, t0: float, timeout: float = 20.0) -> tuple[See
                 first = seen
             break
     else:
-        if DUMP is not None:  # what the page showed beside what the test looked for
-            DUMP.mkdir(parents=True, exist_ok=True)
+        if dump is not None:  # what the page showed beside what the test looked for
+            dump.mkdir(parents=True, exist_ok=True)
             for name, img in (("last", s), ("full", refs.full), ("quick", refs.quick), ("bare", refs.bare)):
-                cv2.imwrite(str(DUMP / f"{name}.png"), img.astype(np.uint8))
-            cv2.imwrite(str(DUMP / "differs.png"), refs.differs.astype(np.uint8) * 255)
+                cv2.imwrite(str(dump / f"{name}.png"), img.astype(np.uint8))
+            cv2.imwrite(str(dump / "differs.png"), refs.differs.astype(np.uint8) * 255)
     return first, full, times
 
 
@@ -236,8 +239,6 @@ def main() -> None:
     ap.add_argument("--weights", default="lite", help="weights the app serves")
     ap.add_argument("--dump", type=Path, help="where a run that never saw the full read writes its screenshots")
     args = ap.parse_args()
-    global DUMP
-    DUMP = args.dump
     ctx = AppContext(ModelService(Predictor.load(args.weights), prefetch=False), {"demo": StiosDataset(DEMO)})
     p = port()
     server, tabs = build_server(ctx, "127.0.0.1", p)
@@ -260,8 +261,7 @@ def main() -> None:
         wait(lambda: ui.state.frame.key.endswith(next_frame) and ui.settled())
         refs[next_frame] = references(page, ui)
 
-        load_first: list[float] = []
-        load_began: list[float] = []
+        load_first: list[Seen] = []
         server_load: list[float] = []
         for _ in range(args.runs):  # page load on a warm server, frame not cached
             ctx.service.cache.clear()
@@ -271,20 +271,16 @@ def main() -> None:
             clock = ServerClock(t0, lambda known=known: next((tabs[k] for k in list(tabs) if k not in known), None),
                                 first_frame)
             other.goto(url)
-            first, _, times = watch(other, refs[first_frame], t0)
-            load_began.append(first[0])
-            load_first.append(first[1])
+            first, _, times = watch(other, refs[first_frame], t0, dump=args.dump)
+            load_first.append(first)
             server_load.append(clock.join()[0])
             shots += times
             other.close()
             time.sleep(1.0)
-        rows += [("page load -> first masks", load_first), (BEGAN, load_began),
-                 ("  the server had drawn them", server_load)]
+        rows += [*seen_rows("page load -> first masks", load_first), ("  the server had drawn them", server_load)]
 
-        next_first: list[float] = []
-        next_full: list[float] = []
-        first_began: list[float] = []
-        full_began: list[float] = []
+        next_first: list[Seen] = []
+        next_full: list[Seen] = []
         server_first: list[float] = []
         server_full: list[float] = []
         for _ in range(args.runs):
@@ -295,20 +291,17 @@ def main() -> None:
             t0 = time.perf_counter()
             clock = ServerClock(t0, lambda: ui, next_frame)
             page.get_by_role("button", name="Next").first.click()
-            first, full, times = watch(page, refs[next_frame], t0)
-            first_began.append(first[0])
-            next_first.append(first[1])
-            full_began.append(full[0])
-            next_full.append(full[1])
+            first, full, times = watch(page, refs[next_frame], t0, dump=args.dump)
+            next_first.append(first)
+            next_full.append(full)
             a, b = clock.join()
             server_first.append(a)
             server_full.append(b)
             shots += times
-        rows += [("Next -> first masks", next_first), (BEGAN, first_began), ("  the server had drawn them", server_first),
-                 ("Next -> full read", next_full), (BEGAN, full_began), ("  the server had drawn it", server_full)]
+        rows += [*seen_rows("Next -> first masks", next_first), ("  the server had drawn them", server_first),
+                 *seen_rows("Next -> full read", next_full), ("  the server had drawn it", server_full)]
 
-        pre_full: list[float] = []
-        pre_began: list[float] = []
+        pre_full: list[Seen] = []
         server_pre: list[float] = []
         ctx.service.prefetching = True
         nxt = ctx.datasets["demo"].load(ctx.datasets["demo"].find(ui.state.frame.key))  # the frame Next opens
@@ -321,13 +314,12 @@ def main() -> None:
             t0 = time.perf_counter()
             clock = ServerClock(t0, lambda: ui, next_frame)
             page.get_by_role("button", name="Next").first.click()
-            _, full, times = watch(page, refs[next_frame], t0)
-            pre_began.append(full[0])
-            pre_full.append(full[1])
+            _, full, times = watch(page, refs[next_frame], t0, dump=args.dump)
+            pre_full.append(full)
             server_pre.append(clock.join()[1])
             shots += times
         ctx.service.prefetching = False
-        rows += [("Next, prefetched -> full", pre_full), (BEGAN, pre_began), ("  the server had drawn it", server_pre)]
+        rows += [*seen_rows("Next, prefetched -> full", pre_full), ("  the server had drawn it", server_pre)]
         rows += [("3D -> the cloud", view_switch(page, ui, args.runs, "3D", "2D", shots)),
                  ("Compare with -> layer 0", view_switch(page, ui, args.runs, "layer 0", "none", shots))]
         browser.close()
