@@ -243,7 +243,7 @@ class Predictor(MaskReads):
             if extra_too:
                 main = tuple(out.logits.shape[-2:])
                 reads = [self._read(self._network(preprocess(self._left, size), preprocess(self._right, size),
-                                                  self._read_decode()), main)
+                                                  self._read_decode(), disparity=False), main)
                          for size in self.extra_sizes]
                 mirror_disparity = None
                 if mirror_now:
@@ -262,12 +262,14 @@ class Predictor(MaskReads):
         self._ensemble = None
         self.latency_ms = (time.perf_counter() - t0) * 1000
 
-    def _network(self, left: torch.Tensor, right: torch.Tensor, decode: str | list[int]) -> INSTROutput:
-        """One pass over preprocessed (B, 3, h, w) views, in the layout this precision runs in."""
+    def _network(self, left: torch.Tensor, right: torch.Tensor, decode: str | list[int],
+                 disparity: bool = True) -> INSTROutput:
+        """One pass over preprocessed (B, 3, h, w) views, in the layout this precision runs in;
+        disparity False: the masks alone (``INSTR.forward``)."""
         left, right = left.to(self.device), right.to(self.device)
         if self.precision == "bf16":
             left, right = (t.contiguous(memory_format=torch.channels_last) for t in (left, right))
-        return self.model(left, right, decode=decode)
+        return self.model(left, right, decode=decode, disparity=disparity)
 
     def _read_decode(self) -> str | list[int]:
         """The decoder layers the default read (``mask_read``) needs."""

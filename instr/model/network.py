@@ -68,7 +68,8 @@ class INSTROutput:
 
     logits: (B, L, Q, H, W) mask logits at input resolution for the decoded decoder layers.
     layers: indices (0 = first decoder layer) of the L decoded layers, in ``logits`` order.
-    disparity: (B, 1, H, W) in pixels of the training camera at 640-px-equivalent width.
+    disparity: (B, 1, H, W) in pixels of the training camera at 640-px-equivalent width; None
+        for a pass asked for masks alone (``INSTR.forward``'s ``disparity=False``).
     attention: one (B, heads, Q, h, w) softmax map per decoder layer, first to last.
     disparity_estimates: intermediate disparities (B, 1, h, w) by name, same unit (models with a
         correlation read-out; the training loss supervises them too).
@@ -76,13 +77,14 @@ class INSTROutput:
 
     logits: Tensor
     layers: list[int]
-    disparity: Tensor
+    disparity: Tensor | None
     attention: list[Tensor] = field(default_factory=list)
     disparity_estimates: dict[str, Tensor] = field(default_factory=dict)
 
     def item(self, i: int) -> INSTROutput:
         """Batch element ``i`` as a batch of one (logits, disparity and attention)."""
-        return INSTROutput(self.logits[i:i + 1], self.layers, self.disparity[i:i + 1],
+        disparity = None if self.disparity is None else self.disparity[i:i + 1]
+        return INSTROutput(self.logits[i:i + 1], self.layers, disparity,
                            [a[i:i + 1] for a in self.attention])
 
 
@@ -121,12 +123,14 @@ class INSTR(nn.Module):
         self.corr_layer2.adapt(focal, baseline)
 
     def forward(self, left: Tensor, right: Tensor, decode: str | list[int] = "last",
-                ratio: Tensor | None = None, full_res: bool = True) -> INSTROutput:
+                ratio: Tensor | None = None, full_res: bool = True, disparity: bool = True) -> INSTROutput:
         """left, right: (B, 3, H, W) normalised. decode: "last", "all" or decoder layer indices.
 
         ratio: optional (B,) f*b / (f_train*b_train) per sample, overriding the adapted ranges.
         full_res: upsample masks and disparity to (H, W); False keeps the decoders' stride-4 output
-        (training computes its loss there: 16x fewer pixels).
+        (training computes its loss there: 16x fewer pixels). disparity False: skip the disparity
+        decoder and its refinement (``INSTROutput.disparity`` None), for a read that takes only the
+        masks (the Predictor's extra input sizes: a fifth of their pass).
         """
         b, _, h, w = left.shape
         l1 = self.layer1(torch.cat([left, right], 0))  # shared weights: one pass for both views
@@ -166,6 +170,9 @@ class INSTR(nn.Module):
             masks = F.interpolate(masks.float(), size=(h, w), mode="bilinear", align_corners=True)
         logits = masks.view(b, len(layers), q, *masks.shape[-2:])
 
+        attention = [a.view(b, a.shape[1], q, th, tw) for a in out.attn]
+        if not disparity:
+            return INSTROutput(logits, layers, None, attention)
         mem = out.memory.permute(1, 2, 0).reshape(b, -1, th, tw)
         # one map per image: nothing for the factored convs to share (FPNDecoder.infer_attention)
         disp = self.disp_decoder(mem, skips) * self.disparity_scale
@@ -176,5 +183,4 @@ class INSTR(nn.Module):
             disp, estimates = self.disparity([corr1, corr2], disp, left, right, cam_ratio)
         elif full_res:
             disp = F.interpolate(disp, size=(h, w), mode="bilinear", align_corners=False)
-        attention = [a.view(b, a.shape[1], q, th, tw) for a in out.attn]
         return INSTROutput(logits, layers, disp, attention, estimates)
