@@ -28,7 +28,7 @@ from instr.palette import instance_colors
 from instr.read.layer_ensemble import ENSEMBLE, ensemble_logits
 from instr.read.mask_reads import SIZES, MaskReads
 from instr.read.mask_refiner import MaskRefiner
-from instr.read.mirror import mirrored_pair, read_back
+from instr.read.mirror import mirrored_inputs, read_back
 from instr.read.pair_disparity import PairDisparity
 from instr.read.postprocess import Instances
 from instr.read.result import ReadResult
@@ -234,8 +234,7 @@ class Predictor(MaskReads):
             left, right = self._pair
             mirror_now = extra_too and self.mirror
             if mirror_now:  # the mirrored pair rides in the main pass's batch (same size and camera)
-                assert self._left is not None and self._right is not None
-                ml, mr = (preprocess(v, self.input_size) for v in mirrored_pair(self._left, self._right))
+                ml, mr = mirrored_inputs(left, right)
                 left, right = torch.cat([left, ml]), torch.cat([right, mr])
             both = self._network(left, right, decode=[self.mask_layer] if single else "all")
             out = both.item(0)

@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 import torch
 
+from instr.model.preprocess import preprocess
 from instr.predictor import Predictor
 from instr.read.layer_ensemble import ENSEMBLE, match_queries, matched_mean
-from instr.read.mirror import disagreement, mirrored_pair, second_estimate, to_left_view
+from instr.read.mirror import disagreement, mirrored_inputs, mirrored_pair, second_estimate, to_left_view
 from instr.stios import StiosDataset
 
 DEMO = Path(__file__).resolve().parent.parent / "assets" / "demo"
@@ -28,6 +29,18 @@ def test_the_mirrored_pair_is_both_views_flipped_and_swapped():
     w, d = 10, 3
     x_left = 7
     assert (w - 1 - (x_left - d)) - (w - 1 - x_left) == d
+
+
+@pytest.mark.parametrize("image_size", [(480, 640), (1242, 2208), (375, 450), (500, 667)])
+def test_the_mirrored_inputs_are_the_mirrored_pair_preprocessed_bit_for_bit(image_size):
+    """The predictor flips the preprocessed views instead of resizing the flipped ones: the same bits
+    at every network input size, from even and odd, integer and fractional scale factors."""
+    rng = np.random.default_rng(3)
+    left, right = (rng.integers(0, 256, (*image_size, 3), dtype=np.uint8) for _ in range(2))
+    for size in [(240, 320), (192, 256), (288, 384)]:
+        ml, mr = mirrored_inputs(preprocess(left, size), preprocess(right, size))
+        want_l, want_r = (preprocess(v, size) for v in mirrored_pair(left, right))
+        assert torch.equal(ml, want_l) and torch.equal(mr, want_r)
 
 
 def test_maps_of_the_mirrored_pair_land_where_the_disparity_says():

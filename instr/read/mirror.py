@@ -44,6 +44,13 @@ def mirrored_pair(left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.n
     return np.ascontiguousarray(right[:, ::-1]), np.ascontiguousarray(left[:, ::-1])
 
 
+def mirrored_inputs(left: Tensor, right: Tensor) -> tuple[Tensor, Tensor]:
+    """(B, 3, h, w) preprocessed views -> the mirrored pair's, as ``mirrored_pair`` then
+    ``preprocess`` would make them: PIL's antialiased resize is mirror-symmetric, so flipping its
+    output gives the same bits (tests/test_mirror.py) without resizing both views again."""
+    return right.flip(-1), left.flip(-1)
+
+
 def to_left_view(mirrored: Tensor, disparity_px: Tensor) -> Tensor:
     """Maps read on the mirrored pair, brought to the original left view.
 
