@@ -98,6 +98,20 @@ def test_lite_preset_outputs_disparity_at_input_size_with_estimates():
     assert out.disparity_estimates["corr1"].shape == (1, 1, 16, 24)
 
 
+def test_a_masks_only_pass_gives_the_same_masks_and_no_disparity():
+    """The Predictor's extra input sizes read masks alone (``disparity=False``): their pass skips the
+    disparity decoder and its refinement, and its masks and attention are the full pass's bit for bit."""
+    torch.manual_seed(0)
+    model = build_model("lite").eval()
+    left, right = torch.randn(1, 3, 64, 96), torch.randn(1, 3, 64, 96)
+    with torch.inference_mode():
+        full = model(left, right, decode="all")
+        masks = model(left, right, decode="all", disparity=False)
+    assert masks.disparity is None and masks.item(0).disparity is None and not masks.disparity_estimates
+    assert full.disparity is not None and torch.equal(masks.logits, full.logits) and masks.layers == full.layers
+    assert all(torch.equal(a, b) for a, b in zip(masks.attention, full.attention, strict=True))
+
+
 def test_transfer_weights_copies_what_fits_and_reports_the_rest():
     old = build_model("lite_scratch")
     new = build_model("lite_scratch")
