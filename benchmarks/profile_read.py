@@ -1,6 +1,6 @@
 """Where a Predictor's read spends its time, stage by stage: each stage's own milliseconds per call.
 
-    python benchmarks/profile_read.py [--weights lite] [--frame rc_visard/00] [--runs 9] [--threads 2]
+    python benchmarks/profile_read.py [--weights lite] [--frame rc_visard/demo/00] [--runs 9] [--threads 2]
 
 A call is what a user runs for one pair: set_stereo_pair + predict. Each stage is timed around its
 function, and the time of the stages it calls is taken out of it, so the rows add up to the call
@@ -16,7 +16,6 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
-import cv2
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -26,19 +25,22 @@ import instr.predictor as predictor_module  # noqa: E402
 import instr.read.layer_ensemble as layer_ensemble  # noqa: E402
 import instr.read.mask_reads as mask_reads  # noqa: E402
 import instr.read.pair_disparity as pair_disparity  # noqa: E402
+from instr.stios import StiosDataset  # noqa: E402
 
+READING = "reading the passes (layer means, the mirrored pass brought back)"
+REFINEMENT_REST = "the rest of the disparity refinement"
 # (where the function is looked up when called, its name, the stage it counts towards), in table order
 STAGES = [
     (predictor_module.Predictor, "_network", "the network's passes"),
     (predictor_module, "preprocess", "preprocessing (resize, normalise)"),
-    (predictor_module.Predictor, "_read", "reading the passes (layer means, the mirrored pass brought back)"),
-    (predictor_module.Predictor, "_mirrored_read", "reading the passes (layer means, the mirrored pass brought back)"),
-    (layer_ensemble, "matched_mean", "reading the passes (layer means, the mirrored pass brought back)"),
+    (predictor_module.Predictor, "_read", READING),
+    (predictor_module.Predictor, "_mirrored_read", READING),
+    (layer_ensemble, "matched_mean", READING),
     (pair_disparity, "search_disparity", "the main ZNCC search around the network's disparity"),
     (pair_disparity, "complete_background", "the background planes, with their searches"),
     (pair_disparity, "complete_objects", "each object's plane, with its search (both completions)"),
-    (pair_disparity.PairDisparity, "_read", "the rest of the disparity refinement"),
-    (pair_disparity.PairDisparity, "_final", "the rest of the disparity refinement"),
+    (pair_disparity.PairDisparity, "_read", REFINEMENT_REST),
+    (pair_disparity.PairDisparity, "_final", REFINEMENT_REST),
     (mask_reads, "refine_probabilities", "the mask refiner"),
 ]
 
@@ -68,17 +70,10 @@ class StageTimer:
         setattr(owner, name, timed)
 
 
-def load_pair(frame: str) -> tuple:
-    sensor, index = frame.split("/")
-    folder = ROOT / "assets" / "demo" / sensor / "demo"
-    return tuple(cv2.cvtColor(cv2.imread(str(folder / f"{view}_rgb" / f"{index}.png")), cv2.COLOR_BGR2RGB)
-                 for view in ("left", "right"))
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--weights", default="lite")
-    ap.add_argument("--frame", default="rc_visard/00", help="SENSOR/INDEX of a demo frame")
+    ap.add_argument("--frame", default="rc_visard/demo/00", help="a demo frame's key: SENSOR/SURFACE/NAME")
     ap.add_argument("--runs", type=int, default=9)
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args()
@@ -87,7 +82,9 @@ def main() -> None:
     for owner, name, stage in STAGES:
         timer.wrap(owner, name, stage)
     predictor = predictor_module.Predictor.load(args.weights)
-    left, right = load_pair(args.frame)
+    demo = StiosDataset(ROOT / "assets" / "demo")
+    frame = demo.load(demo.find(args.frame))
+    left, right = frame.left, frame.right  # the training camera scaled to the image, as the bench's calls
 
     def call() -> None:
         predictor.set_stereo_pair(left, right)
