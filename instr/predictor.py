@@ -238,6 +238,7 @@ class Predictor(MaskReads):
                 left, right = torch.cat([left, ml]), torch.cat([right, mr])
             both = self._network(left, right, decode=[self.mask_layer] if single else "all")
             out = both.item(0)
+            main_disparity = out.disparity.float()  # (1, 1, h, w) network units
             reads, mirror_disparity = self._size_reads, self._mirror_disparity
             if extra_too:
                 main = tuple(out.logits.shape[-2:])
@@ -246,15 +247,15 @@ class Predictor(MaskReads):
                          for size in self.extra_sizes]
                 mirror_disparity = None
                 if mirror_now:
-                    read, mirror_disparity = self._mirrored_read(main, out.disparity.float(), both.item(1))
+                    read, mirror_disparity = self._mirrored_read(main, main_disparity, both.item(1))
                     reads.append(read)
-        disparity = out.disparity.float()
+        disparity = main_disparity
         if mirror_disparity is not None:  # the two views' estimates of the same left-view pixel
             disparity = 0.5 * (disparity + mirror_disparity)
         self._out = INSTROutput(out.logits.float(), out.layers, disparity, [a.float() for a in out.attention])
         self._size_reads, self._sizes_read, self._mirror_disparity = reads, None, mirror_disparity
         self._disparities = PairDisparity(
-            disparity, None if mirror_disparity is None else out.disparity.float(), mirror_disparity,
+            disparity, None if mirror_disparity is None else main_disparity, mirror_disparity,
             self._disparity_scale(), (self.camera.height, self.camera.width), self.left_image, self.right_image,
             self.refine, self.unclaimed_pixels, self.network_instances, lambda: self.instances().instances)
         self._probs_cache, self._half_cache, self._instances_cache = {}, {}, {}
