@@ -271,9 +271,11 @@ def test_the_next_frame_is_predicted_while_the_user_labels_this_one(label_root, 
     with annotator(label_root, lite_checkpoint, page) as (ui, _):
         wait_for(lambda: ui.s.session is not None and ui.s.prelabels is not None, what="frame opened")
         ds = StiosDataset(label_root)
-        nxt = ds.load(ds.find("rc_visard/demo/01"))
-        wait_for(lambda: ui.service.cached(nxt.left, nxt.right, nxt.camera) is not None and ui.service.idle,
-                 what="the next frame's prefetch")
+        nxt, after = (ds.load(ds.find(f"rc_visard/demo/{name}")) for name in ("01", "02"))
+        # the prefetch goes two frames ahead, 02 on its own thread once 01 is done: the model is idle
+        # between the two, so wait for both, or 02's prefetch would count as a prediction below
+        wait_for(lambda: all(ui.service.cached(f.left, f.right, f.camera) is not None for f in (nxt, after))
+                 and ui.service.idle, what="the next two frames' prefetch")
         predicted = []
         original = ui.service._predict
         ui.service._predict = lambda *a: predicted.append(a) or original(*a)
